@@ -1,0 +1,244 @@
+"""Shapes of the run state: GADGET-2's `allvars.h` / `allvars.c` (spec: formats.md §7 and
+Appendix A for the C structs, algorithms.md §1 for the constants).
+
+GADGET-2 keeps everything in globals (`All`, `P[]`, `SphP[]`).  Here:
+
+* :class:`Particles` – the local particles of one rank as a structure of numpy arrays (GADGET's
+  `struct particle_data`), gas first (indices `0 .. n_gas-1`), as in GADGET-2;
+* :class:`SphParticles` – the SPH fields of the local gas particles (`struct sph_particle_data`);
+* :class:`TimeState` – the mutable scalars of `All` that the run loop advances (time, integer
+  timeline, counters, CPU accounting);
+* :class:`Run` – the one run object handed to every driver: parameters, compiled options,
+  units, the particle arrays, the time state, the log files and the communicator.
+
+Field names follow GADGET-2's names in snake_case (`Ti_endstep` -> `ti_endstep`).  Storage
+precision is GADGET's `FLOAT` (float32, float64 with DOUBLEPRECISION); integer timeline values
+are int32 as in GADGET-2.  Nothing here is a module-level mutable global.
+"""
+
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import numpy as np
+
+# --- constants of allvars.h (spec algorithms.md §1) -------------------------------------
+GRAVITY = 6.672e-8
+BOLTZMANN = 1.3806e-16
+PROTONMASS = 1.6726e-24
+HYDROGEN_MASSFRAC = 0.76
+HUBBLE = 3.2407789e-18
+SEC_PER_MEGAYEAR = 3.155e13
+SEC_PER_YEAR = 3.155e7
+SOLAR_MASS = 1.989e33
+CM_PER_MPC = 3.085678e24
+
+TIMEBASE = 1 << 28
+MAXTOPNODES = 200000
+BITS_PER_DIMENSION = 18
+RNDTABLE = 3000
+MAX_REAL_NUMBER = 1e37
+MIN_REAL_NUMBER = 1e-37
+MAXLEN_FILENAME = 100
+MAX_NGB = 20000
+MAXLEN_OUTPUTLIST = 500
+DRIFT_TABLE_LENGTH = 1000
+MAXITER = 150
+NTAB = 1000
+EN = 64
+TOPNODEFACTOR = 20.0
+REDUC_FAC = 0.98
+
+TYPE_NAMES = ("gas", "halo", "disk", "bulge", "stars", "bndry")
+
+
+def gamma_of(isotherm_eqs: bool) -> float:
+    """GADGET's GAMMA: 5/3, or 1 with ISOTHERM_EQS."""
+    return 1.0 if isotherm_eqs else 5.0 / 3
+
+
+@dataclass
+class Particles:
+    """Local particles (GADGET's `P[]`), gas first.  All arrays have length `n`."""
+
+    pos: np.ndarray  # (n,3) FLOAT
+    mass: np.ndarray  # (n,)  FLOAT
+    vel: np.ndarray  # (n,3) FLOAT, the internal velocity u = a^2 dx/dt, half-step value
+    grav_accel: np.ndarray  # (n,3) FLOAT
+    grav_pm: np.ndarray  # (n,3) FLOAT (zeros without PMGRID)
+    grav_accel_direct: np.ndarray  # (n,3) FLOAT (FORCETEST)
+    potential: np.ndarray  # (n,)  FLOAT
+    old_acc: np.ndarray  # (n,)  FLOAT
+    id: np.ndarray  # (n,)  uint32, uint64 with LONGIDS
+    type: np.ndarray  # (n,)  int32
+    ti_endstep: np.ndarray  # (n,)  int32
+    ti_begstep: np.ndarray  # (n,)  int32
+    grav_cost: np.ndarray  # (n,)  float32
+    flex_step_grp: np.ndarray  # (n,)  int32 (FLEXSTEPS)
+    aphys_old: np.ndarray  # (n,)  float32 (PSEUDOSYMMETRIC)
+
+    @property
+    def n(self) -> int:
+        return self.mass.shape[0]
+
+    @classmethod
+    def empty(cls, n: int, float_dtype=np.float32, id_dtype=np.uint32) -> "Particles":
+        f = float_dtype
+        return cls(
+            pos=np.zeros((n, 3), f),
+            mass=np.zeros(n, f),
+            vel=np.zeros((n, 3), f),
+            grav_accel=np.zeros((n, 3), f),
+            grav_pm=np.zeros((n, 3), f),
+            grav_accel_direct=np.zeros((n, 3), f),
+            potential=np.zeros(n, f),
+            old_acc=np.zeros(n, f),
+            id=np.zeros(n, id_dtype),
+            type=np.zeros(n, np.int32),
+            ti_endstep=np.zeros(n, np.int32),
+            ti_begstep=np.zeros(n, np.int32),
+            grav_cost=np.ones(n, np.float32),
+            flex_step_grp=np.zeros(n, np.int32),
+            aphys_old=np.zeros(n, np.float32),
+        )
+
+    def fields(self):
+        return list(self.__dataclass_fields__)
+
+    def take(self, index) -> "Particles":
+        """A new Particles with the rows `index` (a permutation, a mask or a slice)."""
+        return Particles(**{name: getattr(self, name)[index] for name in self.fields()})
+
+    def reorder(self, order) -> None:
+        """Permute all arrays in place (used by the Peano-Hilbert sort)."""
+        for name in self.fields():
+            setattr(self, name, getattr(self, name)[order])
+
+
+@dataclass
+class SphParticles:
+    """SPH data of the local gas particles (GADGET's `SphP[]`), length `n_gas`."""
+
+    entropy: np.ndarray
+    density: np.ndarray
+    hsml: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    num_ngb: np.ndarray
+    pressure: np.ndarray
+    dt_entropy: np.ndarray
+    hydro_accel: np.ndarray  # (n,3)
+    vel_pred: np.ndarray  # (n,3)
+    div_vel: np.ndarray
+    curl_vel: np.ndarray
+    rot: np.ndarray  # (n,3)
+    dhsml_density_factor: np.ndarray
+    max_signal_vel: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.entropy.shape[0]
+
+    @classmethod
+    def empty(cls, n: int, float_dtype=np.float32) -> "SphParticles":
+        f = float_dtype
+        vec = {"hydro_accel", "vel_pred", "rot"}
+        return cls(**{name: np.zeros((n, 3) if name in vec else n, f) for name in cls.__dataclass_fields__})
+
+    def fields(self):
+        return list(self.__dataclass_fields__)
+
+    def take(self, index) -> "SphParticles":
+        return SphParticles(**{name: getattr(self, name)[index] for name in self.fields()})
+
+    def reorder(self, order) -> None:
+        for name in self.fields():
+            setattr(self, name, getattr(self, name)[order])
+
+
+@dataclass
+class Units:
+    """The unit system and derived constants of `set_units()` (algorithms.md §1)."""
+
+    UnitLength_in_cm: float
+    UnitMass_in_g: float
+    UnitVelocity_in_cm_per_s: float
+    UnitTime_in_s: float
+    UnitTime_in_Megayears: float
+    G: float
+    UnitDensity_in_cgs: float
+    UnitPressure_in_cgs: float
+    UnitCoolingRate_in_cgs: float
+    UnitEnergy_in_cgs: float
+    Hubble: float
+    MinEgySpec: float
+
+
+@dataclass
+class TimeState:
+    """The scalars of GADGET's `All` that change while the run advances."""
+
+    time: float = 0.0
+    time_begin: float = 0.0
+    time_max: float = 0.0
+    time_step: float = 0.0
+    timebase_interval: float = 0.0
+    ti_current: int = 0
+    ti_nextoutput: int = 0
+    num_current_ti_step: int = 0
+    snapshot_file_count: int = 0
+    time_last_statistics: float = 0.0
+    time_last_restart_file: float = 0.0
+    pm_ti_begstep: int = 0
+    pm_ti_endstep: int = 0
+    present_min_step: int = 0
+    present_max_step: int = 0
+    dt_displacement: float = 0.0
+    err_tol_theta: float = 0.0  # zeroed after the first walk with TypeOfOpeningCriterion 1
+    tot_num_of_forces: int = 0
+    num_forces_since_last_domain_decomp: int = 0
+    num_force_update: int = 0
+    flag_full_step: bool = False
+    tree_reconstruct_flag: bool = True
+    time_of_last_tree_construction: float = 0.0
+    softening_table: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    force_softening: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    min_gas_hsml: float = 0.0
+    mass_table: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    tot_num_part: int = 0
+    tot_n_gas: int = 0
+    # cumulative timers of cpu.txt, in logs.md §4 column order
+    cpu: dict = field(default_factory=lambda: dict.fromkeys(CPU_COUNTERS, 0.0))
+    cpu_this_run: float = 0.0
+
+
+CPU_COUNTERS = (
+    "Total", "Gravity", "Hydro", "Domain", "Potential", "Predict", "TimeLine", "Snapshot",
+    "TreeWalk", "TreeConstruction", "CommSum", "Imbalance", "HydCompWalk", "HydCommSumm",
+    "HydImbalance", "EnsureNgb", "PM", "Peano",
+)
+
+
+@dataclass
+class Run:
+    """The run object: everything a driver needs, passed explicitly.
+
+    `params` is the parsed parameter file (attributes named as GADGET-2's tags), `cfg` the
+    active compiled option set (the generated config module), `comm` the communicator.
+    """
+
+    params: Any
+    cfg: Any
+    comm: Any
+    units: Optional[Units] = None
+    P: Optional[Particles] = None
+    SphP: Optional[SphParticles] = None
+    state: TimeState = field(default_factory=TimeState)
+    restart_flag: int = 0
+    header_carry: bytes = bytes(64)  # header bytes 192..255 of the last IC header read
+    logs: Any = None  # the open log files (energy/info/timings/cpu), rank 0 only
+    tree: Any = None  # the current gravity tree (forcetree), rebuilt when flagged
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n_gas(self) -> int:
+        return 0 if self.SphP is None else self.SphP.n
