@@ -1,0 +1,182 @@
+"""GSL's `gsl_rng_ranlxd1` and GADGET-2's random-number table (`system.c`
+`set_random_numbers` / `get_random_number`, `begrun.c`; spec: algorithms.md §12.1/§12.2).
+
+GADGET-2 seeds a `gsl_rng_ranlxd1` generator with 42 in `begrun`, fills `RndTable[3000]` with
+`gsl_rng_uniform` draws (`set_random_numbers`) and refills it with 3000 further draws in every
+`every_timestep_stuff`.  The table decides the FORCETEST selection, the tree's tiny-node
+re-routing, FLEXSTEPS and PSEUDOSYMMETRIC.
+
+The generator is Lüscher's RANLUX in double precision (`ranlxd`), luxury level 1, as GSL
+implements it: a subtract-with-borrow sequence on 48-bit fractions
+
+    x_n = (x_{n-5} - x_{n-12} - c_{n-1}) mod 1,   c_n = 2^-48 if a borrow occurred else 0,
+
+of which, per cycle, 202 new values are generated and only the last 12 are handed out (in the
+order they were generated).  The 12 starting values come from a 31-bit shift register filled
+with the seed bits (48 bits per value, each bit the complement of the register's current bit,
+the register updated as `b[i] ^= b[i+18]`).  Every value is an integer multiple of 2^-48, so the
+recurrence is done here exactly on int64 integers and scaled at output: bit-identical to GSL.
+"""
+
+import numba
+import numpy as np
+
+from .allvars import RNDTABLE
+
+_TWO48 = 1 << 48
+_ONE_BIT = 1.0 / 281474976710656.0  # 2^-48
+_LAG_SHORT = 7  # ring offset of x_{n-5} from x_{n-12} in a ring of 12
+_RING = 12
+_STEPS_PER_CYCLE = 202  # luxury level 1 of ranlxd (ranlxd2 would be 397)
+_SEED_TAP = 18
+_SEED_BITS = 31
+
+
+def _seed_ring(seed: int) -> np.ndarray:
+    """The 12 starting 48-bit integers of GSL's ranlxd seeding for `seed` (0 means 1)."""
+    if seed == 0:
+        seed = 1
+    word = int(seed) & 0xFFFFFFFF
+    bits = [(word >> k) & 1 for k in range(_SEED_BITS)]
+    ring = np.zeros(_RING, np.int64)
+    ib, jb = 0, _SEED_TAP
+    for k in range(_RING):
+        value = 0
+        for _ in range(48):
+            value = 2 * value + (1 - bits[ib])
+            bits[ib] ^= bits[jb]
+            ib = (ib + 1) % _SEED_BITS
+            jb = (jb + 1) % _SEED_BITS
+        ring[k] = value
+    return ring
+
+
+@numba.njit(cache=True)
+def _advance_cycle(ring, state):
+    """Run one luxury cycle (202 recurrence steps) on `ring` in place.
+
+    `state[0]` is the ring index of the oldest value x_{n-12}, `state[1]` the borrow (0/1).
+    Afterwards the 12 outputs of the cycle are ring[state[0]], ring[state[0]+1], ... (mod 12).
+    """
+    head = state[0]
+    borrow = state[1]
+    two48 = np.int64(1) << np.int64(48)
+    for _ in range(202):
+        value = ring[(head + 7) % 12] - ring[head] - borrow
+        if value < 0:
+            value += two48
+            borrow = 1
+        else:
+            borrow = 0
+        ring[head] = value
+        head = (head + 1) % 12
+    state[0] = head
+    state[1] = borrow
+
+
+@numba.njit(cache=True)
+def _draw(ring, state, out):
+    """Fill `out` with consecutive uniform draws.
+
+    `state[2]` counts the outputs already taken from the current cycle (12 = exhausted).
+    """
+    scale = 1.0 / 281474976710656.0
+    for k in range(out.shape[0]):
+        if state[2] == 12:
+            _advance_cycle(ring, state)
+            state[2] = 0
+        out[k] = ring[(state[0] + state[2]) % 12] * scale
+        state[2] += 1
+
+
+class Ranlxd1:
+    """GSL's `gsl_rng_ranlxd1` seeded with `seed` (`gsl_rng_set`), bit-exact.
+
+    `uniform()` is `gsl_rng_uniform` (a double in [0, 1) with 48 random bits);
+    `uniform_array(n)` returns the next n draws as a float64 array.
+    """
+
+    def __init__(self, seed: int = 1):
+        self.ring = _seed_ring(seed)
+        # head (oldest ring slot), borrow, outputs taken from the current cycle
+        self.state = np.array([0, 0, _RING], np.int64)
+
+    def uniform(self) -> float:
+        return float(self.uniform_array(1)[0])
+
+    def uniform_array(self, n: int) -> np.ndarray:
+        out = np.empty(int(n), np.float64)
+        _draw(self.ring, self.state, out)
+        return out
+
+    # --- GSL's in-memory state (what GADGET-2's restart files store) ---------------------
+    # GSL keeps xdbl[12] (our ring / 2^48), carry (borrow * 2^-48), ir (slot of the last
+    # output), jr = ir_old + 7 and ir_old (the slot where the current cycle's outputs start;
+    # a new cycle runs when ir comes back to it).  Our (head, taken) map to ir_old = head and
+    # ir = head + taken - 1; freshly seeded is head 0, taken 12, i.e. GSL's ir 11, ir_old 0.
+    def gsl_state_bytes(self) -> bytes:
+        """The 120-byte `ranlxd_state_t` of GSL (double xdbl[12], double carry, unsigned ir,
+        jr, ir_old, pr; little-endian), as GADGET-2's restart files hold it."""
+        head, borrow, taken = (int(v) for v in self.state)
+        ir = (head + taken - 1) % _RING
+        jr = (head + _LAG_SHORT) % _RING
+        doubles = np.append(self.ring.astype(np.float64) * _ONE_BIT, borrow * _ONE_BIT)
+        return doubles.astype("<f8").tobytes() + np.array([ir, jr, head, _STEPS_PER_CYCLE], "<u4").tobytes()
+
+    @classmethod
+    def from_gsl_state_bytes(cls, data: bytes) -> "Ranlxd1":
+        """Rebuild the generator from GSL's 120-byte `ranlxd_state_t` (see gsl_state_bytes)."""
+        if len(data) != 120:
+            raise ValueError("ranlxd1 generator state must be 120 bytes, got %d" % len(data))
+        doubles = np.frombuffer(data[:104], "<f8")
+        ir, _jr, ir_old, pr = (int(v) for v in np.frombuffer(data[104:], "<u4"))
+        if pr != _STEPS_PER_CYCLE or ir >= _RING or ir_old >= _RING:
+            raise ValueError("generator state is not a ranlxd1 state (pr=%d, ir=%d)" % (pr, ir))
+        gen = cls.__new__(cls)
+        gen.ring = np.rint(doubles[:12] * _TWO48).astype(np.int64)
+        borrow = int(doubles[12] != 0.0)
+        gen.state = np.array([ir_old, borrow, (ir - ir_old) % _RING + 1], np.int64)
+        return gen
+
+
+def set_random_numbers(run) -> np.ndarray:
+    """GADGET's `set_random_numbers()`: refill the table with RNDTABLE new draws.
+
+    The generator lives in `run.extra["rng"]` (created seeded with 42, as `begrun` does, if
+    absent); the table is stored as a float64 array in `run.extra["rnd_table"]` and returned.
+    """
+    gen = run.extra.get("rng")
+    if gen is None:
+        gen = run.extra["rng"] = Ranlxd1(42)
+    table = gen.uniform_array(RNDTABLE)
+    run.extra["rnd_table"] = table
+    return table
+
+
+def c_int(value) -> int:
+    """An ID converted to a C `int` as GADGET's `get_random_number(int id)` receives it."""
+    value = int(value) & 0xFFFFFFFF
+    return value - (1 << 32) if value >= (1 << 31) else value
+
+
+def table_index(ids) -> np.ndarray:
+    """`id % RNDTABLE` with C semantics (id as int, truncating remainder) for an id array.
+
+    For ids >= 2^31 the C index is negative (undefined behaviour in GADGET-2); such ids raise.
+    """
+    ids = np.asarray(ids).astype(np.uint64) & np.uint64(0xFFFFFFFF)
+    signed = ids.astype(np.int64)
+    signed = np.where(signed >= (1 << 31), signed - (1 << 32), signed)
+    if np.any(signed < 0):
+        raise ValueError("particle ID >= 2^31: GADGET-2's RndTable[ID % 3000] is undefined for it")
+    return (signed % RNDTABLE).astype(np.int64)
+
+
+def get_random_number(run, id_) -> float:
+    """GADGET's `get_random_number(id)` = `RndTable[id % 3000]` (id as a C int)."""
+    return float(run.extra["rnd_table"][int(table_index(np.array([id_]))[0])])
+
+
+def random_numbers_for(run, ids) -> np.ndarray:
+    """Vectorised `get_random_number` for an array of particle IDs."""
+    return run.extra["rnd_table"][table_index(ids)]

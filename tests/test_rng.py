@@ -1,0 +1,92 @@
+"""pygadget2.rng: GSL ranlxd1 bit-exactness and GADGET's RndTable (system.c)."""
+
+import types
+
+import numpy as np
+import pytest
+
+from pygadget2 import rng
+
+# gsl_rng_ranlxd1 seeded with 42: the first five gsl_rng_uniform values (spec algorithms.md §12.1)
+GSL_RANLXD1_SEED42 = (
+    "0.66962007120990563", "0.26813969602963539", "0.0948083864381708",
+    "0.31262174009276222", "0.34292274337927253",
+)
+
+
+def test_first_draws_bit_exact():
+    gen = rng.Ranlxd1(42)
+    for text in GSL_RANLXD1_SEED42:
+        assert gen.uniform() == float(text)  # exact double equality
+
+
+def test_array_equals_scalar_draws_across_cycles():
+    a = rng.Ranlxd1(42)
+    b = rng.Ranlxd1(42)
+    scalars = np.array([a.uniform() for _ in range(100)])
+    chunks = np.concatenate([b.uniform_array(n) for n in (1, 11, 12, 13, 0, 63)])
+    assert np.array_equal(scalars, chunks)
+
+
+def test_values_are_48bit_fractions_and_uniform():
+    x = rng.Ranlxd1(7).uniform_array(60000)
+    assert np.all((x >= 0) & (x < 1))
+    assert np.array_equal(x * 2.0**48, np.rint(x * 2.0**48))
+    assert abs(x.mean() - 0.5) < 0.005
+    assert len(np.unique(x)) == x.size
+
+
+def test_seed_zero_is_seed_one_and_seeds_differ():
+    assert np.array_equal(rng.Ranlxd1(0).uniform_array(30), rng.Ranlxd1(1).uniform_array(30))
+    assert not np.array_equal(rng.Ranlxd1(42).uniform_array(30), rng.Ranlxd1(43).uniform_array(30))
+
+
+@pytest.mark.parametrize("ndraw", [0, 1, 11, 12, 13, 3000])
+def test_gsl_state_round_trip(ndraw):
+    gen = rng.Ranlxd1(42)
+    gen.uniform_array(ndraw)
+    data = gen.gsl_state_bytes()
+    assert len(data) == 120
+    copy = rng.Ranlxd1.from_gsl_state_bytes(data)
+    assert np.array_equal(copy.uniform_array(50), gen.uniform_array(50))
+
+
+def test_fresh_state_layout_matches_gsl_seeding():
+    # after gsl_rng_set: carry 0, ir 11, jr 7, ir_old 0, pr 202
+    data = rng.Ranlxd1(42).gsl_state_bytes()
+    assert np.frombuffer(data[96:104], "<f8")[0] == 0.0
+    assert list(np.frombuffer(data[104:], "<u4")) == [11, 7, 0, 202]
+
+
+def test_set_random_numbers_creates_and_refills():
+    run = types.SimpleNamespace(extra={})
+    first = rng.set_random_numbers(run).copy()
+    assert run.extra["rnd_table"].dtype == np.float64 and first.shape == (3000,)
+    assert first[0] == float(GSL_RANLXD1_SEED42[0])
+    second = rng.set_random_numbers(run)
+    reference = rng.Ranlxd1(42).uniform_array(6000)
+    assert np.array_equal(first, reference[:3000])
+    assert np.array_equal(second, reference[3000:])
+
+
+def test_get_random_number_uses_c_int_modulo():
+    run = types.SimpleNamespace(extra={"rnd_table": np.arange(3000, dtype=np.float64)})
+    assert rng.get_random_number(run, 3001) == 1.0
+    assert rng.get_random_number(run, np.uint32(2**31 - 1)) == (2**31 - 1) % 3000
+    ids = np.array([0, 2999, 3000, 123456], np.uint32)
+    assert np.array_equal(rng.random_numbers_for(run, ids), ids % 3000)
+    # LONGIDS: the id is truncated to a C int
+    assert rng.get_random_number(run, np.uint64(2**32 + 5)) == 5.0
+    with pytest.raises(ValueError):
+        rng.get_random_number(run, np.uint32(2**31 + 5))
+
+
+def test_refill_is_fast():
+    import time
+
+    gen = rng.Ranlxd1(42)
+    gen.uniform_array(3000)  # compile / load cache
+    t0 = time.perf_counter()
+    for _ in range(10):
+        gen.uniform_array(3000)
+    assert (time.perf_counter() - t0) / 10 < 2e-3
