@@ -1,0 +1,143 @@
+"""Start-up from initial conditions: GADGET-2's `init.c` (`init`, `check_omega`,
+`setup_smoothinglengths`) and the tree/ngb allocation messages of `forcetree.c`/`ngb.c`
+(spec: formats.md §6.6 items 5–10; logs.md §7.1 items 9–11; algorithms.md §12.1).
+
+Called by `begrun` for RestartFlag 0 and 2, after the parameters, units and log files are set.
+Features of later issues (TreePM, SPH, glass making, periodic Ewald sums) are refused here with
+a clear message before any file is read or written, instead of failing half-way.
+"""
+
+import math
+
+import numpy as np
+
+from .allvars import MAX_NGB, MAXTOPNODES
+from .endrun import EndRun
+from .system import make_second
+
+
+def _print_root(run, text):
+    if run.comm.rank == 0:
+        print(text, end="", flush=True)
+
+
+def refuse_unimplemented(run) -> None:
+    """Stop with a clear message if the option set needs physics pygadget2 does not have yet."""
+    cfg = run.cfg
+    missing = []
+    if cfg.PMGRID:
+        missing.append("PMGRID (TreePM long-range force)")
+    if cfg.PERIODIC and not cfg.PMGRID:
+        missing.append("PERIODIC without PMGRID (Ewald-corrected tree)")
+    if cfg.MAKEGLASS:
+        missing.append("MAKEGLASS")
+    if missing:
+        raise EndRun(1, "pygadget2: not implemented yet: %s. Nothing was written.\n" % ", ".join(missing))
+
+
+def init(run) -> None:
+    """GADGET-2's `init()`: read the ICs and prepare every particle for the first step."""
+    from . import domain, gravtree, read_ic
+
+    refuse_unimplemented(run)
+    p = run.params
+    st = run.state
+    run.extra.setdefault("second", make_second(bool(run.cfg.WALLCLOCK)))
+    st.time = st.time_begin = p.TimeBegin
+    st.time_max = p.TimeMax
+    if p.ICFormat not in (1, 2, 3):
+        raise EndRun(0, "ICFormat=%d not supported.\n" % p.ICFormat)
+    read_ic.read_ic(run, p.InitCondFile)
+    if st.tot_n_gas > 0:
+        raise EndRun(1, "pygadget2: not implemented yet: SPH (the ICs contain %d gas particles). "
+                        "Nothing was written.\n" % st.tot_n_gas)
+    st.time = st.time_begin
+    st.ti_current = 0
+    comoving = bool(p.ComovingIntegrationOn)
+    if comoving:
+        st.timebase_interval = (math.log(st.time_max) - math.log(st.time_begin)) / (1 << 28)
+        a3 = st.time * st.time * st.time
+    else:
+        st.timebase_interval = (st.time_max - st.time_begin) / (1 << 28)
+        a3 = 1.0
+    gravtree.set_softenings(run)
+    st.num_current_ti_step = 0
+    st.snapshot_file_count = 0
+    if run.restart_flag == 2:
+        st.snapshot_file_count = _atoi(p.InitCondFile[-3:]) + 1
+    st.tot_num_of_forces = 0
+    st.num_forces_since_last_domain_decomp = 0
+    if comoving and p.PeriodicBoundariesOn == 1:
+        check_omega(run)
+    st.time_last_statistics = st.time_begin - p.TimeBetStatistics
+    P = run.P
+    if comoving:
+        P.vel[:] = (P.vel.astype(np.float64) * (math.sqrt(st.time) * st.time)).astype(P.vel.dtype)
+    _reset_particles(run)
+    _print_allocations(run)
+    st.num_forces_since_last_domain_decomp = 1 + st.tot_num_part * p.TreeDomainUpdateFrequency
+    st.flag_full_step = True
+    domain.domain_decomposition(run)
+    _print_root(run, "Begin Ngb-tree construction.\n")
+    _print_root(run, "Ngb-Tree contruction finished \n")
+    st.tree_reconstruct_flag = True
+
+
+def _reset_particles(run) -> None:
+    P = run.P
+    P.grav_accel[:] = 0
+    P.grav_pm[:] = 0
+    P.ti_endstep[:] = 0
+    P.ti_begstep[:] = 0
+    P.old_acc[:] = 0
+    P.grav_cost[:] = 1
+    P.potential[:] = 0
+    run.state.pm_ti_begstep = run.state.pm_ti_endstep = 0
+    if run.cfg.FLEXSTEPS:
+        run.state.present_min_step = 1 << 28
+        table = run.extra["rnd_table"]
+        ids = P.id.astype(np.int64).astype(np.int32)
+        P.flex_step_grp[:] = ((1 << 28) * table[ids % 3000]).astype(np.int32)
+
+
+def _print_allocations(run) -> None:
+    """The `allocated ... for ngb search` and `Allocated ... for BH-tree` lines."""
+    from . import structs
+
+    st = run.state
+    ntask = run.comm.size
+    max_part = int(run.params.PartAllocFactor * (st.tot_num_part // ntask))
+    max_nodes = int(run.params.TreeAllocFactor * max_part)
+    node_bytes = structs.sizeof("NODE", run.cfg) + structs.sizeof("extNODE", run.cfg)
+    total = (max_nodes + 1) * node_bytes + (max_part + MAXTOPNODES) * 4 + max_part * 4
+    _print_root(run, "allocated %g Mbyte for ngb search.\n" % (MAX_NGB * 4 / (1024.0 * 1024.0)))
+    _print_root(run, "\nAllocated %g MByte for BH-tree. %d\n\n" % (total / (1024.0 * 1024.0), node_bytes))
+    run.extra["max_part"] = max_part
+    run.extra["max_nodes"] = max_nodes
+
+
+def check_omega(run) -> None:
+    """Compare the mass in the box with Omega0 (comoving periodic runs)."""
+    p = run.params
+    u = run.units
+    mass = run.comm.allreduce_sum(float(np.sum(run.P.mass, dtype=np.float64)))
+    omega = mass / (p.BoxSize * p.BoxSize * p.BoxSize) / (3 * u.Hubble * u.Hubble / (8 * math.pi * u.G))
+    if abs(omega - p.Omega0) > 1.0e-3:
+        raise EndRun(1, "\n\nI've found something odd!\n"
+                        "The mass content accounts only for Omega=%g,\nbut you specified Omega=%g in the parameterfile.\n"
+                        "\nI better stop.\n" % (omega, p.Omega0))
+
+
+def _atoi(text: str) -> int:
+    """C's atoi: optional blanks and sign, then the longest run of digits; 0 if none."""
+    text = text.lstrip()
+    sign = 1
+    if text[:1] in "+-" and text:
+        sign = -1 if text[0] == "-" else 1
+        text = text[1:]
+    digits = ""
+    for ch in text:
+        if not ch.isdigit():
+            break
+        digits += ch
+    return sign * int(digits) if digits else 0

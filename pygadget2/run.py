@@ -1,0 +1,199 @@
+"""The main loop: GADGET-2's `run.c` (`run`, `find_next_sync_point_and_drift`,
+`every_timestep_stuff`) (spec: algorithms.md §8.6, §12.2; logs.md §3, §4, §7.2;
+parameters.md §7 for the stop/cont files).
+
+One iteration: drift to the next sync point (writing the snapshots due on the way), log the
+step, domain decomposition if due, forces, energy statistics if due, kick and new steps, then
+the stop-file / CPU-limit / periodic-restart checks.  The loop runs while
+`Ti_Current < TIMEBASE && Time <= TimeMax`, so the closing half-kick at TIMEBASE is executed;
+then the final snapshot.
+
+Addition to GADGET-2: a progress line (step, time, % of the run, ETA) on stdout, prefixed
+`pygadget2: ` like every line GADGET-2 would not print, at most every few seconds.
+Restart files are a later issue: where GADGET-2 would write them (stop file, CPU limit, end of
+run, CpuTimeBetRestartFile) this says so on stdout with a `pygadget2:` line.
+"""
+
+import os
+import time as _time
+
+import numpy as np
+
+from .allvars import TIMEBASE
+from .logs import c_g
+from .timestep import time_of_ti
+
+PROGRESS_INTERVAL_S = 5.0
+
+
+def _print_root(run, text):
+    if run.comm.rank == 0:
+        print(text, end="", flush=True)
+
+
+def run(run) -> None:
+    """Advance the simulation from the current state to TimeMax (GADGET-2's `run()`)."""
+    from . import accel, domain, global_, io, timestep
+
+    p = run.params
+    st = run.state
+    second = run.extra["second"]
+    stop_file = p.OutputDir + "stop"
+    cont_file = p.OutputDir + "cont"
+    if run.comm.rank == 0 and os.path.exists(cont_file):
+        os.unlink(cont_file)
+    progress = _Progress(run)
+    while True:
+        t0 = second()
+        find_next_sync_point_and_drift(run)
+        every_timestep_stuff(run)
+        domain.domain_decomposition(run)
+        accel.compute_accelerations(run)
+        if st.time - st.time_last_statistics >= p.TimeBetStatistics:
+            if run.cfg.COMPUTE_POTENTIAL_ENERGY:
+                from . import potential
+
+                potential.compute_potential(run)
+            global_.energy_statistics(run)
+            st.time_last_statistics += p.TimeBetStatistics
+        timestep.advance_and_find_timesteps(run)
+        st.num_current_ti_step += 1
+        stopflag = _check_stop(run, stop_file)
+        if stopflag:
+            _write_restart(run, "stop file" if stopflag == 1 else "CPU-time limit")
+            if stopflag == 2 and run.comm.rank == 0:
+                open(cont_file, "w").close()
+            if stopflag == 2 and p.ResubmitOn and run.comm.rank == 0:
+                run.logs.close()
+                os.system(p.ResubmitCommand)
+            return
+        if run.comm.rank == 0 and st.cpu_this_run - st.time_last_restart_file >= p.CpuTimeBetRestartFile:
+            st.time_last_restart_file = st.cpu_this_run
+            _write_restart(run, "CpuTimeBetRestartFile")
+        elapsed = second() - t0
+        st.cpu["Total"] += elapsed
+        st.cpu_this_run += elapsed
+        progress.report()
+        if not (st.ti_current < TIMEBASE and st.time <= st.time_max):
+            break
+    _write_restart(run, "end of run")
+    io.savepositions(run, st.snapshot_file_count)
+    st.snapshot_file_count += 1
+    progress.report(final=True)
+
+
+def _check_stop(run, stop_file: str) -> int:
+    """GADGET's stop-file and CPU-limit checks on rank 0, broadcast (1 = stop file, 2 = limit)."""
+    stopflag = 0
+    if run.comm.rank == 0:
+        if os.path.exists(stop_file):
+            stopflag = 1
+            os.unlink(stop_file)
+        if run.state.cpu_this_run > 0.85 * run.params.TimeLimitCPU:
+            print("reaching time-limit. stopping.", flush=True)
+            stopflag = 2
+    return run.comm.bcast(stopflag)
+
+
+def _write_restart(run, reason: str) -> None:
+    """Write restart files where GADGET-2 does; until the restart issue lands, say so instead."""
+    try:
+        from .restart import write_restart
+    except ImportError:
+        _print_root(run, "pygadget2: restart files are not implemented yet (%s); none written.\n" % reason)
+        return
+    write_restart(run)
+
+
+def find_next_sync_point_and_drift(run) -> None:
+    """Drift to the next time at which some particle needs a force, writing due snapshots."""
+    from . import io
+    from .predict import move_particles
+
+    p = run.params
+    st = run.state
+    P = run.P
+    second = run.extra["second"]
+    t0 = second()
+    comoving = bool(p.ComovingIntegrationOn)
+    timeold = st.time
+    local_min = int(P.ti_endstep.min()) if P.n else 2**31 - 1
+    min_glob = int(run.comm.allreduce_min(local_min))
+    local_full = int(not np.any(P.ti_endstep > min_glob))
+    st.flag_full_step = bool(run.comm.allreduce_min(local_full))
+    if run.cfg.PMGRID and min_glob >= st.pm_ti_endstep:
+        min_glob = st.pm_ti_endstep
+        st.flag_full_step = True
+    active = P.ti_endstep == min_glob
+    if run.cfg.SELECTIVE_NO_GRAVITY:
+        active &= ((1 << P.type) & run.cfg.SELECTIVE_NO_GRAVITY) == 0
+    st.num_force_update = int(active.sum())
+    st.num_forces_since_last_domain_decomp += int(run.comm.allreduce_sum(st.num_force_update))
+    st.cpu["Predict"] += second() - t0
+    while min_glob >= st.ti_nextoutput >= 0:
+        move_particles(run, st.ti_current, st.ti_nextoutput)
+        st.ti_current = st.ti_nextoutput
+        st.time = time_of_ti(st, comoving, st.ti_current)
+        if run.cfg.OUTPUTPOTENTIAL:
+            from . import domain, potential
+
+            st.num_forces_since_last_domain_decomp = 1 + st.tot_num_part * p.TreeDomainUpdateFrequency
+            domain.domain_decomposition(run)
+            potential.compute_potential(run)
+        io.savepositions(run, st.snapshot_file_count)
+        st.snapshot_file_count += 1
+        from .timestep import find_next_outputtime
+
+        st.ti_nextoutput = find_next_outputtime(run, st.ti_nextoutput + 1)
+    move_particles(run, st.ti_current, min_glob)
+    st.ti_current = min_glob
+    st.time = time_of_ti(st, comoving, st.ti_current)
+    st.time_step = st.time - timeold
+
+
+def every_timestep_stuff(run) -> None:
+    """The `Begin Step` line (stdout and info.txt), the cpu.txt record, the random table refill."""
+    st = run.state
+    if run.comm.rank == 0:
+        if run.params.ComovingIntegrationOn:
+            import math
+
+            z = 1.0 / st.time - 1
+            line = ("\nBegin Step %d, Time: %s, Redshift: %s, Systemstep: %s, Dloga: %s\n"
+                    % (st.num_current_ti_step, c_g(st.time), c_g(z), c_g(st.time_step),
+                       c_g(math.log(st.time) - math.log(st.time - st.time_step))))
+        else:
+            line = ("\nBegin Step %d, Time: %s, Systemstep: %s\n"
+                    % (st.num_current_ti_step, c_g(st.time), c_g(st.time_step)))
+        run.logs.write("info", line)
+        print(line, end="", flush=True)
+        counters = " ".join("%10.2f" % st.cpu[name] for name in st.cpu)
+        run.logs.write("cpu", "Step %d, Time: %s, CPUs: %d\n%s\n"
+                       % (st.num_current_ti_step, c_g(st.time), run.comm.size, counters))
+    from . import rng
+
+    rng.set_random_numbers(run)
+
+
+class _Progress:
+    """The `pygadget2:` progress line: step, time, % of the run, ETA (rank 0)."""
+
+    def __init__(self, run):
+        self.run = run
+        self.start = _time.perf_counter()
+        self.last = self.start
+
+    def report(self, final: bool = False) -> None:
+        if self.run.comm.rank != 0:
+            return
+        now = _time.perf_counter()
+        if not final and now - self.last < PROGRESS_INTERVAL_S:
+            return
+        self.last = now
+        st = self.run.state
+        fraction = min(max(st.ti_current / TIMEBASE, 0.0), 1.0)
+        elapsed = now - self.start
+        eta = elapsed * (1 - fraction) / fraction if fraction > 0 else float("nan")
+        print("pygadget2: step %d  time %s  %.1f%% of TimeMax  elapsed %.1f s  ETA %s"
+              % (st.num_current_ti_step, c_g(st.time), 100 * fraction, elapsed,
+                 "done" if final else ("%.1f s" % eta if eta == eta else "?")), flush=True)
