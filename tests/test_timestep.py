@@ -1,0 +1,137 @@
+"""Integer timeline, output times and the kick (timestep.py) on small hand-made states."""
+
+import types
+
+import numpy as np
+import pytest
+
+from pygadget2 import timestep
+from pygadget2.allvars import TIMEBASE, Particles, TimeState
+from pygadget2.comm import SerialComm
+from pygadget2.endrun import EndRun
+
+
+def make_run(**params):
+    defaults = dict(ComovingIntegrationOn=0, OutputListOn=0, OutputListTimes=[], TimeBegin=0.0,
+                    TimeMax=1.0, TimeBetSnapshot=0.25, TimeOfFirstSnapshot=0.0)
+    defaults.update(params)
+    p = types.SimpleNamespace(**defaults)
+    st = TimeState(time_begin=p.TimeBegin, time_max=p.TimeMax)
+    if p.ComovingIntegrationOn:
+        st.timebase_interval = (np.log(p.TimeMax) - np.log(p.TimeBegin)) / TIMEBASE
+    else:
+        st.timebase_interval = (p.TimeMax - p.TimeBegin) / TIMEBASE
+    return types.SimpleNamespace(params=p, state=st, comm=SerialComm(), extra={})
+
+
+def test_regular_outputs_land_on_the_integer_timeline(capsys):
+    run = make_run()
+    assert timestep.find_next_outputtime(run, 0) == 0
+    assert timestep.find_next_outputtime(run, 1) == TIMEBASE // 4
+    assert timestep.find_next_outputtime(run, TIMEBASE) == TIMEBASE
+    assert timestep.find_next_outputtime(run, TIMEBASE + 1) == 2 * TIMEBASE
+    out = capsys.readouterr().out
+    assert "\nSetting next time for snapshot file to Time_next= 0.25\n\n" in out
+    assert out.endswith("\nThere is no valid time for a further snapshot file.\n")
+
+
+def test_comoving_output_is_truncated_onto_the_timeline(capsys):
+    run = make_run(ComovingIntegrationOn=1, TimeBegin=0.0909090909, TimeMax=1.0,
+                   TimeBetSnapshot=2.0, TimeOfFirstSnapshot=0.1)
+    ti = timestep.find_next_outputtime(run, 0)
+    exact = np.log(0.1 / 0.0909090909) / run.state.timebase_interval
+    assert ti == int(exact)  # (int) truncation: the snapshot comes slightly early
+    assert timestep.time_of_ti(run.state, True, ti) <= 0.1
+
+
+def test_output_list_takes_the_smallest_time_not_before_ti(capsys):
+    run = make_run(OutputListOn=1, OutputListTimes=[0.75, 0.5, 2.0, -1.0, 0.5])
+    assert timestep.find_next_outputtime(run, 1) == TIMEBASE // 2
+    assert timestep.find_next_outputtime(run, TIMEBASE // 2 + 1) == 3 * TIMEBASE // 4
+
+
+def test_nonpositive_snapshot_spacing_is_error_13123():
+    run = make_run(TimeBetSnapshot=0.0)
+    with pytest.raises(EndRun) as err:
+        timestep.find_next_outputtime(run, 0)
+    assert err.value.code == 13123
+    assert err.value.message == "TimeBetSnapshot > 0.0 required for your simulation.\n"
+
+
+def test_c_int_overflow_gives_int_min():
+    assert timestep.c_int(3.9) == 3
+    assert timestep.c_int(-3.9) == -3
+    assert timestep.c_int(2.0**31) == timestep.INT_MIN
+    assert timestep.c_int(float("nan")) == timestep.INT_MIN
+
+
+def _step_args(P, soft, err_tol=0.025, max_size=0.01, interval=1.0 / TIMEBASE, sync=True, ti_current=0):
+    f = np.zeros(0, np.float32)
+    f3 = np.zeros((0, 3), np.float32)
+    active = np.flatnonzero(P.ti_endstep == ti_current).astype(np.int64)
+    steps = np.zeros(active.size, np.int32)
+    diag = np.zeros(5)
+    status, failing = timestep.assign_new_steps(
+        active, P.ti_endstep, P.ti_begstep, P.type, P.id, P.grav_accel, P.grav_pm, f3, f, f, f, f,
+        P.aphys_old, P.flex_step_grp, np.zeros(3000), soft, 5.0 / 3, err_tol, 1.0, 1.0, 1.0, 1.0,
+        1.0, False, 0.0, 0.15, max_size, max_size, 0.0, interval, ti_current, 1, 1,
+        False, False, False, sync, False, False, steps, diag)
+    return status, failing, steps, diag
+
+
+def test_steps_are_power_of_two_floors_of_the_acceleration_criterion():
+    P = Particles.empty(3)
+    P.type[:] = 1
+    P.grav_accel[:, 0] = [100.0, 1000.0, 10.0]
+    soft = np.array([0, 1.0, 0, 0, 0, 0])
+    status, _, steps, _ = _step_args(P, soft)
+    assert status == 0
+    for k, a in enumerate([100.0, 1000.0, 10.0]):
+        dt = min(np.sqrt(2 * 0.025 * 1.0 / a), 0.01)
+        ti = int(dt * TIMEBASE)
+        expected = 1 << int(np.floor(np.log2(ti)))
+        assert steps[k] == expected
+
+
+def test_synchronization_keeps_old_step_when_not_commensurate():
+    P = Particles.empty(1)
+    P.type[:] = 1
+    P.grav_accel[:, 0] = 1e-6  # wants the largest step
+    P.ti_begstep[:] = 0
+    P.ti_endstep[:] = 3 * 1024  # odd multiple: TIMEBASE - 3072 is not divisible by big steps
+    soft = np.array([0, 1.0, 0, 0, 0, 0])
+    status, _, steps, _ = _step_args(P, soft, max_size=0.5, sync=True, ti_current=3 * 1024)
+    assert status == 0 and steps[0] == 3 * 1024
+    P.ti_endstep[:] = 3 * 1024
+    status, _, steps, _ = _step_args(P, soft, max_size=0.5, sync=False, ti_current=3 * 1024)
+    assert steps[0] == TIMEBASE // 2
+
+
+def test_step_of_the_whole_run_is_error_818():
+    P = Particles.empty(2)
+    P.type[:] = 1
+    P.grav_accel[:, 0] = 1e-9
+    soft = np.array([0, 1.0, 0, 0, 0, 0])
+    status, failing, _, diag = _step_args(P, soft, max_size=2.0)
+    assert status == timestep._ZERO_STEP and failing == 0
+    assert diag[4] == TIMEBASE * 2
+
+
+def test_kick_rounds_dv_to_float_before_adding():
+    P = Particles.empty(1)
+    P.type[:] = 1
+    P.vel[:] = np.float32(1.0)
+    P.grav_accel[:] = np.float32(3.3333333)
+    active = np.array([0], np.int64)
+    steps = np.array([1024], np.int32)
+    kick = np.array([1e-3 / 3])
+    f = np.zeros(0, np.float32)
+    f3 = np.zeros((0, 3), np.float32)
+    dv = np.zeros((1, 3), np.float32)
+    timestep.kick_particles(active, steps, P.ti_endstep, P.ti_begstep, P.type, P.vel, P.grav_accel, P.mass,
+                            kick, kick, kick, kick, kick, np.array([0], np.int64), f3, f3, P.grav_pm, 0.0,
+                            False, f, f, f, 0.0, 2.0 / 3, 1.0, 1e-6, dv)
+    expected_dv = np.float32(np.float64(np.float32(3.3333333)) * kick[0])
+    assert dv[0, 0] == expected_dv
+    assert P.vel[0, 0] == np.float32(np.float32(1.0) + expected_dv)
+    assert P.ti_begstep[0] == 0 and P.ti_endstep[0] == 1024
