@@ -14,3 +14,21 @@ def shared_dir():
     if not os.path.isdir(os.path.join(SHARED, "reference")):
         pytest.skip("reference material not found at %s (../shared next to the repository)" % SHARED)
     return SHARED
+
+
+def ref_runs():
+    """The GADGET-2 reference run directories `<shared>/reference/runs/*/` (sorted paths;
+    empty when the reference material is absent)."""
+    runs = os.path.join(SHARED, "reference", "runs")
+    if not os.path.isdir(runs):
+        return []
+    return sorted(os.path.join(runs, name) for name in os.listdir(runs)
+                  if os.path.isdir(os.path.join(runs, name)))
+
+
+@pytest.fixture
+def config_cache(tmp_path, monkeypatch):
+    """A private PYGADGET2_CACHE_DIR for tests that generate config modules."""
+    path = tmp_path / "pygadget2-cache"
+    monkeypatch.setenv("PYGADGET2_CACHE_DIR", str(path))
+    return path

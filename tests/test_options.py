@@ -1,0 +1,254 @@
+"""Options files -> flag sets -> generated config (pygadget2/options.py; spec options.md)."""
+
+import json
+import os
+import re
+import subprocess
+import sys
+
+import pytest
+
+from conftest import REPO_ROOT, ref_runs
+from pygadget2 import options
+from pygadget2.options import OptionSet, OptionsError, parse_options, read_options
+
+DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data")
+
+# options.md §1: the flag sets of GADGET-2's example Makefiles
+EXAMPLE_SETS = {
+    "galaxy": {"UNEQUALSOFTENINGS", "PEANOHILBERT", "WALLCLOCK", "SYNCHRONIZATION"},
+    "gassphere": {"PEANOHILBERT", "WALLCLOCK", "SYNCHRONIZATION"},
+    "lcdm": {"PERIODIC", "PEANOHILBERT", "WALLCLOCK", "PMGRID", "SYNCHRONIZATION"},
+}
+
+
+def _naive_flags(path):
+    """Independent oracle for the simple reference files: every active `OPT += -DX[=v]` line."""
+    found = {}
+    for line in open(path):
+        match = re.match(r"^\s*OPT\s*\+=\s*-D(\w+)(?:=(\S+))?\s*$", line)
+        if match:
+            found[match.group(1)] = match.group(2)
+    return found
+
+
+@pytest.mark.parametrize("run", ref_runs(), ids=os.path.basename)
+def test_reference_options_files(run):
+    path = os.path.join(run, "Makefile.options")
+    got = read_options(path)
+    expected = _naive_flags(path)
+    assert got.defined == frozenset(expected)
+    for name, text in expected.items():
+        if text is None:
+            assert got.flags[name] in (True, 1)
+        else:
+            assert got.flags[name] == pytest.approx(float(text))
+    config = json.load(open(os.path.join(run, "run.json")))["config"]
+    base = EXAMPLE_SETS[config.split("_")[0]]
+    assert base <= got.defined
+
+
+def test_reference_runs_present(shared_dir):
+    assert len(ref_runs()) >= 10
+
+
+def test_complete_gadget_makefile():
+    got = read_options(os.path.join(DATA, "Makefile.gadget2"))
+    assert got.flags == {
+        "PERIODIC": True, "PEANOHILBERT": True, "WALLCLOCK": True, "PMGRID": 64,
+        "PLACEHIGHRESREGION": 9, "ASMTH": 1.5, "SYNCHRONIZATION": True, "HAVE_HDF5": True,
+        "OUTPUTPOTENTIAL": True, "OUTPUTTIMESTEP": True, "LONGIDS": True,
+        "SELECTIVE_NO_GRAVITY": 30}
+    assert isinstance(got.flags["PMGRID"], int) and isinstance(got.flags["ASMTH"], float)
+
+
+def test_repository_makefile_options_is_galaxy_set():
+    got = read_options(os.path.join(REPO_ROOT, "Makefile.options"))
+    assert got.defined == EXAMPLE_SETS["galaxy"]
+    text = open(os.path.join(REPO_ROOT, "Makefile.options")).read()
+    for name in options.FLAG_ORDER[:37]:  # every flag of GADGET-2's Makefile is listed
+        if name not in ("H5_USE_16_API",):
+            assert re.search(r"-D%s\b" % name, text), name
+
+
+def test_gadget_makefile_of_the_mirror_lists_known_flags():
+    """Every flag named in GADGET-2.0.7's own Makefile (active or commented) is known."""
+    makefile = subprocess.run(
+        ["git", "-C", "/work/.mirror/sfebruary+Gadget-2.0.7/repo", "show", "HEAD:Gadget2/Makefile.original"],
+        capture_output=True, text=True)
+    if makefile.returncode != 0:
+        pytest.skip("GADGET-2 sources not available")
+    names = set(re.findall(r"^#?OPT\s*\+=\s*-D(\w+)", makefile.stdout, re.M))
+    assert len(names) > 30
+    assert names <= options.KNOWN_FLAGS
+
+
+@pytest.mark.parametrize("text,expected", [
+    ("OPT += -DFORCETEST", {"FORCETEST": 1.0}),
+    ("OPT += -DMAKEGLASS\nOPT += -DPMGRID=32", {"MAKEGLASS": 1, "PMGRID": 32}),
+    ("OPT+=-DPMGRID=(1<<6)", {"PMGRID": 64}),
+    ("OPT += -DPMGRID=0x40", {"PMGRID": 64}),
+    ("OPT += -DSELECTIVE_NO_GRAVITY=2|4", {"SELECTIVE_NO_GRAVITY": 6}),
+    ("OPT += -DPMGRID=7/2", {"PMGRID": 3}),
+    ("OPT += -DLONG_X=60 -DNOGRAVITY", {"LONG_X": 60.0, "NOGRAVITY": True}),
+    ("OPT += -DPERIODIC\nOPT = -DWALLCLOCK", {"WALLCLOCK": True}),
+    ("OPT += -DPERIODIC -UPERIODIC", {}),
+    ("OPT += -DWALLCLOCK#-DPERIODIC", {"WALLCLOCK": True}),
+    ("#OPT += -DPERIODIC\n   #   OPT += -DLONGIDS", {}),
+    ("CFLAGS += -DPERIODIC\nOPTIMIZE = -DLONGIDS", {}),
+    ("OPT += -DPMGRID=128\nOPT += -DPMGRID=64", {"PMGRID": 64}),
+])
+def test_make_and_c_semantics(text, expected):
+    assert parse_options(text, "x").flags == expected
+
+
+def test_defaults_of_valued_flags():
+    text = options.module_text(OptionSet())
+    namespace = {}
+    exec(compile(text, "config.py", "exec"), namespace)
+    assert namespace["ASMTH"] == 1.25 and namespace["RCUT"] == 4.5
+    assert namespace["PMGRID"] == 0 and isinstance(namespace["PMGRID"], int)
+    assert namespace["FORCETEST"] == 0.0 and isinstance(namespace["FORCETEST"], float)
+    assert namespace["PERIODIC"] is False and namespace["DEFINED"] == frozenset()
+    assert str(namespace["FLOAT_DTYPE"]) == "float32" and str(namespace["ID_DTYPE"]) == "uint32"
+
+
+def test_generated_module_attributes():
+    opt = parse_options("OPT += -DDOUBLEPRECISION -DLONGIDS -DPMGRID=16 -DRCUT=5", "x")
+    namespace = {}
+    exec(compile(options.module_text(opt), "config.py", "exec"), namespace)
+    for name in options.KNOWN_FLAGS:
+        assert name in namespace
+    assert str(namespace["FLOAT_DTYPE"]) == "float64" and str(namespace["ID_DTYPE"]) == "uint64"
+    assert namespace["RCUT"] == 5.0 and namespace["PMGRID"] == 16
+    assert namespace["DESCRIPTION"] == "-DPMGRID=16\n-DRCUT=5.0\n-DDOUBLEPRECISION\n-DLONGIDS\n"
+    assert namespace["CONFIG_HASH"] == opt.config_hash()
+
+
+def test_unknown_flags_reported_with_file_and_line(tmp_path):
+    path = tmp_path / "Makefile"
+    path.write_text("OPT += -DPERIODIC\n\nOPT += -DPERIODC\nOPT += -DISOTHERMAL  # typo\n")
+    with pytest.raises(OptionsError) as err:
+        read_options(path)
+    problems = err.value.problems
+    assert len(problems) == 2
+    assert problems[0].startswith("%s:3: unknown option -DPERIODC" % path)
+    assert "did you mean PERIODIC" in problems[0]
+    assert problems[1].startswith("%s:4: unknown option -DISOTHERMAL" % path)
+
+
+@pytest.mark.parametrize("text,fragment", [
+    ("OPT += -DPMGRID=12.5", "not a C integer expression"),
+    ("OPT += -DPMGRID=", "empty value"),
+    ("OPT += -DPMGRID=0", "must be positive"),
+    ("OPT += -DASMTH=abc", "not a number"),
+    ("OPT += -DSELECTIVE_NO_GRAVITY=2+", "not a C integer expression"),
+])
+def test_bad_values(text, fragment):
+    with pytest.raises(OptionsError) as err:
+        parse_options(text, "f")
+    assert fragment in str(err.value) and str(err.value).startswith("f:1:")
+
+
+@pytest.mark.parametrize("flags,fragment", [
+    ("-DADAPTIVE_GRAVSOFT_FORGAS", "ADAPTIVE_GRAVSOFT_FORGAS requires UNEQUALSOFTENINGS"),
+    ("-DTWODIMS", "TWODIMS requires PERIODIC"),
+    ("-DMAKEGLASS=1000", "MAKEGLASS requires PMGRID"),
+    ("-DSFR", "SFR is not part of the public GADGET-2"),
+    ("-DBLACK_HOLES", "BLACK_HOLES is not part of the public GADGET-2"),
+    ("-DDEBUG", "DEBUG does not build"),
+])
+def test_build_refusals(flags, fragment):
+    with pytest.raises(OptionsError) as err:
+        parse_options("OPT += %s" % flags, "f")
+    assert fragment in str(err.value)
+
+
+@pytest.mark.parametrize("flags", [
+    "-DADAPTIVE_GRAVSOFT_FORGAS -DUNEQUALSOFTENINGS", "-DTWODIMS -DPERIODIC -DNOGRAVITY",
+    "-DMAKEGLASS=1000 -DPMGRID=16 -DPERIODIC", "-DCOOLING", "-DPLACEHIGHRESREGION=3"])
+def test_buildable_counterparts_accepted(flags):
+    parse_options("OPT += %s" % flags, "f")
+
+
+def test_long_without_nogravity_is_a_startup_refusal():
+    opt = parse_options("OPT += -DLONG_Y=5", "f")  # builds, but GADGET-2 stops at start-up
+    assert options.startup_refusals(opt) == [
+        "Code was compiled with LONG_X/Y/Z, but not with NOGRAVITY.\n"
+        "Stretched periodic boxes are not implemented for gravity yet.\n"]
+    assert options.startup_refusals(parse_options("OPT += -DLONG_Y=5 -DNOGRAVITY", "f")) == []
+
+
+def test_hash_depends_on_content_only():
+    a = parse_options("OPT += -DSELECTIVE_NO_GRAVITY=2+4+8+16 -DPERIODIC", "a")
+    b = parse_options("OPT   +=  -DPERIODIC\nOPT += -DSELECTIVE_NO_GRAVITY=30  # same\n", "b")
+    c = parse_options("OPT += -DPERIODIC", "c")
+    assert a.config_hash() == b.config_hash() != c.config_hash()
+    assert options.module_text(a) == options.module_text(b)
+
+
+def _python(code, env_extra):
+    env = dict(os.environ, **env_extra)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                          cwd=REPO_ROOT)
+
+
+def test_activation_in_a_fresh_process(config_cache):
+    code = (
+        "import sys, os\n"
+        "from pygadget2 import options\n"
+        "opt = options.read_options('tests/data/Makefile.gadget2')\n"
+        "cfg = options.activate(opt)\n"
+        "from pygadget2 import config\n"
+        "assert config is cfg and sys.modules['pygadget2.config'] is cfg\n"
+        "assert cfg.PMGRID == 64 and cfg.PERIODIC is True and cfg.NOGRAVITY is False\n"
+        "assert os.environ['NUMBA_CACHE_DIR'] == os.path.join(cfg.CONFIG_DIR, 'numba')\n"
+        "assert 'numba' not in sys.modules\n"
+        "assert options.activate(options.read_options('tests/data/Makefile.gadget2')) is cfg\n"
+        "try:\n"
+        "    options.activate(options.OptionSet())\n"
+        "except RuntimeError:\n"
+        "    print('refused')\n"
+        "print(cfg.CONFIG_HASH, cfg.SOURCE)\n")
+    result = _python(code, {})
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.split()
+    assert lines[0] == "refused"
+    directory = config_cache / lines[1]
+    assert (directory / "config.py").is_file() and (directory / "numba").is_dir()
+    assert lines[2] == os.path.join(REPO_ROOT, "tests", "data", "Makefile.gadget2")
+
+
+def test_lazy_activation_from_environment(config_cache):
+    code = ("import pygadget2, sys\n"
+            "assert 'pygadget2.config' not in sys.modules\n"
+            "from pygadget2 import config as cfg\n"
+            "print(cfg.UNEQUALSOFTENINGS, cfg.PERIODIC, sorted(cfg.DEFINED))\n")
+    result = _python(code, {"PYGADGET2_OPTIONS": "Makefile.options"})
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("True False")
+    result = _python(code, {"PYGADGET2_OPTIONS": ""})
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "False False []"
+
+
+def test_numba_cache_dir_set_when_numba_already_imported(config_cache):
+    code = ("import numba\n"
+            "from pygadget2 import options\n"
+            "cfg = options.activate(options.OptionSet())\n"
+            "assert numba.config.CACHE_DIR == cfg.NUMBA_CACHE_DIR, numba.config.CACHE_DIR\n")
+    result = _python(code, {})
+    assert result.returncode == 0, result.stderr
+
+
+def test_check_command_line(config_cache, tmp_path):
+    ok = subprocess.run([sys.executable, "-m", "pygadget2.options", "--check", "Makefile.options"],
+                        capture_output=True, text=True, cwd=REPO_ROOT)
+    assert ok.returncode == 0, ok.stderr
+    assert "  -DUNEQUALSOFTENINGS\n" in ok.stdout
+    bad = tmp_path / "Makefile"
+    bad.write_text("OPT += -DPERIODIC\nOPT += -DNOSUCHFLAG\n")
+    fail = subprocess.run([sys.executable, "-m", "pygadget2.options", "--check", str(bad)],
+                          capture_output=True, text=True, cwd=REPO_ROOT)
+    assert fail.returncode == 1
+    assert "%s:2: unknown option -DNOSUCHFLAG" % bad in fail.stderr
