@@ -317,6 +317,15 @@ def table_factor(table, log_tb, log_tm, interval, ti0, ti1):
             - _table_point(table, log_tb, log_tm, interval, ti0))
 
 
+@numba.njit(cache=True)
+def table_factors(table, log_tb, log_tm, interval, ti0, ti1):
+    """`table_factor` for arrays of integer times (elementwise); float64 array."""
+    out = np.empty(ti0.shape[0])
+    for k in range(ti0.shape[0]):
+        out[k] = table_factor(table, log_tb, log_tm, interval, ti0[k], ti1[k])
+    return out
+
+
 def _tables(run) -> DriftTables:
     tables = run.extra.get("drift_tables")
     if tables is None:
@@ -343,6 +352,17 @@ def get_gravkick_factor(run, ti0, ti1) -> float:
 def get_hydrokick_factor(run, ti0, ti1) -> float:
     """∫ da/(H a^(3γ-2)) between ti0 and ti1 (GADGET's `get_hydrokick_factor`)."""
     return _lookup(run, "hydrokick", ti0, ti1)
+
+
+def factors(run, name, ti0, ti1) -> np.ndarray:
+    """Vectorised lookup: table `name` ("drift", "gravkick", "hydrokick") between the integer
+    times of the arrays `ti0` and `ti1`; the same values as the scalar functions."""
+    tables = _tables(run)
+    ti0, ti1 = np.broadcast_arrays(np.asarray(ti0, np.int64), np.asarray(ti1, np.int64))
+    shape = ti0.shape
+    out = table_factors(getattr(tables, name), tables.log_time_begin, tables.log_time_max,
+                        float(run.state.timebase_interval), ti0.ravel(), ti1.ravel())
+    return out.reshape(shape)
 
 
 def kernel_arguments(run):

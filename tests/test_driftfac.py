@@ -142,3 +142,15 @@ def test_bad_times_raise():
 def test_lookup_before_init_raises():
     with pytest.raises(RuntimeError, match="init_drift_table"):
         driftfac.get_drift_factor(make_run(0.1, 1.0, 1.0, 0.0), 0, 10)
+
+
+def test_vectorised_lookup_equals_scalar():
+    run = make_run(0.1, 1.0, 0.3, 0.7)
+    driftfac.init_drift_table(run)
+    ti0 = np.array([0, 5, 1 << 20, TIMEBASE - 7])
+    ti1 = np.array([3, 1 << 26, 1 << 27, TIMEBASE])
+    for name, scalar in (("drift", driftfac.get_drift_factor), ("gravkick", driftfac.get_gravkick_factor),
+                         ("hydrokick", driftfac.get_hydrokick_factor)):
+        vec = driftfac.factors(run, name, ti0, ti1)
+        assert list(vec) == [scalar(run, a, b) for a, b in zip(ti0, ti1)]
+    assert driftfac.factors(run, "drift", 0, ti1).shape == (4,)
