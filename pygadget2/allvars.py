@@ -238,6 +238,7 @@ class Run:
     logs: Any = None  # the open log files (energy/info/timings/cpu), rank 0 only
     tree: Any = None  # the current gravity tree (forcetree), rebuilt when flagged
     extra: dict = field(default_factory=dict)
+    domain: Any = None  # the last domain decomposition (domain.DomainState), set by domain.py
 
     @property
     def n_gas(self) -> int:

@@ -1,0 +1,487 @@
+"""Domain decomposition: GADGET-2's `domain.c` (spec: algorithms.md §11 and §3.1, logs.md §7.3).
+
+`domain_decomposition(run)` is `domain_Decomposition()`: when due (or on the first call) it
+wraps positions into the box (PERIODIC), finds the particle-extent cube (`DomainLen =
+1.001·max extent`, centre, corner, `DomainFac = 2^18/DomainLen`), computes the Peano-Hilbert
+keys, builds the top-level tree (local split while a node holds more than
+`TotNumPart/(20·NTask²)` keys, then the global split of the gathered local leaves while more
+than `TotNumPart/(20·NTask)`), numbers the leaves in PH order, sums the cost per leaf, splits
+the leaves into NTask contiguous segments (`domain_findSplit`, `domain_shiftSplit`), prints
+GADGET's lines and, with PEANOHILBERT, puts the particles into PH order (`peano.py`).
+
+The result is a :class:`DomainState` stored as `run.domain`; the tree build (`forcetree.py`)
+uses its cube and top-level tree.  Kernels here are numba functions of arrays; MPI goes through
+`run.comm`.  With more than one rank the top-level tree and the split are computed through
+`run.comm`, but the particle exchange itself is left to the MPI issue (an EndRun says so).
+"""
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numba
+import numpy as np
+
+from .endrun import EndRun
+from .logs import c_g
+from . import peano
+
+TOPNODEFACTOR = 20.0
+REDUC_FAC = 0.98
+MAXTOPNODES = 200000
+MAX_REAL_NUMBER = 1e37
+
+
+@dataclass
+class DomainState:
+    """The domain cube and top-level tree of the last decomposition (GADGET's Domain* and
+    TopNodes globals)."""
+
+    corner: np.ndarray  # (3,) double
+    center: np.ndarray  # (3,) double
+    length: float  # DomainLen (double)
+    fac: float  # DomainFac
+    top_daughter: np.ndarray  # int64 (NTopnodes,)
+    top_size: np.ndarray  # int64
+    top_startkey: np.ndarray  # int64
+    top_count: np.ndarray  # int64
+    top_leaf: np.ndarray  # int64 (leaf number, -1 for internal nodes)
+    n_topnodes: int
+    n_topleaves: int
+    domain_task: np.ndarray  # int64 (NTopleaves,) rank of each leaf
+    start_list: np.ndarray  # int64 (NTask,)
+    end_list: np.ndarray  # int64 (NTask,)
+    my_start: int
+    my_last: int
+    work: Any = None  # DomainWork per leaf
+    count: Any = None  # DomainCount per leaf
+
+
+# --------------------------------------------------------------------------------------------
+# kernels
+# --------------------------------------------------------------------------------------------
+
+@numba.njit(cache=True)
+def box_wrap(pos, boxsize):
+    """`do_box_wrapping()`: repeated add/subtract of the box size until 0 <= x < L (in FLOAT)."""
+    n = pos.shape[0]
+    for i in range(n):
+        for k in range(3):
+            while pos[i, k] < 0:
+                pos[i, k] = pos[i, k] + boxsize[k]
+            while pos[i, k] >= boxsize[k]:
+                pos[i, k] = pos[i, k] - boxsize[k]
+
+
+@numba.njit(cache=True)
+def topsplit(item_keys, item_counts, threshold, maxtopnodes, root_count):
+    """Split the key range recursively into 8 (`domain_topsplit[_local]`).
+
+    `item_keys` (sorted) are particle keys (count 1 each) for the local pass or the start keys
+    of the gathered local leaves with their counts for the global pass.  A node is split while
+    its count exceeds `threshold` and its size is >= 8.  Nodes are numbered as GADGET numbers
+    them (8 daughters created together, then the daughters recursed depth first).
+    Returns (daughter, size, startkey, count, ntopnodes) or ntopnodes = -1 if MAXTOPNODES is
+    exceeded.
+    """
+    daughter = np.full(maxtopnodes, -1, np.int64)
+    size = np.zeros(maxtopnodes, np.int64)
+    startkey = np.zeros(maxtopnodes, np.int64)
+    count = np.zeros(maxtopnodes, np.int64)
+    pstart = np.zeros(maxtopnodes, np.int64)
+    blocks = np.zeros(maxtopnodes, np.int64)
+    size[0] = np.int64(1) << 54
+    startkey[0] = 0
+    count[0] = root_count
+    pstart[0] = 0
+    blocks[0] = item_keys.shape[0]
+    ntop = 1
+    stack = np.empty(8 * 64 + 8, np.int64)
+    stack[0] = 0
+    nstack = 1
+    while nstack > 0:
+        nstack -= 1
+        node = stack[nstack]
+        if size[node] < 8:
+            continue
+        if ntop + 8 > maxtopnodes:
+            return daughter, size, startkey, count, -1
+        daughter[node] = ntop
+        sub_size = size[node] // 8
+        for i in range(8):
+            sub = ntop + i
+            size[sub] = sub_size
+            count[sub] = 0
+            blocks[sub] = 0
+            daughter[sub] = -1
+            startkey[sub] = startkey[node] + i * sub_size
+            pstart[sub] = pstart[node]
+        ntop += 8
+        for p in range(pstart[node], pstart[node] + blocks[node]):
+            b = (item_keys[p] - startkey[node]) // sub_size
+            sub = daughter[node] + b
+            if blocks[sub] == 0:
+                pstart[sub] = p
+            count[sub] += item_counts[p]
+            blocks[sub] += 1
+        for i in range(7, -1, -1):
+            sub = daughter[node] + i
+            if count[sub] > threshold:
+                stack[nstack] = sub
+                nstack += 1
+    return daughter[:ntop], size[:ntop], startkey[:ntop], count[:ntop], ntop
+
+
+@numba.njit(cache=True)
+def number_leaves(daughter):
+    """`domain_walktoptree(0)`: leaf numbers in depth-first daughter order (= PH order)."""
+    n = daughter.shape[0]
+    leaf = np.full(n, -1, np.int64)
+    stack = np.empty(8 * 64 + 8, np.int64)
+    stack[0] = 0
+    nstack = 1
+    nleaves = 0
+    while nstack > 0:
+        nstack -= 1
+        no = stack[nstack]
+        if daughter[no] == -1:
+            leaf[no] = nleaves
+            nleaves += 1
+        else:
+            for i in range(7, -1, -1):
+                stack[nstack] = daughter[no] + i
+                nstack += 1
+    return leaf, nleaves
+
+
+@numba.njit(cache=True, nogil=True)
+def leaf_of_key(key, daughter, size, startkey, leaf):
+    """The top-level leaf (in PH numbering) that holds `key`."""
+    no = 0
+    while daughter[no] >= 0:
+        b = (key - startkey[no]) // (size[no] // 8)
+        if b < 0:
+            b = 0
+        elif b > 7:
+            b = 7
+        no = daughter[no] + b
+    return leaf[no]
+
+
+@numba.njit(cache=True)
+def sum_cost(keys, grav_cost, ti_endstep, ti_begstep, ptype, daughter, size, startkey, leaf,
+             nleaves):
+    """`domain_sumCost()` (local part): work, count and gas count per top-level leaf."""
+    work = np.zeros(nleaves, np.float64)
+    cnt = np.zeros(nleaves, np.int64)
+    cnt_sph = np.zeros(nleaves, np.int64)
+    for n in range(keys.shape[0]):
+        no = leaf_of_key(keys[n], daughter, size, startkey, leaf)
+        cost = 1.0 + np.float64(grav_cost[n])
+        if ti_endstep[n] > ti_begstep[n]:
+            work[no] += cost / (ti_endstep[n] - ti_begstep[n])
+        else:
+            work[no] += cost
+        cnt[no] += 1
+        if ptype[n] == 0:
+            cnt_sph[no] += 1
+    return work, cnt, cnt_sph
+
+
+# --------------------------------------------------------------------------------------------
+# split of the leaves over the ranks (small: plain Python)
+# --------------------------------------------------------------------------------------------
+
+class _Split:
+    def __init__(self, ntask, nleaves, count, count_sph, maxload, maxloadsph):
+        self.count = count
+        self.count_sph = count_sph
+        self.maxload = maxload
+        self.maxloadsph = maxloadsph
+        self.domain_task = np.zeros(nleaves, np.int64)
+        self.start = np.zeros(ntask, np.int64)
+        self.end = np.zeros(ntask, np.int64)
+        self.load = np.zeros(ntask, np.int64)
+        self.loadsph = np.zeros(ntask, np.int64)
+
+    def find(self, cpustart, ncpu, first, last):
+        """`domain_findSplit()`: 0 on success, -1 if no split fits the memory bounds."""
+        count, count_sph = self.count, self.count_sph
+        nleft = ncpu // 2
+        load = int(count[first:last + 1].sum())
+        sphload = int(count_sph[first:last + 1].sum())
+        split = first + nleft
+        load_left = int(count[first:split].sum())
+        while split < last - (ncpu - nleft - 1) and split > 0:
+            cur = max(float(load_left // nleft), float((load - load_left) // (ncpu - nleft)))
+            new = max(float((load_left + int(count[split])) // nleft),
+                      float((load - load_left - int(count[split])) // (ncpu - nleft)))
+            if new <= cur:
+                load_left += int(count[split])
+                split += 1
+            else:
+                break
+        load_left = int(count[first:split].sum())
+        sphload_left = int(count_sph[first:split].sum())
+        if load_left > self.maxload * nleft or (load - load_left) > self.maxload * (ncpu - nleft):
+            return -1
+        if (sphload_left > self.maxloadsph * nleft
+                or (sphload - sphload_left) > self.maxloadsph * (ncpu - nleft)):
+            return -1
+        ok_left = self.find(cpustart, nleft, first, split - 1) if nleft >= 2 else 0
+        ok_right = self.find(cpustart + nleft, ncpu - nleft, split, last) if ncpu - nleft >= 2 else 0
+        if ok_left != 0 or ok_right != 0:
+            return -1
+        if nleft == 1:
+            self.domain_task[first:split] = cpustart
+            self.load[cpustart] = load_left
+            self.loadsph[cpustart] = sphload_left
+            self.start[cpustart] = first
+            self.end[cpustart] = split - 1
+        if ncpu - nleft == 1:
+            t = cpustart + nleft
+            self.domain_task[split:last + 1] = t
+            self.load[t] = load - load_left
+            self.loadsph[t] = sphload - sphload_left
+            self.start[t] = split
+            self.end[t] = last
+        return 0
+
+    def shift(self, work, ntask, nleaves):
+        """`domain_shiftSplit()`: move boundary leaves while the work balance improves."""
+        lw = np.zeros(ntask, np.float64)
+        for i in range(nleaves):
+            lw[self.domain_task[i]] += work[i]
+        it = 0
+        while True:
+            moved = 0
+            for task in range(ntask - 1):
+                maxw = max(lw[task], lw[task + 1])
+                if lw[task] < lw[task + 1]:
+                    c = self.start[task + 1]
+                    newmaxw = max(lw[task] + work[c], lw[task + 1] - work[c])
+                    if newmaxw <= maxw and self.load[task] + self.count[c] <= self.maxload:
+                        if self.loadsph[task] + self.count_sph[c] > self.maxloadsph:
+                            continue
+                        lw[task] += work[c]
+                        lw[task + 1] -= work[c]
+                        self._move(c, task + 1, task)
+                        self.domain_task[c] = task
+                        self.start[task + 1] += 1
+                        self.end[task] += 1
+                        moved += 1
+                else:
+                    c = self.end[task]
+                    newmaxw = max(lw[task] - work[c], lw[task + 1] + work[c])
+                    if newmaxw <= maxw and self.load[task + 1] + self.count[c] <= self.maxload:
+                        if self.loadsph[task + 1] + self.count_sph[c] > self.maxloadsph:
+                            continue
+                        lw[task] -= work[c]
+                        lw[task + 1] += work[c]
+                        self._move(c, task, task + 1)
+                        self.domain_task[c] = task + 1
+                        self.end[task] -= 1
+                        self.start[task + 1] -= 1
+                        moved += 1
+            it += 1
+            if not (moved > 0 and it < 10 * nleaves):
+                break
+        return lw
+
+    def _move(self, c, src, dst):
+        self.load[dst] += self.count[c]
+        self.loadsph[dst] += self.count_sph[c]
+        self.load[src] -= self.count[c]
+        self.loadsph[src] -= self.count_sph[c]
+
+
+# --------------------------------------------------------------------------------------------
+# driver
+# --------------------------------------------------------------------------------------------
+
+def _cfg(run):
+    if run.cfg is not None:
+        return run.cfg
+    from pygadget2 import config  # noqa: PLC0415 (generated module, activated by the caller)
+    return config
+
+
+def max_part(run) -> int:
+    """GADGET's `All.MaxPart = PartAllocFactor * (TotNumPart / NTask)` (integer division)."""
+    value = run.extra.get("max_part")
+    if value is not None:
+        return int(value)
+    return int(run.params.PartAllocFactor * (int(run.state.tot_num_part) // run.comm.size))
+
+
+def max_part_sph(run) -> int:
+    value = run.extra.get("max_part_sph")
+    if value is not None:
+        return int(value)
+    return int(run.params.PartAllocFactor * (int(run.state.tot_n_gas) // run.comm.size))
+
+
+def find_extent(pos, comm):
+    """`domain_findExtent()`: (corner, center, len, fac) of the particle-extent cube."""
+    if pos.shape[0] > 0:
+        xmin = pos.min(axis=0).astype(np.float64)
+        xmax = pos.max(axis=0).astype(np.float64)
+    else:
+        xmin = np.full(3, MAX_REAL_NUMBER)
+        xmax = np.full(3, -MAX_REAL_NUMBER)
+    xmin = np.asarray(comm.allreduce_min(xmin), np.float64)
+    xmax = np.asarray(comm.allreduce_max(xmax), np.float64)
+    length = 0.0
+    for j in range(3):
+        if xmax[j] - xmin[j] > length:
+            length = xmax[j] - xmin[j]
+    length *= 1.001
+    center = 0.5 * (xmin + xmax)
+    corner = 0.5 * (xmin + xmax) - 0.5 * length
+    fac = 1.0 / length * float(1 << peano.BITS_PER_DIMENSION)
+    return corner, center, length, fac
+
+
+def determine_top_tree(keys, tot_num_part, comm):
+    """`domain_determineTopTree()`: local split, gather of the local leaves, global split."""
+    ntask = comm.size
+    sorted_keys = np.sort(keys)
+    thr_local = tot_num_part / (TOPNODEFACTOR * ntask * ntask)
+    daughter, size, startkey, count, ntop = topsplit(
+        sorted_keys, np.ones(sorted_keys.shape[0], np.int64), thr_local, MAXTOPNODES,
+        sorted_keys.shape[0])
+    if ntop < 0:
+        raise EndRun(13213, "task=%d: We are out of Topnodes. Increasing the constant MAXTOPNODES "
+                            "might help.\n" % comm.rank, collective=False)
+    is_leaf = daughter == -1
+    local = (startkey[is_leaf].copy(), count[is_leaf].copy())
+    gathered = comm.allgather(local)
+    all_keys = np.concatenate([g[0] for g in gathered])
+    all_counts = np.concatenate([g[1] for g in gathered])
+    order = np.argsort(all_keys, kind="stable")
+    all_keys, all_counts = all_keys[order], all_counts[order]
+    thr_global = tot_num_part / (TOPNODEFACTOR * ntask)
+    daughter, size, startkey, count, ntop = topsplit(all_keys, all_counts, thr_global, MAXTOPNODES,
+                                                     int(tot_num_part))
+    if ntop < 0:
+        raise EndRun(137213, "Task=%d: We are out of Topnodes. Increasing the constant MAXTOPNODES "
+                             "might help.\n" % comm.rank, collective=False)
+    leaf, nleaves = number_leaves(daughter)
+    return daughter, size, startkey, count, leaf, ntop, nleaves
+
+
+def check_softenings(run):
+    """Without UNEQUALSOFTENINGS two present types must have equal SofteningTable values."""
+    cfg = _cfg(run)
+    if getattr(cfg, "UNEQUALSOFTENINGS", False):
+        return
+    ntype = np.bincount(run.P.type, minlength=6)[:6]
+    ntype = np.asarray(run.comm.allreduce_sum(ntype))
+    present = [t for t in range(6) if ntype[t] > 0]
+    table = run.state.softening_table
+    for t in present[1:]:
+        if table[t] != table[present[0]]:
+            raise EndRun(0, "Code was not compiled with UNEQUALSOFTENINGS, but some of the\n"
+                            "softening lengths are unequal nevertheless.\nThis is not allowed.\n")
+
+
+def is_due(run) -> bool:
+    """GADGET's trigger: `NumForcesSinceLastDomainDecomp > TotNumPart·TreeDomainUpdateFrequency`
+    (always true on the first call, when no decomposition exists yet)."""
+    cfg = _cfg(run)
+    st = run.state
+    limit = float(st.tot_num_part) * float(run.params.TreeDomainUpdateFrequency)
+    if getattr(cfg, "PMGRID", 0) and st.pm_ti_endstep == st.ti_current:
+        st.num_forces_since_last_domain_decomp = int(1 + limit)
+    if getattr(run, "domain", None) is None:
+        return True
+    return st.num_forces_since_last_domain_decomp > limit
+
+
+def domain_decomposition(run, force: bool = False) -> bool:
+    """GADGET's `domain_Decomposition()` for the Run; returns True if it was carried out.
+
+    Done when due (see :func:`is_due`) or when `force` is set.  Resets
+    `num_forces_since_last_domain_decomp`, sets `tree_reconstruct_flag`, stores the
+    :class:`DomainState` as `run.domain`, puts the particles into PH order (PEANOHILBERT) and
+    adds the times to the cpu counters Domain and Peano.
+    """
+    if not (force or is_due(run)):
+        return False
+    cfg = _cfg(run)
+    comm = run.comm
+    root = comm.rank == 0
+    st = run.state
+    t0 = time.perf_counter()
+    if getattr(cfg, "PERIODIC", False):
+        box = np.full(3, float(run.params.BoxSize))
+        for k, name in enumerate(("LONG_X", "LONG_Y", "LONG_Z")):
+            factor = getattr(cfg, name, 0) or 0
+            if factor:
+                box[k] *= float(factor)
+        box_wrap(run.P.pos, box)
+    st.num_forces_since_last_domain_decomp = 0
+    st.tree_reconstruct_flag = True
+    if root:
+        print("domain decomposition... ", flush=True)
+    if not np.any(st.softening_table):
+        from . import gravtree  # noqa: PLC0415
+        gravtree.set_softenings(run)
+    check_softenings(run)
+
+    P = run.P
+    corner, center, length, fac = find_extent(P.pos, comm)
+    keys = peano.peano_keys(P.pos, corner, fac)
+    tot = int(st.tot_num_part) if st.tot_num_part else int(comm.allreduce_sum(P.n))
+    daughter, size, startkey, count, leaf, ntop, nleaves = determine_top_tree(keys, tot, comm)
+
+    work, cnt, cnt_sph = sum_cost(keys, P.grav_cost, P.ti_endstep, P.ti_begstep, P.type,
+                                  daughter, size, startkey, leaf, nleaves)
+    if root:
+        print("NTopleaves= %d" % nleaves, flush=True)
+    work = np.asarray(comm.allreduce_sum(work), np.float64)
+    cnt = np.asarray(comm.allreduce_sum(cnt), np.int64)
+    cnt_sph = np.asarray(comm.allreduce_sum(cnt_sph), np.int64)
+
+    ntask = comm.size
+    maxload = int(max_part(run) * REDUC_FAC)
+    maxloadsph = int(max_part_sph(run) * REDUC_FAC)
+    split = _Split(ntask, nleaves, cnt, cnt_sph, maxload, maxloadsph)
+    if split.find(0, ntask, 0, nleaves - 1) != 0:
+        if root:
+            print("\nNo domain decomposition that stays within memory bounds is possible.",
+                  flush=True)
+        raise EndRun(0, "")
+    list_work = split.shift(work, ntask, nleaves)
+    if root:
+        sumload = int(split.load.sum())
+        print("work-load balance=%s   memory-balance=%s" % (
+            c_g(list_work.max() / (list_work.sum() / ntask)),
+            c_g(split.load.max() / (sumload / ntask))), flush=True)
+
+    run.domain = DomainState(
+        corner=corner, center=center, length=length, fac=fac,
+        top_daughter=daughter, top_size=size, top_startkey=startkey, top_count=count,
+        top_leaf=leaf, n_topnodes=ntop, n_topleaves=nleaves, domain_task=split.domain_task,
+        start_list=split.start, end_list=split.end,
+        my_start=int(split.start[comm.rank]), my_last=int(split.end[comm.rank]),
+        work=work, count=cnt)
+
+    if ntask > 1:
+        leaves = np.array([leaf_of_key(k, daughter, size, startkey, leaf) for k in keys],
+                          np.int64)
+        to_go = int(comm.allreduce_sum(int(np.sum(split.domain_task[leaves] != comm.rank))))
+        if to_go > 0:
+            raise EndRun(1, "domain decomposition: the particle exchange between %d tasks is not "
+                            "implemented yet (%d particles would move)\n" % (ntask, to_go),
+                         collective=True)
+    if root:
+        print("domain decomposition done. ", flush=True)
+    t1 = time.perf_counter()
+    st.cpu["Domain"] += t1 - t0
+    if getattr(cfg, "PEANOHILBERT", False):
+        t0 = time.perf_counter()
+        keys = peano.peano_hilbert_order(run, keys)
+        st.cpu["Peano"] += time.perf_counter() - t0
+    run.extra["domain_keys"] = keys
+    return True

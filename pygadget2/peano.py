@@ -1,0 +1,121 @@
+"""Peano-Hilbert keys and the Peano-Hilbert order of the particles: GADGET-2's `peano.c`
+(spec: algorithms.md §11).
+
+* :func:`peano_hilbert_key` – the 3·bits-bit key of an integer cell triplet, with the
+  rotation/sense tables of `peano.c` (a numba kernel, scalar);
+* :func:`peano_keys` – the keys of all particles on the domain cube (18 bits per dimension),
+  cell index `(int)((x - corner) * DomainFac)` with C truncation;
+* :func:`peano_hilbert_order` – the driver of `peano_hilbert_order()`: the gas block
+  `[0, N_gas)` and the rest `[N_gas, N)` are sorted separately by key with a *stable* sort
+  (glibc's qsort is a merge sort, so particles sharing a cell keep their order), and the
+  particle arrays (and the SPH arrays) are permuted in place.
+"""
+
+import numba
+import numpy as np
+
+BITS_PER_DIMENSION = 18
+PEANOCELLS = 1 << (3 * BITS_PER_DIMENSION)
+
+# quadrants[rotation][bit x][bit y][bit z] (peano.c, spec §11)
+QUADRANTS = np.array([
+    [[[0, 7], [1, 6]], [[3, 4], [2, 5]]],
+    [[[7, 4], [6, 5]], [[0, 3], [1, 2]]],
+    [[[4, 3], [5, 2]], [[7, 0], [6, 1]]],
+    [[[3, 0], [2, 1]], [[4, 7], [5, 6]]],
+    [[[1, 0], [6, 7]], [[2, 3], [5, 4]]],
+    [[[0, 3], [7, 4]], [[1, 2], [6, 5]]],
+    [[[3, 2], [4, 5]], [[0, 1], [7, 6]]],
+    [[[2, 1], [5, 6]], [[3, 0], [4, 7]]],
+    [[[6, 1], [7, 0]], [[5, 2], [4, 3]]],
+    [[[1, 2], [0, 3]], [[6, 5], [7, 4]]],
+    [[[2, 5], [3, 4]], [[1, 6], [0, 7]]],
+    [[[5, 6], [4, 7]], [[2, 1], [3, 0]]],
+    [[[7, 6], [0, 1]], [[4, 5], [3, 2]]],
+    [[[6, 5], [1, 2]], [[7, 4], [0, 3]]],
+    [[[5, 4], [2, 3]], [[6, 7], [1, 0]]],
+    [[[4, 7], [3, 0]], [[5, 6], [2, 1]]],
+    [[[6, 7], [5, 4]], [[1, 0], [2, 3]]],
+    [[[7, 0], [4, 3]], [[6, 1], [5, 2]]],
+    [[[0, 1], [3, 2]], [[7, 6], [4, 5]]],
+    [[[1, 6], [2, 5]], [[0, 7], [3, 4]]],
+    [[[2, 3], [1, 0]], [[5, 4], [6, 7]]],
+    [[[3, 4], [0, 7]], [[2, 5], [1, 6]]],
+    [[[4, 5], [7, 6]], [[3, 2], [0, 1]]],
+    [[[5, 2], [6, 1]], [[4, 3], [7, 0]]],
+], dtype=np.int64)
+ROTXMAP = np.array([4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 0, 1, 2, 3, 17, 18, 19, 16, 23, 20, 21, 22],
+                   dtype=np.int64)
+ROTYMAP = np.array([1, 2, 3, 0, 16, 17, 18, 19, 11, 8, 9, 10, 22, 23, 20, 21, 14, 15, 12, 13, 4, 5, 6, 7],
+                   dtype=np.int64)
+ROTX = np.array([3, 0, 0, 2, 2, 0, 0, 1], dtype=np.int64)
+ROTY = np.array([0, 1, 1, 2, 2, 3, 3, 0], dtype=np.int64)
+SENSE = np.array([-1, -1, -1, 1, 1, -1, -1, -1], dtype=np.int64)
+
+# flattened copies for the kernels (index rotation*8 + 4*bx + 2*by + bz)
+_QUAD_FLAT = QUADRANTS.reshape(24 * 8).copy()
+
+
+@numba.njit(cache=True, nogil=True)
+def peano_hilbert_key(x, y, z, bits):
+    """Key of the cell (x, y, z) (ints in [0, 2^bits)) on the Peano-Hilbert curve."""
+    mask = np.int64(1) << (bits - 1)
+    key = np.int64(0)
+    rotation = 0
+    sense = 1
+    for _ in range(bits):
+        bx = 1 if (x & mask) else 0
+        by = 1 if (y & mask) else 0
+        bz = 1 if (z & mask) else 0
+        quad = _QUAD_FLAT[rotation * 8 + 4 * bx + 2 * by + bz]
+        key = (key << 3) + (quad if sense == 1 else 7 - quad)
+        sense *= SENSE[quad]
+        for _r in range(ROTX[quad]):
+            rotation = ROTXMAP[rotation]
+        for _r in range(ROTY[quad]):
+            rotation = ROTYMAP[rotation]
+        mask >>= 1
+    return key
+
+
+@numba.njit(cache=True, nogil=True)
+def cell_index(pos_k, corner_k, fac):
+    """C's `(int)((pos - corner) * fac)`: FLOAT pos promoted to double, truncation toward 0."""
+    return np.int64((np.float64(pos_k) - corner_k) * fac)
+
+
+@numba.njit(cache=True, nogil=True)
+def peano_keys(pos, corner, fac):
+    """54-bit keys (int64) of the positions `pos` (n,3) on the cube with lower corner `corner`
+    and `fac = 2^18 / DomainLen`."""
+    n = pos.shape[0]
+    keys = np.empty(n, np.int64)
+    for i in range(n):
+        keys[i] = peano_hilbert_key(cell_index(pos[i, 0], corner[0], fac),
+                                    cell_index(pos[i, 1], corner[1], fac),
+                                    cell_index(pos[i, 2], corner[2], fac), BITS_PER_DIMENSION)
+    return keys
+
+
+def peano_order_permutation(keys, n_gas):
+    """The permutation of `peano_hilbert_order()`: gas block and non-gas block each sorted
+    stably by key (glibc qsort = merge sort)."""
+    keys = np.asarray(keys)
+    gas = np.argsort(keys[:n_gas], kind="stable")
+    rest = n_gas + np.argsort(keys[n_gas:], kind="stable")
+    return np.concatenate((gas, rest)).astype(np.int64)
+
+
+def peano_hilbert_order(run, keys):
+    """GADGET's `peano_hilbert_order()` for the Run: permute `run.P` (and `run.SphP`) into
+    ascending key order per block; returns the keys in the new order."""
+    root = run.comm.rank == 0
+    if root:
+        print("begin Peano-Hilbert order...", flush=True)
+    order = peano_order_permutation(keys, run.n_gas)
+    run.P.reorder(order)
+    if run.SphP is not None and run.n_gas > 0:
+        run.SphP.reorder(order[:run.n_gas])
+    if root:
+        print("Peano-Hilbert done.", flush=True)
+    return np.asarray(keys)[order]
