@@ -1,0 +1,251 @@
+"""Start-up of a run: GADGET-2's `begrun.c` (`begrun`, `set_units`, `open_outputfiles`) and
+`allocate.c` (`allocate_commbuffers`) (spec: algorithms.md §1 units, §12.1 order of operations;
+logs.md §7.1 items 2-7 for stdout; parameters.md §1/§6 for the restart flag).
+
+Order, as in GADGET-2: banner -> parameter file (+ checks) -> communication-buffer sizes ->
+units -> [PERIODIC && (!PMGRID || FORCETEST)] Ewald tables -> log files -> random numbers ->
+[PMGRID] long-range init -> flag 0/2: random table + initial conditions; other flags: restart
+files -> [PMGRID] PM region -> [comoving] drift tables -> next output time.
+
+Modules of later stages (forcetree, longrange, rng, init, driftfac, timestep) are imported only
+when called.  Resuming from restart files (every flag other than 0 and 2) is not supported yet:
+begrun keeps GADGET-2's "Restart file '%s' not found." / endrun(7870) when the file is absent
+and otherwise stops with a clear message.
+"""
+
+import math
+import os
+import sys
+
+from . import structs
+from .allvars import (BOLTZMANN, GRAVITY, HUBBLE, HYDROGEN_MASSFRAC, PROTONMASS,
+                      SEC_PER_MEGAYEAR, Units, gamma_of)
+from .endrun import EndRun
+from .logs import LogFiles, c_g
+
+GADGETVERSION = "2.0"
+
+
+def _root_print(run, text: str) -> None:
+    if run.comm.rank == 0:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+
+
+def banner(ntask: int) -> str:
+    """`begrun()`'s first two messages."""
+    return "\nThis is Gadget, version `%s'.\n\nRunning on %d processors.\n" % (GADGETVERSION, ntask)
+
+
+# --- units (algorithms.md §1) --------------------------------------------------------------
+def set_units(params, cfg) -> Units:
+    """GADGET-2's `set_units()`, with C's operation order (`pow` is the C library's)."""
+    length = params.UnitLength_in_cm
+    mass = params.UnitMass_in_g
+    velocity = params.UnitVelocity_in_cm_per_s
+    time_s = length / velocity
+    if params.GravityConstantInternal == 0:
+        g = GRAVITY / math.pow(length, 3) * mass * math.pow(time_s, 2)
+    else:
+        g = params.GravityConstantInternal
+    pressure = mass / length / math.pow(time_s, 2)
+    energy = mass * math.pow(length, 2) / math.pow(time_s, 2)
+    meanweight = 4.0 / (1 + 3 * HYDROGEN_MASSFRAC)
+    if getattr(cfg, "ISOTHERM_EQS", False):
+        min_egy_spec = 0.0
+    else:
+        gamma_minus1 = gamma_of(False) - 1
+        min_egy_spec = 1 / meanweight * (1.0 / gamma_minus1) * (BOLTZMANN / PROTONMASS) * params.MinGasTemp
+        min_egy_spec *= mass / energy
+    return Units(
+        UnitLength_in_cm=length,
+        UnitMass_in_g=mass,
+        UnitVelocity_in_cm_per_s=velocity,
+        UnitTime_in_s=time_s,
+        UnitTime_in_Megayears=time_s / SEC_PER_MEGAYEAR,
+        G=g,
+        UnitDensity_in_cgs=mass / math.pow(length, 3),
+        UnitPressure_in_cgs=pressure,
+        UnitCoolingRate_in_cgs=pressure / time_s,
+        UnitEnergy_in_cgs=energy,
+        Hubble=HUBBLE * time_s,
+        MinEgySpec=min_egy_spec,
+    )
+
+
+def units_text(units: Units) -> str:
+    """The units block `set_units()` prints (note the blank before the newline on Unit lines)."""
+    return ("\nHubble (internal units) = %s\n" % c_g(units.Hubble)
+            + "G (internal units) = %s\n" % c_g(units.G)
+            + "UnitMass_in_g = %s \n" % c_g(units.UnitMass_in_g)
+            + "UnitTime_in_s = %s \n" % c_g(units.UnitTime_in_s)
+            + "UnitVelocity_in_cm_per_s = %s \n" % c_g(units.UnitVelocity_in_cm_per_s)
+            + "UnitDensity_in_cgs = %s \n" % c_g(units.UnitDensity_in_cgs)
+            + "UnitEnergy_in_cgs = %s \n" % c_g(units.UnitEnergy_in_cgs)
+            + "\n")
+
+
+def print_units(run) -> None:
+    _root_print(run, units_text(run.units))
+
+
+# --- communication buffers (allocate.c) ----------------------------------------------------
+def _c_int(value: int) -> int:
+    value &= 0xFFFFFFFF
+    return value - (1 << 32) if value >= (1 << 31) else value
+
+
+def commbuffer_sizes(buffer_size_mb: int, cfg) -> dict:
+    """`allocate_commbuffers()`'s bunch sizes: `BufferSize*1024*1024` in C int arithmetic,
+    divided (as size_t) by the struct sizes of the option set; force and domain made even."""
+    size = lambda name: structs.sizeof(name, cfg)  # noqa: E731
+    total = _c_int(buffer_size_mb * 1024 * 1024) % (1 << 64)  # int -> size_t
+
+    def bunch(denominator, even):
+        count = _c_int(total // denominator)
+        return count - (count & 1) if even else count
+
+    return {
+        "force": bunch(size("gravdata_index") + 2 * size("gravdata_in"), True),
+        "density": bunch(2 * size("densdata_in") + 2 * size("densdata_out"), False),
+        "hydro": bunch(2 * size("hydrodata_in") + 2 * size("hydrodata_out"), False),
+        "domain": bunch(size("particle_data") + size("sph_particle_data") + 8, True),
+    }
+
+
+def allocate_commbuffers(run) -> dict:
+    """Compute the bunch sizes into `run.extra["bunch_sizes"]` and print GADGET-2's messages."""
+    mb = run.params.BufferSize
+    nbytes = _c_int(mb * 1024 * 1024) % (1 << 64)
+    if nbytes >= (1 << 63):  # a negative int as size_t: malloc fails
+        raise EndRun(2, "failed to allocate memory for `CommBuffer' (%s MB).\n"
+                     % c_g(nbytes / (1024.0 * 1024.0)), collective=True)
+    sizes = commbuffer_sizes(mb, run.cfg)
+    run.extra["bunch_sizes"] = sizes
+    _root_print(run,
+                "\nAllocated %d MByte communication buffer per processor.\n\n" % mb
+                + "Communication buffer has room for %d particles in gravity computation\n" % sizes["force"]
+                + "Communication buffer has room for %d particles in density computation\n" % sizes["density"]
+                + "Communication buffer has room for %d particles in hydro computation\n" % sizes["hydro"]
+                + "Communication buffer has room for %d particles in domain decomposition\n" % sizes["domain"]
+                + "\n")
+    return sizes
+
+
+# --- parameters -----------------------------------------------------------------------------
+def read_parameters(run):
+    """Rank 0 reads the parameter file (run.extra["parameter_file"]); every rank gets the result
+    or raises the same EndRun (GADGET-2 broadcasts the error flag and the All struct)."""
+    from .parameters import read_parameter_file
+
+    comm = run.comm
+    result = None
+    if comm.rank == 0:
+        try:
+            result = read_parameter_file(run.extra["parameter_file"], comm.size, run.cfg)
+        except EndRun as stop:
+            result = stop
+        sys.stdout.flush()
+    result = comm.bcast(result, root=0)
+    if isinstance(result, EndRun):
+        raise EndRun(result.code, result.message, collective=True)
+    run.params = result
+    return result
+
+
+def write_config_record(run) -> None:
+    """pygadget2 addition: the active option set, as `<OutputDir>pygadget2-config.txt`."""
+    if run.comm.rank != 0:
+        return
+    from .options import config_listing
+
+    path = run.params.OutputDir + "pygadget2-config.txt"
+    try:
+        with open(path, "w") as handle:
+            handle.write(config_listing(run.cfg))
+    except OSError as exc:
+        sys.stderr.write("pygadget2: cannot write %s: %s\n" % (path, exc.strerror))
+
+
+# --- log files ------------------------------------------------------------------------------
+def open_outputfiles(run) -> None:
+    """GADGET-2's `open_outputfiles()`: the four logs ("w" for flag 0, else "a"), and with
+    FORCETEST an empty forcetest.txt for flag 0."""
+    is_root = run.comm.rank == 0
+    run.logs = LogFiles(run.params.OutputDir, run.params, run.restart_flag, is_root)
+    if is_root and run.cfg.FORCETEST and run.restart_flag == 0:
+        path = run.params.OutputDir + "forcetest.txt"
+        try:
+            open(path, "w").close()
+        except OSError:
+            raise EndRun(1, "error in opening file '%s'\n" % path, collective=False)
+
+
+def restart_file_name(run) -> str:
+    return "%s%s.%d" % (run.params.OutputDir, run.params.RestartFile, run.comm.rank)
+
+
+def _resume_from_restart(run) -> None:
+    path = restart_file_name(run)
+    if not os.path.exists(path):
+        raise EndRun(7870, "Restart file '%s' not found.\n" % path, collective=False)
+    raise EndRun(1, "pygadget2: RestartFlag %d: resuming from restart files (%s) is not "
+                    "supported yet.\n" % (run.restart_flag, path), collective=False)
+
+
+def _optional_hook(module_name: str, function: str):
+    """A start-up function of a later-stage module, or None while that module does not exist."""
+    import importlib
+
+    try:
+        module = importlib.import_module("pygadget2." + module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name == "pygadget2." + module_name:
+            return None
+        raise
+    return getattr(module, function, None)
+
+
+def begrun(run) -> None:
+    """GADGET-2's `begrun()` on the run object (algorithms.md §12.1)."""
+    cfg = run.cfg
+    _root_print(run, banner(run.comm.size))
+    if run.params is None:
+        read_parameters(run)
+    write_config_record(run)
+    allocate_commbuffers(run)
+    run.units = set_units(run.params, cfg)
+    print_units(run)
+    if cfg.PERIODIC and (not cfg.PMGRID or cfg.FORCETEST):
+        from .forcetree import ewald_init
+
+        ewald_init(run)
+    open_outputfiles(run)
+    from . import rng
+
+    run.extra.setdefault("rng", rng.Ranlxd1(42))
+    if cfg.PMGRID:
+        hook = _optional_hook("longrange", "long_range_init")
+        if hook is not None:
+            hook(run)
+    run.state.time_last_restart_file = run.state.cpu_this_run
+    if run.restart_flag in (0, 2):
+        rng.set_random_numbers(run)
+        from .init import init
+
+        init(run)
+    else:
+        _resume_from_restart(run)
+    if cfg.PMGRID:
+        hook = _optional_hook("longrange", "long_range_init_regionsize")
+        if hook is not None:
+            hook(run)
+    if run.params.ComovingIntegrationOn:
+        from .driftfac import init_drift_table
+
+        init_drift_table(run)
+    from .timestep import find_next_outputtime
+
+    ti = run.state.ti_current + (1 if run.restart_flag == 2 else 0)
+    run.state.ti_nextoutput = find_next_outputtime(run, ti)
+    run.state.time_last_restart_file = run.state.cpu_this_run

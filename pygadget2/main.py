@@ -1,0 +1,187 @@
+"""The command line: GADGET-2's `main.c` and `endrun.c` (spec: parameters.md §1 command line,
+§2 exit behaviour; logs.md §7.1 items 1-3).
+
+    pygadget2 [--options FILE] PARAMFILE [RESTARTFLAG]        (also: python -m pygadget2)
+
+under ``mpiexec -n N`` exactly where GADGET-2 runs.  Without ``--options`` the options file is
+``Makefile.options`` in the current directory (a GADGET-2 ``Makefile`` works as well).  The
+RestartFlag is read with C's ``atoi`` (``abc`` -> 0, ``1.5`` -> 1).
+
+Ending: an :class:`~pygadget2.endrun.EndRun` anywhere is printed here.  Code 0 exits with status
+0 (GADGET-2's ``endrun(0)``, used for all user errors); code n > 0 prints
+``task %d: endrun called with an error level of %d`` and exits with status ``n & 255``: with one
+rank directly, with several through ``MPI_Abort`` (mpich's ``mpiexec`` then exits with that
+status as well, e.g. 818 -> 50, like Open MPI's ``mpirun``).
+
+pygadget2 additions: every stdout line GADGET-2 would not print starts with ``pygadget2: ``
+(the active option set after the start-up note, ...); problems that GADGET-2 does not name
+(options file, file and line of parameter problems) go to stderr; an unexpected Python error on
+one rank aborts all ranks instead of leaving them waiting.
+"""
+
+import os
+import sys
+import traceback
+
+from .endrun import EndRun, endrun_line
+
+USAGE = "usage: pygadget2 [--options FILE] PARAMFILE [RESTARTFLAG]\n"
+NOTE_ONE_TASK = ("Note: This is a massively parallel code, but you are running with 1 processor only.\n"
+                 "Compared to an equivalent serial code, there is some unnecessary overhead.\n")
+MISSING_ARGS = "Parameters are missing.\nCall with <ParameterFile> [<RestartFlag>]\n"
+EXIT_PYGADGET2_ERROR = 1  # options-file problems, features not written yet, Python errors
+
+
+def split_arguments(argv):
+    """(options file or None, GADGET-2's argv[1:]) from the command line."""
+    options_file = None
+    rest = []
+    k = 0
+    while k < len(argv):
+        arg = argv[k]
+        if arg == "--options" and not rest:
+            if k + 1 >= len(argv):
+                raise SystemExit(USAGE + "pygadget2: --options needs a file name\n")
+            options_file = argv[k + 1]
+            k += 2
+            continue
+        if arg.startswith("--options=") and not rest:
+            options_file = arg[len("--options="):]
+        else:
+            rest.append(arg)
+        k += 1
+    return options_file, rest
+
+
+def prefixed(text: str) -> str:
+    return "".join("pygadget2: " + line + "\n" for line in text.splitlines())
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] in (["-h"], ["--help"]):
+        sys.stdout.write(USAGE)
+        return 0
+    options_file, args = split_arguments(argv)
+    from .comm import MPIComm
+
+    comm = MPIComm()
+    try:
+        code = _start(comm, options_file, args)
+    except EndRun as stop:
+        code = _end(comm, stop)
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except ImportError as exc:
+        code = _not_available(comm, exc)
+    except Exception:
+        code = _crash(comm)
+    sys.stdout.flush()
+    return code
+
+
+def _start(comm, options_file, args) -> int:
+    if comm.size <= 1 and comm.rank == 0:
+        sys.stdout.write(NOTE_ONE_TASK)
+    if len(args) < 1:
+        if comm.rank == 0:
+            sys.stdout.write(MISSING_ARGS)
+        raise EndRun(0, "", collective=True)
+    from .parameters import c_atoi
+
+    parameter_file = args[0]
+    restart_flag = c_atoi(args[1].encode("utf-8", "surrogateescape")) if len(args) > 1 else 0
+    cfg = _activate_options(comm, options_file)
+    if cfg is None:
+        return EXIT_PYGADGET2_ERROR
+    from .allvars import Run
+    from .begrun import begrun
+    from .system import make_second
+
+    run = Run(params=None, cfg=cfg, comm=comm, restart_flag=restart_flag)
+    run.extra["parameter_file"] = parameter_file
+    run.extra["second"] = second = make_second(bool(cfg.WALLCLOCK))
+    t0 = second()
+    begrun(run)
+    elapsed = second() - t0
+    run.state.cpu_this_run += elapsed
+    run.state.cpu["Total"] += elapsed
+    try:
+        from .run import run as run_loop
+    except ModuleNotFoundError as exc:
+        if exc.name != "pygadget2.run":
+            raise
+        if comm.rank == 0:
+            sys.stdout.write("pygadget2: the main loop (pygadget2/run.py) does not exist yet; "
+                             "stopping after start-up, nothing was simulated\n")
+        return EXIT_PYGADGET2_ERROR
+    run_loop(run)
+    if run.logs is not None:
+        run.logs.close()
+    return 0
+
+
+def _activate_options(comm, options_file):
+    """Read and activate the options file; report problems on stderr (rank 0), None if bad."""
+    from . import options
+
+    path = options_file if options_file is not None else "Makefile.options"
+    if options_file is None and not os.path.exists(path):
+        if comm.rank == 0:
+            sys.stderr.write("pygadget2: no options file: %s not found in %s; give one with "
+                             "--options FILE (a GADGET-2 Makefile works)\n" % (path, os.getcwd()))
+        return None
+    try:
+        option_set = options.read_options(path)
+    except options.OptionsError as exc:
+        if comm.rank == 0:
+            for problem in exc.problems:
+                sys.stderr.write(problem + "\n")
+            sys.stderr.write("pygadget2: %d problem(s) in the options file %s\n"
+                             % (len(exc.problems), path))
+        return None
+    cfg = options.activate(option_set)
+    if comm.rank == 0:
+        sys.stdout.write(prefixed(options.config_listing(cfg)))
+        sys.stdout.flush()
+    return cfg
+
+
+def _end(comm, stop: EndRun) -> int:
+    """GADGET-2's endrun(): print, then exit 0 (code 0) or abort with the code."""
+    if stop.message and (not stop.collective or comm.rank == 0):
+        sys.stdout.write(stop.message)
+    if stop.code == 0:
+        return 0
+    sys.stdout.write(endrun_line(comm.rank, stop.code))
+    _abort(comm, stop.code)
+    return stop.exit_status()
+
+
+def _abort(comm, code: int) -> None:
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if comm.size > 1:
+        comm.abort(code)
+    os._exit(code & 255)
+
+
+def _not_available(comm, exc) -> int:
+    if comm.rank == 0:
+        sys.stdout.write("pygadget2: not available yet: %s; stopping, nothing was simulated\n" % exc)
+    sys.stderr.write("".join(traceback.format_exception(exc)))
+    if comm.size > 1:
+        _abort(comm, EXIT_PYGADGET2_ERROR)
+    return EXIT_PYGADGET2_ERROR
+
+
+def _crash(comm) -> int:
+    sys.stderr.write("pygadget2: internal error on task %d:\n" % comm.rank)
+    traceback.print_exc()
+    if comm.size > 1:
+        _abort(comm, EXIT_PYGADGET2_ERROR)
+    return EXIT_PYGADGET2_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())
