@@ -129,3 +129,38 @@ def make_run(pos, vel, ids, mass, ptype, params, cfg):
     run = Run(params=params, cfg=cfg, comm=SerialComm(), units=make_units(params), P=P, SphP=None,
               state=state, logs=ListLogs())
     return run
+
+
+def read_format2_blocks(path):
+    """{label: payload bytes} of a single-file format-2 GADGET snapshot."""
+    with open(path, "rb") as f:
+        data = f.read()
+    blocks = {}
+    off = 0
+    while off < len(data):
+        label = data[off + 4: off + 8].decode("ascii")
+        off += 16
+        size = int(np.frombuffer(data, np.int32, 1, off)[0])
+        blocks[label] = data[off + 4: off + 4 + size]
+        off += size + 8
+    return blocks
+
+
+def galaxy_run(shared, case="galaxy_np1", **flags):
+    """A Run on the galaxy ICs with the param file of reference case `case` and the galaxy
+    options (UNEQUALSOFTENINGS PEANOHILBERT) unless `flags` say otherwise."""
+    ref = os.path.join(shared, "reference")
+    pos, vel, ids, mass, ptype, _h = read_gadget_format1(os.path.join(ref, "ICs", "galaxy_littleendian.dat"))
+    params = read_param_file(os.path.join(ref, "runs", case, case + ".param"))
+    opts = dict(UNEQUALSOFTENINGS=True, PEANOHILBERT=True)
+    opts.update(flags)
+    run = make_run(pos, vel, ids, mass, ptype, params, make_cfg(**opts))
+    run.extra["rnd_table"] = np.zeros(3000)
+    return run
+
+
+def reference_timings_blocks(path):
+    """The blocks of a GADGET-2 timings.txt, each a list of its lines."""
+    with open(path) as f:
+        text = f.read()
+    return [block.splitlines() for block in text.split("\n\n") if block.strip()]

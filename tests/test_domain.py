@@ -1,0 +1,98 @@
+"""Domain decomposition (pygadget2/domain.py, spec §11 and §3.1) against GADGET-2's reference
+runs: NTopleaves as printed by GADGET-2 and the Peano-Hilbert order of its snapshots."""
+
+import os
+import re
+
+import numpy as np
+import pytest
+
+from gravity_config import galaxy_run, make_cfg, make_run, read_format2_blocks, read_param_file
+from pygadget2 import domain, peano
+from pygadget2.endrun import EndRun
+
+
+@pytest.fixture(scope="module")
+def galaxy(shared_dir):
+    run = galaxy_run(shared_dir, "galaxy_extra_fmt2")
+    ids_before = run.P.id.copy()
+    assert domain.domain_decomposition(run)
+    return run, ids_before
+
+
+def test_ntopleaves_matches_gadget(galaxy, shared_dir, capsys):
+    run, _ = galaxy
+    with open(os.path.join(shared_dir, "reference", "runs", "galaxy_np1", "stdout.txt")) as f:
+        printed = [int(v) for v in re.findall(r"^NTopleaves= (\d+)$", f.read(), re.M)]
+    assert run.domain.n_topleaves == printed[0]
+
+
+def test_printed_lines(shared_dir, capsys):
+    run = galaxy_run(shared_dir, "galaxy_extra_fmt2")
+    domain.domain_decomposition(run)
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "domain decomposition... "
+    assert out[1].startswith("NTopleaves= ")
+    assert out[2:] == ["work-load balance=1   memory-balance=1", "domain decomposition done. ",
+                       "begin Peano-Hilbert order...", "Peano-Hilbert done."]
+    assert run.state.tree_reconstruct_flag and run.state.num_forces_since_last_domain_decomp == 0
+
+
+def test_peano_order_matches_gadget_snapshot(galaxy, shared_dir):
+    run, ids_before = galaxy
+    snap = os.path.join(shared_dir, "reference", "runs", "galaxy_extra_fmt2", "output", "snapshot_000")
+    ids = np.frombuffer(read_format2_blocks(snap)["ID  "], np.uint32)
+    mine = np.concatenate([run.P.id[run.P.type == t] for t in range(6)])
+    assert not np.array_equal(mine, ids_before)
+    assert np.array_equal(mine, ids)
+
+
+def test_cube_and_top_tree_properties(galaxy):
+    run, _ = galaxy
+    d = run.domain
+    pos = run.P.pos.astype(np.float64)
+    ext = pos.max(axis=0) - pos.min(axis=0)
+    assert d.length == pytest.approx(1.001 * ext.max(), rel=1e-15)
+    assert np.all(pos >= d.corner) and np.all(pos <= d.corner + d.length)
+    leaves = d.top_daughter == -1
+    assert leaves.sum() == d.n_topleaves
+    assert d.top_count[leaves].sum() == run.P.n
+    thr = run.P.n / 20.0
+    assert np.all((d.top_count[leaves] <= thr) | (d.top_size[leaves] < 8))
+    # leaves in PH numbering cover the key range contiguously
+    order = np.argsort(d.top_leaf[leaves])
+    start = d.top_startkey[leaves][order]
+    size = d.top_size[leaves][order]
+    assert start[0] == 0 and np.all(start[1:] == start[:-1] + size[:-1])
+    assert start[-1] + size[-1] == peano.PEANOCELLS
+    keys = run.extra["domain_keys"]
+    assert np.all(np.diff(keys[run.P.type > 0]) >= 0)
+
+
+def test_not_due_when_counter_small(galaxy):
+    run, _ = galaxy
+    run.state.num_forces_since_last_domain_decomp = 10
+    assert not domain.domain_decomposition(run)
+    run.state.num_forces_since_last_domain_decomp = int(run.P.n * 0.1) + 1
+    assert domain.domain_decomposition(run)
+
+
+def test_unequal_softenings_refused(shared_dir):
+    run = galaxy_run(shared_dir, "galaxy_np1", UNEQUALSOFTENINGS=False)
+    with pytest.raises(EndRun) as err:
+        domain.domain_decomposition(run)
+    assert err.value.code == 0
+    assert err.value.message == ("Code was not compiled with UNEQUALSOFTENINGS, but some of the\n"
+                                 "softening lengths are unequal nevertheless.\nThis is not allowed.\n")
+
+
+def test_box_wrapping(shared_dir):
+    params = read_param_file(os.path.join(shared_dir, "reference", "runs", "galaxy_np1", "galaxy_np1.param"))
+    params.BoxSize = 10.0
+    pos = np.array([[-1.0, 5.0, 25.0], [10.0, 0.0, 9.5], [3.0, -21.0, 4.0]], np.float32)
+    n = pos.shape[0]
+    run = make_run(pos, np.zeros_like(pos), np.arange(1, n + 1, dtype=np.uint32), np.ones(n, np.float32),
+                   np.ones(n, np.int32), params, make_cfg(PERIODIC=True, PMGRID=16))
+    domain.domain_decomposition(run)
+    assert np.all(run.P.pos >= 0) and np.all(run.P.pos < 10)
+    assert np.allclose(np.sort(run.P.pos[:, 0]), np.sort([9.0, 0.0, 3.0]))

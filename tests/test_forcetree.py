@@ -1,0 +1,188 @@
+"""The oct-tree (pygadget2/forcetree.py, spec §2, §3, §3.5): node count as GADGET-2 prints it,
+moments, walk structure, kernels against direct summation, dynamic updates."""
+
+import os
+
+import numpy as np
+import pytest
+
+from gravity_config import (galaxy_run, make_cfg, make_run, read_param_file,
+                            reference_timings_blocks)
+from pygadget2 import domain, forcetree, gravtree
+from pygadget2.endrun import EndRun
+
+
+@pytest.fixture(scope="module")
+def galaxy(shared_dir):
+    run = galaxy_run(shared_dir, "galaxy_np1")
+    domain.domain_decomposition(run)
+    gravtree.set_softenings(run)
+    gravtree.build_tree(run)
+    return run
+
+
+def test_node_count_matches_gadget(galaxy, shared_dir):
+    blocks = reference_timings_blocks(os.path.join(shared_dir, "reference", "runs", "galaxy_np1",
+                                                   "output", "timings.txt"))
+    line = [l for l in blocks[0] if l.startswith("max. nodes:")][0]
+    assert galaxy.tree.numnodes == int(line.split()[2].rstrip(","))
+
+
+def test_mass_and_centre_of_mass(galaxy):
+    tree, P = galaxy.tree, galaxy.P
+    root = tree.nf[0]
+    total = P.mass.astype(np.float64).sum()
+    assert root[forcetree.MASS] == pytest.approx(total, rel=1e-6)
+    com = (P.mass[:, None].astype(np.float64) * P.pos).sum(axis=0) / total
+    assert np.allclose(root[:3], com, rtol=1e-5, atol=1e-4)
+    # every particle inside its parent node's box
+    t = tree.father_p - tree.npart
+    half = 0.5 * tree.nf[t, forcetree.LEN].astype(np.float64)
+    d = np.abs(P.pos - tree.nf[t, forcetree.C0:forcetree.C2 + 1]).max(axis=1)
+    assert np.all(d <= half * (1 + 1e-6))
+
+
+def test_full_walk_visits_every_particle_once(galaxy):
+    tree = galaxy.tree
+    npart = tree.npart
+    seen = np.zeros(npart, np.int64)
+    no = npart
+    nodes = 0
+    while no >= 0:
+        if no < npart:
+            seen[no] += 1
+            no = tree.nextnode_p[no]
+        else:
+            nodes += 1
+            no = tree.ni[no - npart, forcetree.NEXTNODE]
+    assert np.all(seen == 1)
+    assert nodes == tree.numnodes
+
+
+def test_sibling_skips_the_subtree(galaxy):
+    tree = galaxy.tree
+    npart = tree.npart
+    # the root's first child's sibling must be reachable by the full walk after its subtree
+    first = tree.ni[0, forcetree.NEXTNODE]
+    sib = tree.ni[first - npart, forcetree.SIBLING]
+    assert tree.ni[first - npart, forcetree.FATHER] == npart
+    assert sib == -1 or tree.ni[sib - npart, forcetree.FATHER] == npart
+
+
+def test_bitflags_mark_top_level_nodes(galaxy):
+    tree = galaxy.tree
+    flags = tree.ni[:tree.numnodes, forcetree.BITFLAGS]
+    top = (flags & 1) == 1
+    assert top.sum() == galaxy.domain.n_topnodes
+    # UNEQUALSOFTENINGS: maxsofttype of non-empty nodes is halo (1) or disk (2)
+    mst = (flags >> 2) & 7
+    nonempty = tree.nf[:tree.numnodes, forcetree.MASS] > 0
+    assert set(np.unique(mst[nonempty])) <= {1, 2}
+    assert np.all(mst[~nonempty] == 7)
+
+
+def small_run(shared_dir, pos, ptype=None, tree_alloc=None, **flags):
+    params = read_param_file(os.path.join(shared_dir, "reference", "runs", "galaxy_np1", "galaxy_np1.param"))
+    if tree_alloc:
+        params.TreeAllocFactor = tree_alloc
+    n = pos.shape[0]
+    ptype = np.ones(n, np.int32) if ptype is None else ptype
+    rng = np.random.default_rng(3)
+    mass = rng.uniform(0.5, 1.5, n).astype(np.float32)
+    opts = dict(UNEQUALSOFTENINGS=True)
+    opts.update(flags)
+    run = make_run(pos.astype(np.float32), np.zeros((n, 3), np.float32), np.arange(1, n + 1, dtype=np.uint32),
+                   mass, ptype, params, make_cfg(**opts))
+    run.extra["rnd_table"] = rng.uniform(0, 1, 3000)
+    domain.domain_decomposition(run)
+    gravtree.set_softenings(run)
+    gravtree.build_tree(run)
+    return run
+
+
+def direct_forces(run):
+    P = run.P
+    pos = P.pos.astype(np.float64)
+    hs = run.state.force_softening[P.type]
+    acc = np.zeros_like(pos)
+    for i in range(P.n):
+        dx = pos - pos[i]
+        r = np.sqrt((dx * dx).sum(axis=1))
+        h = np.maximum(hs[i], hs)
+        u = r / h
+        fac = np.where(r >= h, P.mass / np.where(r > 0, r, 1) ** 3, 0.0)
+        inner = u < 0.5
+        mid = (~inner) & (r < h)
+        fac = np.where(inner, P.mass / h ** 3 * (10.666666666667 + u * u * (32.0 * u - 38.4)), fac)
+        um = np.where(mid, u, 1.0)
+        fac = np.where(mid, P.mass / h ** 3 * (21.333333333333 - 48.0 * um + 38.4 * um ** 2
+                                               - 10.666666666667 * um ** 3 - 0.066666666667 / um ** 3), fac)
+        acc[i] = (dx * fac[:, None]).sum(axis=0)
+    return acc
+
+
+def test_tiny_theta_walk_equals_direct_summation(shared_dir):
+    rng = np.random.default_rng(7)
+    pos = rng.normal(0, 3.0, (400, 3))
+    ptype = np.where(rng.uniform(size=400) < 0.5, 1, 2).astype(np.int32)
+    run = small_run(shared_dir, pos, ptype)
+    targets = np.arange(run.P.n)
+    acc, _pot, cost, _e = forcetree.walk(run.tree, run.P, None, 0, targets, run.state.force_softening,
+                                         1e-6, 0.005, False, True, False)
+    ref = direct_forces(run)
+    assert np.allclose(acc, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+    assert np.all(cost == run.P.n)  # every particle, the target itself included
+
+
+def test_bh_walk_is_accurate_and_cheaper(shared_dir):
+    rng = np.random.default_rng(8)
+    pos = rng.normal(0, 5.0, (2000, 3))
+    run = small_run(shared_dir, pos)
+    targets = np.arange(run.P.n)
+    acc, _p, cost, _e = forcetree.walk(run.tree, run.P, None, 0, targets, run.state.force_softening,
+                                       0.5, 0.005, False, True, False)
+    ref = direct_forces(run)
+    err = np.linalg.norm(acc - ref, axis=1) / np.linalg.norm(ref, axis=1)
+    assert np.median(err) < 5e-3 and cost.mean() < 0.5 * run.P.n
+
+
+def test_identical_positions_need_random_rerouting(shared_dir):
+    pos = np.zeros((12, 3))
+    pos[:, 0] = np.arange(12) // 6  # two clumps of 6 identical positions
+    run = small_run(shared_dir, pos, tree_alloc=300)
+    assert run.tree.numnodes > 2
+    assert run.P.grav_cost.max() > 1  # the re-routing increments GravCost
+    with pytest.raises(EndRun) as err:
+        small_run(shared_dir, pos, tree_alloc=300, NOTREERND=True)
+    assert err.value.code == 1 and "maximum number" in err.value.message
+
+
+def test_kick_drift_and_len_update(shared_dir):
+    rng = np.random.default_rng(9)
+    run = small_run(shared_dir, rng.normal(0, 2.0, (300, 3)))
+    tree, P = run.tree, run.P
+    root_mass = float(tree.nf[0, forcetree.MASS])
+    vs0 = tree.vs[0].astype(np.float64).copy()
+    dv = np.array([[1.0, -2.0, 0.5]])
+    forcetree.kick_nodes(tree, [5], dv, P.mass)
+    assert np.allclose(tree.vs[0] - vs0, dv[0] * P.mass[5] / root_mass, rtol=1e-5)
+    parent = tree.father_p[5] - tree.npart
+    assert tree.vs[parent, 0] != 0
+    s0 = tree.nf[:tree.numnodes, :3].astype(np.float64).copy()
+    forcetree.drift_nodes(tree, 0.1)
+    assert np.allclose(tree.nf[:tree.numnodes, :3] - s0, 0.1 * tree.vs[:tree.numnodes], atol=1e-6)
+    len0 = tree.nf[parent, forcetree.LEN]
+    P.pos[5] += np.float32(5.0)  # far out of its node
+    forcetree.update_len(tree, P.pos)
+    assert tree.nf[parent, forcetree.LEN] > len0
+    dist = np.abs(P.pos[5] - tree.nf[parent, forcetree.C0:forcetree.C2 + 1]).max()
+    assert tree.nf[parent, forcetree.LEN] == pytest.approx(2 * dist)
+    grand = tree.ni[parent, forcetree.FATHER] - tree.npart
+    assert tree.nf[grand, forcetree.LEN] >= tree.nf[parent, forcetree.LEN]
+
+
+def test_allocation_message_matches_gadget(shared_dir):
+    with open(os.path.join(shared_dir, "reference", "runs", "galaxy_np1", "stdout.txt")) as f:
+        text = f.read()
+    msg = forcetree.allocation_message(int(1.5 * 60000), 0.8)
+    assert msg in text
