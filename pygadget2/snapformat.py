@@ -186,6 +186,7 @@ class BlockInfo:
     ncomp: int
     counts: list  # particles of each type in this block (0 for types not in it)
     known: bool = True
+    nextblock: int = 0  # format 2: the size stored in the label record
 
 
 @dataclass
@@ -200,6 +201,7 @@ class FileLayout:
     blocks: list  # of BlockInfo, in file order
     size: int = 0
     head_label: bytes = b"HEAD"
+    head_nextblock: int = HEADER_SIZE + 8
 
     @property
     def npart(self):
@@ -271,9 +273,9 @@ def scan_file(path, block_names=None) -> FileLayout:
         return _scan_hdf5(path)
     size = os.path.getsize(path)
     with open(path, "rb") as fh:
-        head_label = b"HEAD"
+        head_label, head_nextblock = b"HEAD", HEADER_SIZE + 8
         if fmt == 2:
-            head_label = _read_label_record(fh, path, order, size, "HEAD")[0]
+            head_label, head_nextblock, _ = _read_label_record(fh, path, order, size, "HEAD")
         start = fh.tell()
         m1 = _read_int(fh, order)
         raw = fh.read(HEADER_SIZE)
@@ -287,7 +289,7 @@ def scan_file(path, block_names=None) -> FileLayout:
                 "HEAD", start, gadget_message="incorrect header format\n", gadget_code=890,
             )
         header = parse_header(raw, order)
-        layout = FileLayout(path, fmt, order, header, raw, [], size, head_label)
+        layout = FileLayout(path, fmt, order, header, raw, [], size, head_label, head_nextblock)
         _scan_blocks(fh, layout, block_names)
     return layout
 
@@ -324,8 +326,9 @@ def _scan_blocks(fh, layout: FileLayout, block_names):
     while fh.tell() < size:
         label = None
         label_offset = fh.tell()
+        nextblock = 0
         if fmt == 2:
-            label, _, label_offset = _read_label_record(fh, path, order, size, "?")
+            label, nextblock, label_offset = _read_label_record(fh, path, order, size, "?")
         offset = fh.tell()
         m1 = _read_int(fh, order)
         if m1 is None:
@@ -356,7 +359,7 @@ def _scan_blocks(fh, layout: FileLayout, block_names):
                 gadget_code=1889,
             )
         layout.blocks.append(BlockInfo(name, label or (spec.label if spec else b"????"), payload, m1,
-                                       dtype, ncomp, counts, known=spec is not None))
+                                       dtype, ncomp, counts, known=spec is not None, nextblock=nextblock))
         blocknr += 1
     if expected:
         missing = expected[0]
