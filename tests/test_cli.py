@@ -1,0 +1,190 @@
+"""The command line (pygadget2/main.py, begrun.py), the root Makefile's ./Gadget2 launcher, the
+README commands and .ci/run (spec parameters.md §1-§2, logs.md §7.1)."""
+
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from conftest import REPO_ROOT, SHARED
+from pygadget2.parameters import TAGS
+
+GALAXY = os.path.join(SHARED, "reference", "runs", "galaxy_np1")
+MPIEXEC = os.path.join(os.path.dirname(sys.executable), "mpiexec")
+
+
+def pygadget2(args, cwd, mpi=None, timeout=120):
+    command = [sys.executable, "-m", "pygadget2"] + list(args)
+    if mpi:
+        command = [MPIEXEC, "-n", str(mpi)] + command
+    return subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+def gadget_lines(stdout):
+    return "".join(line for line in stdout.splitlines(True) if not line.startswith("pygadget2: "))
+
+
+def _param_file(tmp_path, drop=(), extra="", **override):
+    values = {tag: ("x" if kind == "S" else "1") for tag, kind in TAGS}
+    values.update(OutputDir="out", PeriodicBoundariesOn="0", OutputListOn="0",
+                  TypeOfTimestepCriterion="0", NumFilesWrittenInParallel="1",
+                  RestartFile="restart", EnergyFile="energy.txt", InfoFile="info.txt",
+                  CpuFile="cpu.txt", TimingsFile="timings.txt", BufferSize="5",
+                  UnitLength_in_cm="1", UnitMass_in_g="1", UnitVelocity_in_cm_per_s="1")
+    values.update(override)
+    (tmp_path / "out").mkdir(exist_ok=True)
+    text = "".join("%s %s\n" % (t, values[t]) for t, _ in TAGS if t not in drop) + extra
+    (tmp_path / "run.param").write_text(text)
+    shutil.copy(os.path.join(REPO_ROOT, "Makefile.options"), tmp_path / "Makefile.options")
+    return "run.param"
+
+
+NOTE = ("Note: This is a massively parallel code, but you are running with 1 processor only.\n"
+        "Compared to an equivalent serial code, there is some unnecessary overhead.\n")
+
+
+def test_no_arguments(tmp_path):
+    result = pygadget2([], tmp_path)
+    assert result.returncode == 0
+    assert result.stdout == NOTE + "Parameters are missing.\nCall with <ParameterFile> [<RestartFlag>]\n"
+
+
+def test_parameter_file_not_found(tmp_path, config_cache):
+    shutil.copy(os.path.join(REPO_ROOT, "Makefile.options"), tmp_path)
+    result = pygadget2(["nosuch.param"], tmp_path)
+    assert result.returncode == 0
+    assert gadget_lines(result.stdout) == (NOTE + "\nThis is Gadget, version `2.0'.\n\n"
+                                           "Running on 1 processors.\n\nParameter file nosuch.param not found.\n\n")
+    assert "pygadget2:   -DUNEQUALSOFTENINGS\n" in result.stdout
+
+
+@pytest.mark.parametrize("kwargs,message,where", [
+    ({"drop": ("TimeMax",)}, "Error. I miss a value for tag 'TimeMax' in parameter file 'run.param'.\n",
+     "run.param: 1 of the 65 required tags missing: TimeMax"),
+    ({"extra": "TimeMax 2\n"}, "Error in file run.param:   Tag 'TimeMax' not allowed or multiple defined.\n",
+     "run.param:66: tag 'TimeMax' given again (first on line 22)"),
+    ({"extra": "Foo 2\n"}, "Error in file run.param:   Tag 'Foo' not allowed or multiple defined.\n",
+     "run.param:66: unknown tag 'Foo'"),
+    ({"extra": "# comment\n"}, "Error in file run.param:   Tag '#' not allowed or multiple defined.\n",
+     "run.param:66: '#' is not a comment character"),
+    ({"PeriodicBoundariesOn": "1"}, "Code was compiled with periodic boundary conditions switched off.\n"
+     "You must set `PeriodicBoundariesOn=0', or recompile the code.\n",
+     "run.param:17: PeriodicBoundariesOn 1"),
+])
+def test_bad_parameter_files(tmp_path, config_cache, kwargs, message, where):
+    name = _param_file(tmp_path, **kwargs)
+    result = pygadget2([name], tmp_path)
+    assert result.returncode == 0  # GADGET-2 ends parameter errors with status 0
+    assert gadget_lines(result.stdout).endswith("Running on 1 processors.\n" + message)
+    assert where in result.stderr
+
+
+def test_non_numeric_value_then_endrun_exit_status(tmp_path, config_cache):
+    """atof("abc") is 0 without complaint in GADGET-2; the run goes on.  RestartFlag 7 behaves
+    like 1: the missing restart file ends it with endrun(7870) -> status 190."""
+    name = _param_file(tmp_path, TimeMax="abc")
+    result = pygadget2([name, "7"], tmp_path)
+    assert result.returncode == 7870 & 255
+    assert "run.param:22: value 'abc' of TimeMax is not a plain number" in result.stderr
+    assert gadget_lines(result.stdout).endswith(
+        "Restart file 'out/restart.0' not found.\ntask 0: endrun called with an error level of 7870\n\n\n")
+    assert (tmp_path / "out" / "pygadget2-config.txt").read_text().count("-D") == 4
+    assert (tmp_path / "out" / "cpu.txt").exists()  # log files are opened before the restart
+
+
+def test_startup_output_matches_gadget2(tmp_path, shared_dir, config_cache):
+    """Everything pygadget2 prints up to the restart-file read equals GADGET-2's stdout."""
+    shutil.copy(os.path.join(GALAXY, "galaxy_np1.param"), tmp_path)
+    (tmp_path / "output").mkdir()
+    result = pygadget2(["--options", os.path.join(GALAXY, "Makefile.options"), "galaxy_np1.param", "1"],
+                       tmp_path)
+    assert result.returncode == 190
+    ours = gadget_lines(result.stdout)
+    ours = ours[:ours.index("Restart file 'output/restart.0' not found.")]
+    reference = open(os.path.join(GALAXY, "stdout.txt")).read()
+    assert len(ours) > 500 and reference.startswith(ours)
+    assert (tmp_path / "output" / "parameters-usedvalues").read_bytes() == \
+        open(os.path.join(GALAXY, "output", "parameters-usedvalues"), "rb").read()
+
+
+def test_missing_and_bad_options_file(tmp_path, config_cache):
+    name = _param_file(tmp_path)
+    os.remove(tmp_path / "Makefile.options")
+    result = pygadget2([name], tmp_path)
+    assert result.returncode == 1 and "Makefile.options not found" in result.stderr
+    (tmp_path / "opts").write_text("OPT += -DPEANOHILBERT\nOPT += -DPERIODC\n")
+    result = pygadget2(["--options", "opts", name], tmp_path)
+    assert result.returncode == 1
+    assert "opts:2: unknown option -DPERIODC (not a GADGET-2.0.7 flag; did you mean PERIODIC?)" in result.stderr
+    assert "This is Gadget" not in result.stdout
+
+
+@pytest.mark.mpi
+def test_mpiexec_abort_status(tmp_path, config_cache):
+    """Under mpich's mpiexec, endrun(7870) on a rank (MPI_Abort) gives exit status 190."""
+    if not os.path.exists(MPIEXEC):
+        pytest.skip("no mpiexec next to %s" % sys.executable)
+    name = _param_file(tmp_path)
+    result = pygadget2([name, "1"], tmp_path, mpi=2)
+    assert result.returncode == 190, result.stderr
+    assert "Running on 2 processors." in result.stdout and "Note:" not in result.stdout
+    assert "endrun called with an error level of 7870" in result.stdout
+
+
+@pytest.mark.mpi
+def test_mpiexec_parameter_error_exit_zero(tmp_path, config_cache):
+    if not os.path.exists(MPIEXEC):
+        pytest.skip("no mpiexec next to %s" % sys.executable)
+    name = _param_file(tmp_path, NumFilesWrittenInParallel="3")
+    result = pygadget2([name], tmp_path, mpi=2)
+    assert result.returncode == 0
+    assert gadget_lines(result.stdout).endswith(
+        "NumFilesWrittenInParallel MUST be smaller than number of processors\n")
+    assert result.stdout.count("This is Gadget") == 1  # only rank 0 prints
+
+
+def test_make_writes_gadget2_launcher(tmp_path, config_cache):
+    if shutil.which("make") is None:
+        pytest.skip("make not installed")
+    shutil.copy(os.path.join(REPO_ROOT, "Makefile"), tmp_path)
+    name = _param_file(tmp_path)
+    built = subprocess.run(["make", "PYTHON=%s" % sys.executable], cwd=tmp_path,
+                           capture_output=True, text=True)
+    assert built.returncode == 0, built.stderr
+    launcher = tmp_path / "Gadget2"
+    assert os.access(launcher, os.X_OK)
+    result = subprocess.run(["./Gadget2", name, "1"], cwd=tmp_path, capture_output=True, text=True)
+    assert result.returncode == 190
+    assert "pygadget2:   -DSYNCHRONIZATION\n" in result.stdout
+    (tmp_path / "bad.options").write_text("OPT += -DTWODIMS\n")
+    failed = subprocess.run(["make", "OPTIONS=bad.options", "PYTHON=%s" % sys.executable],
+                            cwd=tmp_path, capture_output=True, text=True)
+    assert failed.returncode != 0 and "TWODIMS requires PERIODIC" in failed.stderr
+    subprocess.run(["make", "clean"], cwd=tmp_path, capture_output=True, check=True)
+    assert not launcher.exists()
+
+
+def test_readme_commands_and_ci():
+    lines = open(os.path.join(REPO_ROOT, "README")).read().splitlines()
+    assert lines[0] == ("python3 -m venv .venv && .venv/bin/pip install -q -e . && .venv/bin/python "
+                        "tools/make_example_ics.py && .venv/bin/pygadget2 --options Makefile.options "
+                        "parameterfiles/collision.param")
+    assert lines[1] == ("python3 -m venv .venv && .venv/bin/pip install -q -e '.[test]' && "
+                        ".venv/bin/python -m pytest -q -m \"not slow\"")
+    ci = open(os.path.join(REPO_ROOT, ".ci", "run")).read()
+    assert "set -euo pipefail" in ci and "sed -n 2p README" in ci
+    assert os.access(os.path.join(REPO_ROOT, ".ci", "run"), os.X_OK)
+    assert "## Performance" in lines and "(filled in by the benchmark scripts' reports)" in lines
+    for path in ("parameterfiles/collision.param", "Makefile.options"):
+        assert os.path.exists(os.path.join(REPO_ROOT, path)), path
+
+
+def test_python_m_and_console_script_agree(tmp_path):
+    script = os.path.join(os.path.dirname(sys.executable), "pygadget2")
+    if not os.path.exists(script):
+        pytest.skip("pygadget2 console script not installed")
+    a = subprocess.run([script], cwd=tmp_path, capture_output=True, text=True)
+    b = pygadget2([], tmp_path)
+    assert (a.returncode, a.stdout) == (b.returncode, b.stdout)
