@@ -26,7 +26,7 @@ import math
 import os
 import re
 import sys
-from typing import Dict, List, Optional
+from typing import Dict, List
 
 from .allvars import MAXLEN_FILENAME, MAXLEN_OUTPUTLIST
 from .endrun import EndRun
