@@ -451,14 +451,24 @@ def allocation_message(max_part: int, tree_alloc_factor: float, float_bytes: int
     return "\nAllocated %s MByte for BH-tree. %d\n\n" % (c_g(nbytes / (1024.0 * 1024.0)), size)
 
 
+def _node_arrays(max_nodes, fdt):
+    """`nf` and `ni` as two views of one buffer, so that a node's floats and ints share a row
+    (48 bytes with float32, as GADGET's struct NODE) for the cache during the walk."""
+    fdt = np.dtype(fdt)
+    idt = np.int32 if fdt.itemsize == 4 else np.int64
+    buf = np.zeros((max_nodes, 12), fdt)
+    nf = buf[:, :8]
+    ni = buf.view(idt)[:, 8:12]
+    return nf, ni
+
+
 def force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal, adaptive,
                     notreernd, rank=0):
     """Build the tree for the particles `P` (a `Particles`) on the cube and top-level tree of
     `domain` (a `domain.DomainState`).  `P.grav_cost` is updated by the tiny-node re-routing."""
     npart = P.n
     fdt = P.pos.dtype
-    nf = np.zeros((max_nodes, 8), fdt)
-    ni = np.zeros((max_nodes, 4), np.int32)
+    nf, ni = _node_arrays(max_nodes, fdt)
     suns = np.full((max_nodes, 8), -1, np.int32)
     vs = np.zeros((max_nodes, 3), fdt)
     hmax = np.zeros(max_nodes, fdt)
@@ -525,7 +535,7 @@ def _nearest(d, periodic, boxsize, boxhalf):
     return d
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def walk_target(px, py, pz, ptype, soft, aold, theta, mode, want_pot, unequal, adaptive,
                 periodic, boxsize, npart, max_nodes, nf, ni, maxsoft, nextnode_p, part,
                 part_type, hsml, n_gas, fsoft, export_row, domain_task):
@@ -551,10 +561,11 @@ def walk_target(px, py, pz, ptype, soft, aold, theta, mode, want_pot, unequal, a
     no = npart
     while no >= 0:
         if no < npart:
-            dx = part[no, 0] - px
-            dy = part[no, 1] - py
-            dz = part[no, 2] - pz
-            mass = np.float64(part[no, 3])
+            q = np.uint64(no)
+            dx = part[q, 0] - px
+            dy = part[q, 1] - py
+            dz = part[q, 2] - pz
+            mass = np.float64(part[q, 3])
             if periodic:
                 dx = _nearest(dx, periodic, boxsize, boxhalf)
                 dy = _nearest(dy, periodic, boxsize, boxhalf)
@@ -563,25 +574,25 @@ def walk_target(px, py, pz, ptype, soft, aold, theta, mode, want_pot, unequal, a
             if unequal:
                 if adaptive:
                     h = soft if ptype == 0 else fsoft[ptype]
-                    pt = part_type[no]
+                    pt = part_type[q]
                     if pt == 0 and no < n_gas:
-                        if h < hsml[no]:
-                            h = hsml[no]
+                        if h < hsml[q]:
+                            h = hsml[q]
                     elif h < fsoft[pt]:
                         h = fsoft[pt]
                 else:
                     h = fsoft[ptype]
-                    pt = part_type[no]
+                    pt = part_type[q]
                     if h < fsoft[pt]:
                         h = fsoft[pt]
-            no = nextnode_p[no]
+            no = nextnode_p[q]
         else:
             if no >= npart + max_nodes:  # pseudo particle
                 if mode == 0:
                     export_row[domain_task[no - (npart + max_nodes)]] = 1
                 no = nextnode_p[no - max_nodes]
                 continue
-            t = no - npart
+            t = np.uint64(no - npart)
             dx = nf[t, S0] - px
             dy = nf[t, S1] - py
             dz = nf[t, S2] - pz
@@ -672,7 +683,7 @@ def walk_target(px, py, pz, ptype, soft, aold, theta, mode, want_pot, unequal, a
     return ax, ay, az, pot, nint
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, error_model="numpy")
 def walk_targets(tpos, ttype, tsoft, toldacc, errtolforceacc, theta, mode, want_pot, unequal,
                  adaptive, periodic, boxsize, npart, max_nodes, nf, ni, maxsoft, nextnode_p, part,
                  part_type, hsml, n_gas, fsoft, export_flags, domain_task, nthreads):
