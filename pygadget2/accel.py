@@ -18,16 +18,10 @@ def _print_root(run, text):
 def compute_accelerations(run) -> None:
     from . import gravtree
 
-    second = run.extra["second"]
     _print_root(run, "Start force computation...\n")
     if run.cfg.PMGRID and run.state.pm_ti_endstep == run.state.ti_current:
         raise EndRun(1, "pygadget2: the PM long-range force (PMGRID) is not implemented yet.\n")
-    t0 = second()
-    gravtree.gravity_tree(run)
-    if run.params.TypeOfOpeningCriterion == 1 and run.state.ti_current == 0 and not getattr(
-            gravtree, "REPEATS_FIRST_WALK", False):
-        gravtree.gravity_tree(run)
-    run.state.cpu["Gravity"] += second() - t0
+    gravtree.gravity_tree(run)  # repeats the walk at Ti_Current == 0 with criterion 1; times CPU_Gravity
     if run.cfg.FORCETEST:
         from . import gravtree_forcetest
 

@@ -1,0 +1,63 @@
+"""Run pygadget2 on a GADGET-2 reference case, in a copy of the case directory.
+
+`../shared/reference/runs/<case>/` holds the case's `.param` (relative paths: ICs at
+`../../ICs/`, outputs in `output/`), its `Makefile.options` and `outputs.txt`.  The copy is laid
+out the same way under a temporary directory (`ICs/` is a symlink to the reference ICs), so the
+unchanged param file works, and pygadget2 is started exactly as a user would:
+`python -m pygadget2 --options Makefile.options <case>.param`.
+"""
+
+import os
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+REFERENCE_RUNS = SHARED / "reference" / "runs"
+REFERENCE_ICS = SHARED / "reference" / "ICs"
+
+
+@dataclass
+class CaseRun:
+    case: str
+    workdir: Path
+    returncode: int
+    stdout: str
+    stderr: str
+
+    @property
+    def output(self) -> Path:
+        return self.workdir / "output"
+
+    @property
+    def reference(self) -> Path:
+        return REFERENCE_RUNS / self.case
+
+    def gadget_lines(self):
+        """stdout without pygadget2's own `pygadget2:` lines."""
+        return [line for line in self.stdout.splitlines() if not line.startswith("pygadget2:")]
+
+
+def run_case(case: str, tmp_root: Path, extra_env=None, timeout=1200) -> CaseRun:
+    """Copy the case's inputs to tmp_root/runs/<case>/ and run pygadget2 there."""
+    source = REFERENCE_RUNS / case
+    workdir = tmp_root / "runs" / case
+    workdir.mkdir(parents=True)
+    (workdir / "output").mkdir()
+    ics = tmp_root / "ICs"
+    if not ics.exists():
+        ics.symlink_to(REFERENCE_ICS)
+    for name in (case + ".param", "Makefile.options", "outputs.txt"):
+        if (source / name).exists():
+            shutil.copy(source / name, workdir / name)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    env.setdefault("PYGADGET2_CACHE_DIR", str(REPO / ".pygadget2-cache"))
+    if extra_env:
+        env.update(extra_env)
+    proc = subprocess.run([sys.executable, "-m", "pygadget2", "--options", "Makefile.options", case + ".param"],
+                          cwd=workdir, env=env, capture_output=True, text=True, timeout=timeout)
+    return CaseRun(case, workdir, proc.returncode, proc.stdout, proc.stderr)
