@@ -164,7 +164,6 @@ def tree_force_once(run):
 def _finish_forces(run, cfg, targets, acc, cost):
     """Store the walk result and apply GADGET's post-walk steps in FLOAT, in its order."""
     P = run.P
-    st = run.state
     fdt = P.grav_accel.dtype
     G = float(run.units.G)
     hubble = float(run.units.Hubble)
@@ -186,7 +185,6 @@ def _finish_forces(run, cfg, targets, acc, cost):
         if fac != 0:
             ga = (ga.astype(np.float64) + fac * pos).astype(fdt)
     P.grav_accel[targets] = ga
-    del st
 
 
 def _write_timings(run, ntot, nexport, iter_count, costtotal, ewaldcount, timetree):
