@@ -172,14 +172,6 @@ def open_outputfiles(run) -> None:
     """GADGET-2's `open_outputfiles()`: the four logs ("w" for flag 0, else "a"), and with
     FORCETEST an empty forcetest.txt for flag 0."""
     is_root = run.comm.rank == 0
-    if is_root:  # GADGET-2's opening order decides which failure is reported
-        mode = "w" if run.restart_flag == 0 else "a"
-        for tag in ("CpuFile", "InfoFile", "EnergyFile", "TimingsFile"):
-            path = run.params.OutputDir + getattr(run.params, tag)
-            try:
-                open(path, mode).close()
-            except OSError:
-                raise EndRun(1, "error in opening file '%s'\n" % path, collective=False)
     run.logs = LogFiles(run.params.OutputDir, run.params, run.restart_flag, is_root)
     if is_root and run.cfg.FORCETEST and run.restart_flag == 0:
         path = run.params.OutputDir + "forcetest.txt"

@@ -25,6 +25,9 @@ class EndRun(Exception):
         self.message = message
         self.collective = (self.code == 0) if collective is None else collective
 
+    def __reduce__(self):  # picklable, so that one rank's error can be sent to the others
+        return (EndRun, (self.code, self.message, self.collective))
+
     def exit_status(self) -> int:
         """The process exit status GADGET-2 gets for this error level (MPI_Abort(n) -> n & 255)."""
         return self.code & 255

@@ -11,31 +11,41 @@ they are not computed here.
 import numpy as np
 from numba import njit
 
+from .driftfac import table_factor
 from .logs import c_g
 
 
 @njit(cache=True)
 def _energy_sums(mass, potential, vel, grav_accel, grav_pm, ptype, ti_begstep, ti_endstep,
-                 hydro_accel, entropy, dt_entropy, density, kick_g, kick_h, kick_pm, entr_dt,
-                 pair_index, use_pm, a1, a2, a3, gamma_minus1, isotherm):
+                 hydro_accel, entropy, dt_entropy, density, ti_current, interval, comoving,
+                 gravkick_table, hydrokick_table, log_tb, log_tm, kick_pm, use_pm,
+                 a1, a2, a3, gamma_minus1, isotherm):
     mass_comp = np.zeros(6)
     pot_comp = np.zeros(6)
     kin_comp = np.zeros(6)
     int_comp = np.zeros(6)
     for i in range(mass.shape[0]):
         t = ptype[i]
-        j = pair_index[i]
+        mid = (ti_begstep[i] + ti_endstep[i]) // 2
+        dt_entr = (ti_current - mid) * interval
+        if comoving:
+            kick_g = (table_factor(gravkick_table, log_tb, log_tm, interval, ti_begstep[i], ti_current)
+                      - table_factor(gravkick_table, log_tb, log_tm, interval, ti_begstep[i], mid))
+            kick_h = (table_factor(hydrokick_table, log_tb, log_tm, interval, ti_begstep[i], ti_current)
+                      - table_factor(hydrokick_table, log_tb, log_tm, interval, ti_begstep[i], mid))
+        else:
+            kick_g = kick_h = dt_entr
         mass_comp[t] += mass[i]
         pot_comp[t] += 0.5 * mass[i] * potential[i] / a1
-        v0 = vel[i, 0] + grav_accel[i, 0] * kick_g[j]
-        v1 = vel[i, 1] + grav_accel[i, 1] * kick_g[j]
-        v2 = vel[i, 2] + grav_accel[i, 2] * kick_g[j]
+        v0 = vel[i, 0] + grav_accel[i, 0] * kick_g
+        v1 = vel[i, 1] + grav_accel[i, 1] * kick_g
+        v2 = vel[i, 2] + grav_accel[i, 2] * kick_g
         entr = 0.0
         if t == 0:
-            v0 += hydro_accel[i, 0] * kick_h[j]
-            v1 += hydro_accel[i, 1] * kick_h[j]
-            v2 += hydro_accel[i, 2] * kick_h[j]
-            entr = entropy[i] + dt_entropy[i] * entr_dt[j]
+            v0 += hydro_accel[i, 0] * kick_h
+            v1 += hydro_accel[i, 1] * kick_h
+            v2 += hydro_accel[i, 2] * kick_h
+            entr = entropy[i] + dt_entropy[i] * dt_entr
         if use_pm:
             v0 += grav_pm[i, 0] * kick_pm
             v1 += grav_pm[i, 1] * kick_pm
@@ -52,45 +62,21 @@ def _energy_sums(mass, potential, vel, grav_accel, grav_pm, ptype, ti_begstep, t
 
 def compute_global_quantities(run):
     """(MassComp, EnergyPotComp, EnergyKinComp, EnergyIntComp) summed over all ranks (on rank 0)."""
-    from .timestep import _sph_views
+    from .timestep import _sph_views, kick_tables
 
     P = run.P
     st = run.state
     comoving = bool(run.params.ComovingIntegrationOn)
     a = st.time if comoving else 1.0
-    mid = (P.ti_begstep.astype(np.int64) + P.ti_endstep) // 2
-    pairs = np.stack([P.ti_begstep.astype(np.int64), mid], axis=1)
-    unique_pairs, pair_index = np.unique(pairs, axis=0, return_inverse=True)
-    kick_g, kick_h, entr_dt = _sync_kicks(run, unique_pairs, comoving)
-    kick_pm = _pm_sync_kick(run, comoving)
+    gravkick, hydrokick, log_tb, log_tm = kick_tables(run, comoving)
     sph = _sph_views(run)
     gamma = 1.0 if run.cfg.ISOTHERM_EQS else 5.0 / 3
     sums = _energy_sums(P.mass, P.potential, P.vel, P.grav_accel, P.grav_pm, P.type, P.ti_begstep,
                         P.ti_endstep, sph["hydro_accel"], sph["entropy"], sph["dt_entropy"],
-                        sph["density"], kick_g, kick_h, kick_pm, entr_dt,
-                        pair_index.reshape(-1).astype(np.int64), bool(run.cfg.PMGRID),
-                        a, a * a, a * a * a, gamma - 1, bool(run.cfg.ISOTHERM_EQS))
+                        sph["density"], st.ti_current, st.timebase_interval, comoving,
+                        gravkick, hydrokick, log_tb, log_tm, _pm_sync_kick(run, comoving),
+                        bool(run.cfg.PMGRID), a, a * a, a * a * a, gamma - 1, bool(run.cfg.ISOTHERM_EQS))
     return tuple(run.comm.reduce_sum(s) for s in sums)
-
-
-def _sync_kicks(run, pairs, comoving):
-    """Kick from the step midpoint to Ti_Current for each distinct (Ti_begstep, midpoint)."""
-    st = run.state
-    interval = st.timebase_interval
-    ti_now = st.ti_current
-    entr_dt = (ti_now - pairs[:, 1]) * interval
-    if not comoving:
-        return entr_dt.copy(), entr_dt.copy(), entr_dt
-    from . import driftfac
-
-    n = pairs.shape[0]
-    kg = np.empty(n)
-    kh = np.empty(n)
-    for k in range(n):
-        beg, mid = int(pairs[k, 0]), int(pairs[k, 1])
-        kg[k] = driftfac.get_gravkick_factor(run, beg, ti_now) - driftfac.get_gravkick_factor(run, beg, mid)
-        kh[k] = driftfac.get_hydrokick_factor(run, beg, ti_now) - driftfac.get_hydrokick_factor(run, beg, mid)
-    return kg, kh, entr_dt
 
 
 def _pm_sync_kick(run, comoving):

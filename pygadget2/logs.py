@@ -16,7 +16,7 @@ import os
 
 from .endrun import EndRun
 
-LOG_TAGS = ("EnergyFile", "InfoFile", "TimingsFile", "CpuFile")
+LOG_TAGS = ("CpuFile", "InfoFile", "EnergyFile", "TimingsFile")  # GADGET-2's opening order
 LOG_NAMES = {"EnergyFile": "energy", "InfoFile": "info", "TimingsFile": "timings", "CpuFile": "cpu"}
 
 

@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit
 
 from .allvars import TIMEBASE
+from .driftfac import table_factor
 from .endrun import EndRun
 from .logs import c_g
 
@@ -347,23 +348,30 @@ def _pseudosymmetric_step(i, ti_step, aphys, old_step, ptype, ids, aphys_old, rn
 
 
 @njit(cache=True)
-def kick_particles(active, steps, ti_endstep, ti_begstep, ptype, vel, grav_accel, mass,
-                   kick_g, kick_h, kick_g2, kick_h2, kick_e, pair_index,
+def _kick_factor(comoving, table, log_tb, log_tm, interval, ti0, ti1):
+    """Kick/drift factor from ti0 to ti1: a table lookup (comoving) or (ti1-ti0)*interval."""
+    if comoving:
+        return table_factor(table, log_tb, log_tm, interval, ti0, ti1)
+    return (ti1 - ti0) * interval
+
+
+@njit(cache=True)
+def kick_particles(active, steps, ti_endstep, ti_begstep, ptype, vel, grav_accel,
+                   comoving, gravkick_table, hydrokick_table, log_tb, log_tm,
                    hydro_accel, vel_pred, grav_pm, dt_gravkick_b, use_pm,
                    entropy, dt_entropy, density, min_egy_spec, gamma_minus1, a3inv, interval,
                    dv_out):
     """Apply the new steps and GADGET's kick to the active particles.
 
-    The kick factors for active particle k are kick_*[pair_index[k]] (computed by the driver
-    for each distinct (midpoint, new midpoint) pair).  dv_out[k] receives the FLOAT velocity
-    change used for the dynamic tree update.
+    The kick runs from the old step's midpoint to the new step's midpoint (C integer
+    divisions); dv_out[k] receives the FLOAT velocity change used for the dynamic tree update.
     """
     for k in range(active.shape[0]):
         i = active[k]
         ti_step = steps[k]
-        j = pair_index[k]
-        dt_gravkick = kick_g[j]
-        dt_hydrokick = kick_h[j]
+        tstart = (ti_begstep[i] + ti_endstep[i]) // 2
+        tend = ti_endstep[i] + ti_step // 2
+        dt_gravkick = _kick_factor(comoving, gravkick_table, log_tb, log_tm, interval, tstart, tend)
         ti_begstep[i] = ti_endstep[i]
         ti_endstep[i] = ti_begstep[i] + ti_step
         for d in range(3):
@@ -371,13 +379,16 @@ def kick_particles(active, steps, ti_endstep, ti_begstep, ptype, vel, grav_accel
             dv_out[k, d] = dv
             vel[i, d] = vel[i, d] + dv
         if ptype[i] == 0:
+            dt_hydrokick = _kick_factor(comoving, hydrokick_table, log_tb, log_tm, interval, tstart, tend)
+            dt_gravkick2 = _kick_factor(comoving, gravkick_table, log_tb, log_tm, interval, ti_begstep[i], tend)
+            dt_hydrokick2 = _kick_factor(comoving, hydrokick_table, log_tb, log_tm, interval, ti_begstep[i], tend)
             for d in range(3):
                 dv_out[k, d] = dv_out[k, d] + hydro_accel[i, d] * dt_hydrokick
                 vel[i, d] = vel[i, d] + hydro_accel[i, d] * dt_hydrokick
-                vel_pred[i, d] = vel[i, d] - kick_g2[j] * grav_accel[i, d] - kick_h2[j] * hydro_accel[i, d]
+                vel_pred[i, d] = vel[i, d] - dt_gravkick2 * grav_accel[i, d] - dt_hydrokick2 * hydro_accel[i, d]
                 if use_pm:
                     vel_pred[i, d] = vel_pred[i, d] + grav_pm[i, d] * dt_gravkick_b
-            dt_entr = kick_e[j]
+            dt_entr = (tend - tstart) * interval
             if dt_entropy[i] * dt_entr > -0.5 * entropy[i]:
                 entropy[i] = entropy[i] + dt_entropy[i] * dt_entr
             else:
@@ -390,6 +401,18 @@ def kick_particles(active, steps, ti_endstep, ti_begstep, ptype, vel, grav_accel
             dt_entr = (ti_step // 2) * interval
             if entropy[i] + dt_entropy[i] * dt_entr < 0.5 * entropy[i]:
                 dt_entropy[i] = -0.5 * entropy[i] / dt_entr
+
+
+def kick_tables(run, comoving):
+    """(gravkick table, hydrokick table, log TimeBegin, log TimeMax) for the kick kernels;
+    empty tables for Newtonian runs."""
+    if not comoving:
+        empty = np.zeros(1)
+        return empty, empty, 0.0, 1.0
+    from . import driftfac
+
+    drift, gravkick, hydrokick, log_tb, log_tm, _ = driftfac.kernel_arguments(run)
+    return gravkick, hydrokick, log_tb, log_tm
 
 
 # --------------------------------------------------------------------------------------
@@ -453,16 +476,10 @@ def _sph_views(run):
 def _kick(run, active, steps, sph, comoving, gamma, a3inv):
     st = run.state
     P = run.P
-    p = run.params
-    tstart = ((P.ti_begstep[active].astype(np.int64) + P.ti_endstep[active]) // 2)
-    tend = P.ti_endstep[active].astype(np.int64) + steps // 2
-    tbeg = P.ti_endstep[active].astype(np.int64)
-    pairs = np.stack([tstart, tend, tbeg], axis=1)
-    unique_pairs, pair_index = np.unique(pairs, axis=0, return_inverse=True)
-    kick_g, kick_h, kick_g2, kick_h2, kick_e = _kick_factors(run, unique_pairs, comoving)
+    gravkick, hydrokick, log_tb, log_tm = kick_tables(run, comoving)
     dv = np.zeros((active.shape[0], 3), run.cfg.FLOAT_DTYPE)
-    kick_particles(active, steps, P.ti_endstep, P.ti_begstep, P.type, P.vel, P.grav_accel, P.mass,
-                   kick_g, kick_h, kick_g2, kick_h2, kick_e, pair_index.reshape(-1).astype(np.int64),
+    kick_particles(active, steps, P.ti_endstep, P.ti_begstep, P.type, P.vel, P.grav_accel,
+                   comoving, gravkick, hydrokick, log_tb, log_tm,
                    sph["hydro_accel"], sph["vel_pred"], P.grav_pm, 0.0, bool(run.cfg.PMGRID),
                    sph["entropy"], sph["dt_entropy"], sph["density"], run.units.MinEgySpec,
                    gamma - 1, a3inv, st.timebase_interval, dv)
@@ -470,26 +487,6 @@ def _kick(run, active, steps, sph, comoving, gamma, a3inv):
         from . import forcetree
 
         forcetree.kick_nodes(run.tree, active, dv, P.mass)
-
-
-def _kick_factors(run, pairs, comoving):
-    """Kick factors for each distinct (tstart, tend, Ti_endstep) triple (algorithms.md §8.3)."""
-    interval = run.state.timebase_interval
-    tstart, tend, tbeg = pairs[:, 0], pairs[:, 1], pairs[:, 2]
-    if not comoving:
-        main = (tend - tstart) * interval
-        second = (tend - tbeg) * interval
-        return main, main.copy(), second, second.copy(), main.copy()
-    from . import driftfac
-
-    n = pairs.shape[0]
-    kg, kh, kg2, kh2 = (np.empty(n) for _ in range(4))
-    for k in range(n):
-        kg[k] = driftfac.get_gravkick_factor(run, int(tstart[k]), int(tend[k]))
-        kh[k] = driftfac.get_hydrokick_factor(run, int(tstart[k]), int(tend[k]))
-        kg2[k] = driftfac.get_gravkick_factor(run, int(tbeg[k]), int(tend[k]))
-        kh2[k] = driftfac.get_hydrokick_factor(run, int(tbeg[k]), int(tend[k]))
-    return kg, kh, kg2, kh2, (tend - tstart) * interval
 
 
 def tree_is_kept(run) -> bool:

@@ -124,14 +124,15 @@ def test_kick_rounds_dv_to_float_before_adding():
     P.grav_accel[:] = np.float32(3.3333333)
     active = np.array([0], np.int64)
     steps = np.array([1024], np.int32)
-    kick = np.array([1e-3 / 3])
+    interval = 1e-3 / 3 / 512  # the kick runs from tick 0 to the new midpoint, tick 512
     f = np.zeros(0, np.float32)
     f3 = np.zeros((0, 3), np.float32)
     dv = np.zeros((1, 3), np.float32)
-    timestep.kick_particles(active, steps, P.ti_endstep, P.ti_begstep, P.type, P.vel, P.grav_accel, P.mass,
-                            kick, kick, kick, kick, kick, np.array([0], np.int64), f3, f3, P.grav_pm, 0.0,
-                            False, f, f, f, 0.0, 2.0 / 3, 1.0, 1e-6, dv)
-    expected_dv = np.float32(np.float64(np.float32(3.3333333)) * kick[0])
+    table = np.zeros(1)
+    timestep.kick_particles(active, steps, P.ti_endstep, P.ti_begstep, P.type, P.vel, P.grav_accel,
+                            False, table, table, 0.0, 1.0, f3, f3, P.grav_pm, 0.0, False, f, f, f,
+                            0.0, 2.0 / 3, 1.0, interval, dv)
+    expected_dv = np.float32(np.float64(np.float32(3.3333333)) * (512 * interval))
     assert dv[0, 0] == expected_dv
     assert P.vel[0, 0] == np.float32(np.float32(1.0) + expected_dv)
     assert P.ti_begstep[0] == 0 and P.ti_endstep[0] == 1024

@@ -84,20 +84,30 @@ def write_format1_ics(path, pos, vel, ids, types, mass_table):
     return snapformat.write_snapshot(snap, path, fmt=1)
 
 
+def _make_output_dir(path):
+    if path and not os.path.isdir(path):
+        os.makedirs(path)
+        print("created the example's OutputDir %s/" % path)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("output", nargs="?", default=os.path.join("ICs", "collision.dat"))
     parser.add_argument("--n", type=int, default=4000, help="particles per sphere (default 4000)")
     parser.add_argument("--seed", type=int, default=20261213)
     parser.add_argument("--force", action="store_true", help="overwrite an existing file")
+    parser.add_argument("--output-dir", default=os.path.join("output", "collision"),
+                        help="the example's OutputDir, created if missing (GADGET-2 needs it to exist)")
     args = parser.parse_args(argv)
     if os.path.exists(args.output) and not args.force:
         print("%s exists; keeping it (use --force to remake it)" % args.output)
+        _make_output_dir(args.output_dir)
         return 0
     pos, vel, ids, types, mass_table = collision_ics(args.n, seed=args.seed)
     os.makedirs(os.path.dirname(args.output) or ".", exist_ok=True)
     write_format1_ics(args.output, pos, vel, ids, types, mass_table)
     print("wrote %s: %d particles (types 1 and 2)" % (args.output, ids.size))
+    _make_output_dir(args.output_dir)
     return 0
 
 

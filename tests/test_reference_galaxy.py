@@ -1,0 +1,163 @@
+"""The collisionless galaxy cases of GADGET-2's reference runs, re-run by pygadget2 and compared
+with GADGET-2's own outputs in place (issue #4 checks).
+
+Each case runs once per session in a temporary copy of its case directory (see
+`reference_runs.py`), from the case's unchanged `.param` and `Makefile.options`.
+The long `galaxy_np1` comparison is marked `slow`.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from reference_runs import REFERENCE_RUNS, run_case
+
+pytestmark = pytest.mark.skipif(not REFERENCE_RUNS.is_dir(),
+                                reason="GADGET-2 reference runs not found at %s" % REFERENCE_RUNS)
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory):
+    done = {}
+
+    def get(case):
+        if case not in done:
+            done[case] = run_case(case, tmp_path_factory.mktemp(case))
+        return done[case]
+
+    return get
+
+
+def reference_stdout(case):
+    return (REFERENCE_RUNS / case / "stdout.txt").read_text().splitlines()
+
+
+def test_galaxy_fmt1_stdout_and_info_match_gadget(cases):
+    run = cases("galaxy_fmt1")
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    assert run.gadget_lines() == reference_stdout("galaxy_fmt1")
+    assert (run.output / "info.txt").read_bytes() == (run.reference / "output" / "info.txt").read_bytes()
+
+
+def test_galaxy_fmt1_energy_first_line_exact_then_1e4(cases):
+    from pygadget2.tools.compare import compare_logs
+
+    run = cases("galaxy_fmt1")
+    ours = (run.output / "energy.txt").read_text().splitlines()
+    ref = (run.reference / "output" / "energy.txt").read_text().splitlines()
+    assert len(ours) == len(ref)
+    assert ours[0] == ref[0]
+    rep = compare_logs(run.output / "energy.txt", run.reference / "output" / "energy.txt", rtol=1e-4)
+    assert rep.ok, rep.format()
+
+
+def test_galaxy_fmt1_timings_and_cpu_have_gadget_shape(cases):
+    from pygadget2.tools.compare import compare_logs
+
+    run = cases("galaxy_fmt1")
+    for name in ("timings.txt", "cpu.txt"):
+        rep = compare_logs(run.output / name, run.reference / "output" / name, judge_numbers=False)
+        assert rep.ok, rep.format()
+    # the numbers that are not wall-clock times must agree too
+    ours = [l for l in (run.output / "timings.txt").read_text().splitlines() if l.startswith(("Nf=", "max. nodes"))]
+    ref = [l for l in (run.reference / "output" / "timings.txt").read_text().splitlines()
+           if l.startswith(("Nf=", "max. nodes"))]
+    assert ours == ref
+
+
+def test_galaxy_fmt1_snapshots_within_gadget_rounding(cases):
+    from pygadget2.tools.compare import compare_dirs
+
+    run = cases("galaxy_fmt1")
+    rep = compare_dirs(run.output, run.reference / "output", rtol=1e-5, atol=1e-6)
+    assert [name for name, _ in rep.snapshots] == ["snapshot_000", "snapshot_001", "snapshot_002", "snapshot_003"]
+    for name, snap in rep.snapshots:
+        assert snap.ok, snap.format()
+
+
+@pytest.mark.parametrize("case", ["galaxy_fmt2", "galaxy_fmt3"])
+def test_galaxy_other_formats_match_gadget(cases, case):
+    from pygadget2.tools.compare import compare_dirs
+
+    run = cases(case)
+    assert run.returncode == 0, run.stdout[-2000:]
+    rep = compare_dirs(run.output, run.reference / "output", rtol=1e-5, atol=1e-6)
+    assert len(rep.snapshots) == 4 and not rep.missing, rep.format()
+    assert rep.ok, rep.format()
+
+
+def test_galaxy_extra_blocks_pot_acce_tstp_within_1e5(cases):
+    from pygadget2.tools.compare import compare_snapshots
+
+    run = cases("galaxy_extra_fmt2")
+    assert run.returncode == 0, run.stdout[-2000:]
+    for k in range(4):
+        name = "snapshot_%03d" % k
+        rep = compare_snapshots(run.output / name, run.reference / "output" / name)
+        for block in ("POT", "ACCE", "TSTP"):
+            diff = rep.field(block)
+            assert diff is not None, "%s missing in %s" % (block, name)
+            assert diff.max_rel <= 1e-5, rep.format()
+
+
+def test_galaxy_error818_message_and_exit_status(cases):
+    run = cases("galaxy_error818")
+    assert run.returncode == 50  # endrun(818) -> MPI_Abort(818) -> 818 & 255
+    assert run.gadget_lines() == reference_stdout("galaxy_error818")
+
+
+def _forcetest_rows(path):
+    rows = np.loadtxt(path)
+    return rows.reshape(-1, 12)
+
+
+def test_galaxy_forcetest_same_particles_direct_and_tree_forces(cases):
+    run = cases("galaxy_forcetest")
+    assert run.returncode == 0, run.stdout[-2000:]
+    ours = _forcetest_rows(run.output / "forcetest.txt")
+    ref = _forcetest_rows(run.reference / "output" / "forcetest.txt")
+    assert ours.shape == ref.shape
+    # same particles selected at every step: type, time and position columns agree
+    assert np.array_equal(ours[:, 0], ref[:, 0])
+    assert np.array_equal(ours[:, 1], ref[:, 1])
+    np.testing.assert_allclose(ours[:, 3:6], ref[:, 3:6], rtol=1e-5, atol=1e-6)
+    direct_rel = _rel(ours[:, 6:9], ref[:, 6:9])
+    assert direct_rel.max() <= 1e-5
+    step0 = ref[:, 1] == 0
+    tree_rel = _rel(ours[step0, 9:12], ref[step0, 9:12])
+    assert np.median(tree_rel) <= 1e-5
+    assert np.percentile(tree_rel, 99) <= 1e-3
+
+
+def _rel(a, b):
+    return np.linalg.norm(a - b, axis=1) / np.linalg.norm(b, axis=1)
+
+
+@pytest.mark.slow
+def test_galaxy_np1_full_run_against_gadget_spread(cases):
+    """t = 0 -> 1 (513 steps): info.txt identical for >= 100 steps, snapshot differences no larger
+    than GADGET-2's own np 1 vs np 2 differences, energy drift within 1.5x GADGET-2's."""
+    from pygadget2.tools.compare import compare_snapshots
+
+    run = cases("galaxy_np1")
+    assert run.returncode == 0, run.stdout[-2000:]
+    ours = (run.output / "info.txt").read_text().split("\n\n")
+    ref = (run.reference / "output" / "info.txt").read_text().split("\n\n")
+    assert ours[:101] == ref[:101]
+    np2 = REFERENCE_RUNS / "galaxy_np2" / "output"
+    for k in range(6):
+        name = "snapshot_%03d" % k
+        ours_vs_gadget = compare_snapshots(run.output / name, run.reference / "output" / name).field("POS")
+        gadget_spread = compare_snapshots(np2 / name, run.reference / "output" / name).field("POS")
+        assert ours_vs_gadget.max_abs <= max(gadget_spread.max_abs, 1e-6), (name, ours_vs_gadget, gadget_spread)
+    drift_ours = _energy_drift(run.output / "energy.txt")
+    drift_ref = _energy_drift(run.reference / "output" / "energy.txt")
+    assert drift_ours <= 1.5 * drift_ref + 1e-12
+
+
+def _energy_drift(path):
+    """|E_end - E_start| / |E_start| of kinetic + potential (columns 4 and 3)."""
+    e = np.loadtxt(path)
+    total = e[:, 2] + e[:, 3]
+    return abs(total[-1] - total[0]) / abs(total[0]) if total[0] != 0 else math.inf
