@@ -1,0 +1,163 @@
+#!/usr/bin/env python3
+"""Whole-run benchmark: pygadget2 against GADGET-2's reference run figures (issue #4 performance).
+
+For a reference case (default `galaxy_np1`, the 513-step galaxy run) this runs pygadget2 in a
+temporary copy of the case directory, exactly as the tests do, and reports side by side with
+the case's `run.json` (GADGET-2.0.7 built with mpicc -O3 on the same kind of machine):
+
+* wall time of the whole run, and the ratio to GADGET-2's;
+* peak resident memory, and the memory per particle above the interpreter's fixed cost (the
+  fixed cost is measured by the same run on a 1000-particle subset of the ICs, 1 step);
+* warm start: seconds from process start to the `Begin Step 0` line with numba's cache filled.
+
+Not a test: it measures, it does not judge.  Run it on a quiet machine:
+
+    .venv/bin/python tools/bench_run.py [--case galaxy_np1] [--threads N]
+"""
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+RUNS = REPO.parent / "shared" / "reference" / "runs"
+ICS = REPO.parent / "shared" / "reference" / "ICs"
+
+
+def prepare(case: str, root: Path, ic_override=None, param_changes=None) -> Path:
+    """A copy of the case directory under root/runs/<case>, ICs reachable as ../../ICs/."""
+    work = root / "runs" / case
+    (work / "output").mkdir(parents=True)
+    ics = root / "ICs"
+    if ic_override is None:
+        ics.symlink_to(ICS)
+    else:
+        ics.mkdir()
+        for name in os.listdir(ICS):
+            (ics / name).symlink_to(ICS / name)
+        target = ics / Path(ic_override[0]).name
+        target.unlink()
+        shutil.copy(ic_override[1], target)
+    for name in (case + ".param", "Makefile.options", "outputs.txt"):
+        if (RUNS / case / name).exists():
+            shutil.copy(RUNS / case / name, work / name)
+    if param_changes:
+        lines = (work / (case + ".param")).read_text().splitlines()
+        out = []
+        for line in lines:
+            words = line.split()
+            if words and words[0] in param_changes:
+                line = "%s %s" % (words[0], param_changes[words[0]])
+            out.append(line)
+        (work / (case + ".param")).write_text("\n".join(out) + "\n")
+    return work
+
+
+def run_timed(work: Path, case: str, threads):
+    """Run pygadget2; returns (wall seconds, seconds to 'Begin Step 0', peak RSS in kB)."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    env.setdefault("PYGADGET2_CACHE_DIR", str(REPO / ".pygadget2-cache"))
+    if threads:
+        env["NUMBA_NUM_THREADS"] = str(threads)
+    cmd = ["/usr/bin/time", "-f", "%M", sys.executable, "-u", "-m", "pygadget2",
+           "--options", "Makefile.options", case + ".param"]
+    start = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first_step = None
+    for line in proc.stdout:
+        if first_step is None and line.startswith("Begin Step 0"):
+            first_step = time.perf_counter() - start
+    stderr = proc.stderr.read()
+    proc.wait()
+    wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise SystemExit("pygadget2 failed (%d):\n%s" % (proc.returncode, stderr[-2000:]))
+    rss_kb = int(stderr.strip().splitlines()[-1])
+    return wall, first_step, rss_kb
+
+
+def small_ics(case: str, n: int, dest: Path):
+    """The first n particles of the case's IC file (format 1), for the fixed-cost run."""
+    from pygadget2 import snapformat
+
+    param = (RUNS / case / (case + ".param")).read_text().split()
+    ic_rel = param[param.index("InitCondFile") + 1]
+    snap = snapformat.read_snapshot(str(ICS / Path(ic_rel).name))
+    keep = {}
+    left = n
+    for t in range(6):
+        take = min(left, snap.npart[t])
+        keep[t] = take
+        left -= take
+    data = {name: {t: arr[:keep[t]] for t, arr in per_type.items() if keep[t]} for name, per_type in snap.data.items()}
+    npart = [keep[t] for t in range(6)]
+    header = snapformat.make_header(snap.header_raw, npart, npart)
+    small = snapformat.Snapshot(header=np.frombuffer(header, snapformat.HEADER_DTYPE, 1)[0], header_raw=header,
+                                data=data, format=1, file_npart=[npart], file_headers=[header])
+    snapformat.write_snapshot(small, str(dest), fmt=1)
+    return ic_rel, dest, sum(npart)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--case", default="galaxy_np1")
+    parser.add_argument("--threads", type=int, default=None, help="numba threads (default: all cores)")
+    args = parser.parse_args(argv)
+    ref = json.loads((RUNS / args.case / "run.json").read_text())
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        work = prepare(args.case, tmp / "full")
+        run_timed(work, args.case, args.threads)  # fills numba's cache (if needed)
+        shutil.rmtree(tmp / "full")
+        work = prepare(args.case, tmp / "full")
+        wall, first_step, rss = run_timed(work, args.case, args.threads)
+        n_full = int(sum(int(x) for x in _npart_of(work, args.case)))
+        ic_rel, small_file, n_small = small_ics(args.case, 1000, tmp / "small.dat")
+        work_small = prepare(args.case, tmp / "small", ic_override=(ic_rel, small_file),
+                             param_changes={"TimeMax": "0.00390625", "MaxSizeTimestep": "0.001",
+                                                               "TimeBetSnapshot": "1"})
+        _, _, rss_small = run_timed(work_small, args.case, args.threads)
+    per_particle = (rss - rss_small) * 1024.0 / (n_full - n_small)
+    gadget_per_particle = ref["max_rss_kb_one_rank"] * 1024.0 / n_full
+    print("pygadget2 whole-run benchmark, case %s (%d particles, %s steps in GADGET-2)"
+          % (args.case, n_full, ref.get("steps")))
+    print("machine: %s, %d cores, numba threads: %s" % (_cpu_name(), os.cpu_count(), args.threads or "default"))
+    print("%-34s %12s %12s %8s" % ("", "pygadget2", "GADGET-2", "ratio"))
+    print("%-34s %12.1f %12.1f %8.2f" % ("wall time [s]", wall, ref["wall_s"], wall / ref["wall_s"]))
+    print("%-34s %12.1f %12.1f %8.2f" % ("peak RSS [MB]", rss / 1024, ref["max_rss_kb_one_rank"] / 1024,
+                                          rss / ref["max_rss_kb_one_rank"]))
+    print("%-34s %12.1f %12s" % ("fixed cost (1000-particle run) [MB]", rss_small / 1024, "-"))
+    print("%-34s %12.0f %12.0f %8.2f" % ("bytes per particle above fixed", per_particle, gadget_per_particle,
+                                          per_particle / gadget_per_particle))
+    print("%-34s %12.2f %12s" % ("warm start to 'Begin Step 0' [s]", first_step, "-"))
+    return 0
+
+
+def _npart_of(work, case):
+    from pygadget2 import snapformat
+
+    snap = snapformat.read_snapshot(str(work / "output" / "snapshot_000"))
+    return snap.npart
+
+
+def _cpu_name():
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
