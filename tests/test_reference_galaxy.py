@@ -8,6 +8,7 @@ The long `galaxy_np1` comparison is marked `slow`.
 
 import math
 
+import numba
 import numpy as np
 import pytest
 
@@ -151,13 +152,52 @@ def test_galaxy_np1_full_run_against_gadget_spread(cases):
         ours_vs_gadget = compare_snapshots(run.output / name, run.reference / "output" / name).field("POS")
         gadget_spread = compare_snapshots(np2 / name, run.reference / "output" / name).field("POS")
         assert ours_vs_gadget.max_abs <= max(gadget_spread.max_abs, 1e-6), (name, ours_vs_gadget, gadget_spread)
-    drift_ours = _energy_drift(run.output / "energy.txt")
-    drift_ref = _energy_drift(run.reference / "output" / "energy.txt")
+    drift_ours = _energy_drift(run.output, softening={1: 1.0, 2: 0.4})
+    drift_ref = _energy_drift(run.reference / "output", softening={1: 1.0, 2: 0.4})
     assert drift_ours <= 1.5 * drift_ref + 1e-12
 
 
-def _energy_drift(path):
-    """|E_end - E_start| / |E_start| of kinetic + potential (columns 4 and 3)."""
-    e = np.loadtxt(path)
-    total = e[:, 2] + e[:, 3]
-    return abs(total[-1] - total[0]) / abs(total[0]) if total[0] != 0 else math.inf
+def _energy_drift(output_dir, softening):
+    """|E(t=1) - E(0)| / |E(0)| with E = kinetic + softened potential energy of the first and the
+    last snapshot (the energy.txt of this option set has no potential energy: GADGET-2 only
+    computes it with COMPUTE_POTENTIAL_ENERGY).  The same direct sum is applied to both runs."""
+    from pygadget2 import snapformat
+
+    energies = []
+    for name in ("snapshot_000", "snapshot_005"):
+        snap = snapformat.read_snapshot(str(output_dir / name))
+        types = [t for t in range(6) if snap.npart[t]]
+        pos = np.concatenate([snap.get("POS", t) for t in types]).astype(np.float64)
+        vel = np.concatenate([snap.get("VEL", t) for t in types]).astype(np.float64)
+        mass = np.concatenate([snap.masses(t) for t in types])
+        h = np.concatenate([np.full(snap.npart[t], 2.8 * softening[t]) for t in types])
+        kinetic = 0.5 * np.sum(mass * np.sum(vel * vel, axis=1))
+        potential = 43007.1 * _pair_potential(pos, mass, h)
+        energies.append(kinetic + potential)
+    return abs(energies[1] - energies[0]) / abs(energies[0])
+
+
+@numba.njit(parallel=True, cache=True)
+def _pair_potential(pos, mass, h):
+    """-sum_{i<j} m_i m_j W(r_ij, max(h_i, h_j)) with GADGET-2's spline-softened potential / G."""
+    n = pos.shape[0]
+    partial = np.zeros(n)
+    for i in numba.prange(n):
+        acc = 0.0
+        for j in range(i + 1, n):
+            dx = pos[j, 0] - pos[i, 0]
+            dy = pos[j, 1] - pos[i, 1]
+            dz = pos[j, 2] - pos[i, 2]
+            r = np.sqrt(dx * dx + dy * dy + dz * dz)
+            hh = max(h[i], h[j])
+            if r >= hh:
+                acc -= mass[j] / r
+            else:
+                u = r / hh
+                if u < 0.5:
+                    wp = -2.8 + u * u * (5.333333333333 + u * u * (6.4 * u - 9.6))
+                else:
+                    wp = -3.2 + 0.066666666667 / u + u * u * (10.666666666667 + u * (-16.0 + u * (9.6 - 2.133333333333 * u)))
+                acc += mass[j] / hh * wp
+        partial[i] = mass[i] * acc
+    return partial.sum()
