@@ -8,17 +8,14 @@ that needs them stops at start-up with a clear message (see `init.refuse_unimple
 """
 
 from .endrun import EndRun
+from .logs import print_root
 
-
-def _print_root(run, text):
-    if run.comm.rank == 0:
-        print(text, end="", flush=True)
 
 
 def compute_accelerations(run) -> None:
     from . import gravtree
 
-    _print_root(run, "Start force computation...\n")
+    print_root(run, "Start force computation...\n")
     if run.cfg.PMGRID and run.state.pm_ti_endstep == run.state.ti_current:
         raise EndRun(1, "pygadget2: the PM long-range force (PMGRID) is not implemented yet.\n")
     gravtree.gravity_tree(run)  # repeats the walk at Ti_Current == 0 with criterion 1; times CPU_Gravity
@@ -28,4 +25,4 @@ def compute_accelerations(run) -> None:
         gravtree_forcetest.gravity_forcetest(run)
     if run.state.tot_n_gas > 0:
         raise EndRun(1, "pygadget2: SPH (density and hydro forces) is not implemented yet.\n")
-    _print_root(run, "force computation done.\n")
+    print_root(run, "force computation done.\n")

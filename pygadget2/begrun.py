@@ -21,15 +21,9 @@ from . import structs
 from .allvars import (BOLTZMANN, GRAVITY, HUBBLE, HYDROGEN_MASSFRAC, PROTONMASS,
                       SEC_PER_MEGAYEAR, Units, gamma_of)
 from .endrun import EndRun
-from .logs import LogFiles, c_g
+from .logs import LogFiles, c_g, print_root
 
 GADGETVERSION = "2.0"
-
-
-def _root_print(run, text: str) -> None:
-    if run.comm.rank == 0:
-        sys.stdout.write(text)
-        sys.stdout.flush()
 
 
 def banner(ntask: int) -> str:
@@ -86,7 +80,7 @@ def units_text(units: Units) -> str:
 
 
 def print_units(run) -> None:
-    _root_print(run, units_text(run.units))
+    print_root(run, units_text(run.units))
 
 
 # --- communication buffers (allocate.c) ----------------------------------------------------
@@ -122,7 +116,7 @@ def allocate_commbuffers(run) -> dict:
                      % c_g(nbytes / (1024.0 * 1024.0)), collective=True)
     sizes = commbuffer_sizes(mb, run.cfg)
     run.extra["bunch_sizes"] = sizes
-    _root_print(run,
+    print_root(run,
                 "\nAllocated %d MByte communication buffer per processor.\n\n" % mb
                 + "Communication buffer has room for %d particles in gravity computation\n" % sizes["force"]
                 + "Communication buffer has room for %d particles in density computation\n" % sizes["density"]
@@ -209,7 +203,7 @@ def _optional_hook(module_name: str, function: str):
 def begrun(run) -> None:
     """GADGET-2's `begrun()` on the run object (algorithms.md §12.1)."""
     cfg = run.cfg
-    _root_print(run, banner(run.comm.size))
+    print_root(run, banner(run.comm.size))
     if run.params is None:
         read_parameters(run)
     write_config_record(run)

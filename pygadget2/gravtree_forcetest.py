@@ -28,7 +28,6 @@ are gathered on every rank (`comm.allgather`); each rank then sums its own targe
 rank's particles, which gives the same per-rank partial sums.
 """
 
-import os
 import time
 
 import numba

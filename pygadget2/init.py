@@ -13,12 +13,9 @@ import numpy as np
 
 from .allvars import MAX_NGB, MAXTOPNODES
 from .endrun import EndRun
+from .logs import print_root
 from .system import make_second
 
-
-def _print_root(run, text):
-    if run.comm.rank == 0:
-        print(text, end="", flush=True)
 
 
 def refuse_unimplemented(run) -> None:
@@ -56,10 +53,8 @@ def init(run) -> None:
     comoving = bool(p.ComovingIntegrationOn)
     if comoving:
         st.timebase_interval = (math.log(st.time_max) - math.log(st.time_begin)) / (1 << 28)
-        a3 = st.time * st.time * st.time
     else:
         st.timebase_interval = (st.time_max - st.time_begin) / (1 << 28)
-        a3 = 1.0
     gravtree.set_softenings(run)
     st.num_current_ti_step = 0
     st.snapshot_file_count = 0
@@ -78,8 +73,8 @@ def init(run) -> None:
     st.num_forces_since_last_domain_decomp = 1 + st.tot_num_part * p.TreeDomainUpdateFrequency
     st.flag_full_step = True
     domain.domain_decomposition(run)
-    _print_root(run, "Begin Ngb-tree construction.\n")
-    _print_root(run, "Ngb-Tree contruction finished \n")
+    print_root(run, "Begin Ngb-tree construction.\n")
+    print_root(run, "Ngb-Tree contruction finished \n")
     st.tree_reconstruct_flag = True
 
 
@@ -110,8 +105,8 @@ def _print_allocations(run) -> None:
     max_nodes = int(run.params.TreeAllocFactor * max_part)
     node_bytes = structs.sizeof("NODE", run.cfg) + structs.sizeof("extNODE", run.cfg)
     total = (max_nodes + 1) * node_bytes + (max_part + MAXTOPNODES) * 4 + max_part * 4
-    _print_root(run, "allocated %g Mbyte for ngb search.\n" % (MAX_NGB * 4 / (1024.0 * 1024.0)))
-    _print_root(run, "\nAllocated %g MByte for BH-tree. %d\n\n" % (total / (1024.0 * 1024.0), node_bytes))
+    print_root(run, "allocated %g Mbyte for ngb search.\n" % (MAX_NGB * 4 / (1024.0 * 1024.0)))
+    print_root(run, "\nAllocated %g MByte for BH-tree. %d\n\n" % (total / (1024.0 * 1024.0), node_bytes))
     run.extra["max_part"] = max_part
     run.extra["max_nodes"] = max_nodes
 

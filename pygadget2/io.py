@@ -87,7 +87,7 @@ def _cosmo_factors(run):
 def local_blocks(run):
     """{block: {type: float32/ID array}} of this rank's particles, in memory order per type
     (formats.md §5 value formulas)."""
-    P, SphP, cfg, st, params = run.P, run.SphP, run.cfg, run.state, run.params
+    P, SphP, cfg, st = run.P, run.SphP, run.cfg, run.state
     n_gas = SphP.n if SphP is not None else 0
     a3inv, fac1, fac2 = _cosmo_factors(run)
     sqrt_a3inv = math.sqrt(a3inv)

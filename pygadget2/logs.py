@@ -40,6 +40,12 @@ def c_div(numerator, denominator) -> float:
     return numerator / denominator
 
 
+def print_root(run, text: str) -> None:
+    """Print GADGET-2 style stdout text (with its own newlines) on rank 0 only, flushed."""
+    if run.comm.rank == 0:
+        print(text, end="", flush=True)
+
+
 def d09(count: int) -> str:
     """GADGET's `%d%09d` print of a 64-bit count: `(int)(n/1e9)` then `(int)(n%1e9)` as %09d."""
     count = int(count)

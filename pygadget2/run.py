@@ -20,15 +20,11 @@ import time as _time
 import numpy as np
 
 from .allvars import TIMEBASE
-from .logs import c_g
+from .logs import c_g, print_root
 from .timestep import time_of_ti
 
 PROGRESS_INTERVAL_S = 5.0
 
-
-def _print_root(run, text):
-    if run.comm.rank == 0:
-        print(text, end="", flush=True)
 
 
 def run(run) -> None:
@@ -100,7 +96,7 @@ def _write_restart(run, reason: str) -> None:
     try:
         from .restart import write_restart
     except ImportError:
-        _print_root(run, "pygadget2: restart files are not implemented yet (%s); none written.\n" % reason)
+        print_root(run, "pygadget2: restart files are not implemented yet (%s); none written.\n" % reason)
         return
     write_restart(run)
 

@@ -21,7 +21,7 @@ from numba import njit
 from .allvars import TIMEBASE
 from .driftfac import table_factor
 from .endrun import EndRun
-from .logs import c_g
+from .logs import c_g, print_root
 
 INT_MIN = -2147483648
 
@@ -66,9 +66,9 @@ def find_next_outputtime(run, ti_curr: int) -> int:
         ti_next = _next_regular_output(run, ti_curr, comoving)
     if ti_next == -1:
         ti_next = 2 * TIMEBASE
-        _print_root(run, "\nThere is no valid time for a further snapshot file.\n")
+        print_root(run, "\nThere is no valid time for a further snapshot file.\n")
     else:
-        _print_root(run, "\nSetting next time for snapshot file to Time_next= %s\n\n"
+        print_root(run, "\nSetting next time for snapshot file to Time_next= %s\n\n"
                     % c_g(time_of_ti(run.state, comoving, ti_next)))
     return ti_next
 
@@ -100,10 +100,6 @@ def _next_regular_output(run, ti_curr: int, comoving: bool) -> int:
             raise EndRun(111, "Can't determine next output time.\n")
     return -1
 
-
-def _print_root(run, text: str) -> None:
-    if run.comm.rank == 0:
-        print(text, end="", flush=True)
 
 
 # --------------------------------------------------------------------------------------
@@ -159,11 +155,11 @@ def find_dt_displacement_constraint(run, hfac: float) -> float:
         asmth = _pm_smoothing_scale(run, t)
         if run.cfg.PMGRID and asmth < dmean:
             dt = p.MaxRMSDisplacementFac * hfac * asmth / rms
-        _print_root(run, "type=%d  dmean=%s asmth=%s minmass=%s a=%s  sqrt(<p^2>)=%s  dlogmax=%s\n"
+        print_root(run, "type=%d  dmean=%s asmth=%s minmass=%s a=%s  sqrt(<p^2>)=%s  dlogmax=%s\n"
                     % (t, c_g(dmean), c_g(asmth), c_g(min_mass[t]), c_g(run.state.time), c_g(rms), c_g(dt)))
         if dt < dt_displacement:
             dt_displacement = dt
-    _print_root(run, "displacement time constraint: %s  (%s)\n" % (c_g(dt_displacement), c_g(p.MaxSizeTimestep)))
+    print_root(run, "displacement time constraint: %s  (%s)\n" % (c_g(dt_displacement), c_g(p.MaxSizeTimestep)))
     return dt_displacement
 
 
@@ -525,7 +521,7 @@ def _update_present_steps(run, active, sph, rnd_table, gamma, fac1, fac2, fac3, 
     while ti_min > ti_step:
         ti_min >>= 1
     st.present_max_step = ti_min
-    _print_root(run, "Syn Range = %s  PresentMinStep = %d  PresentMaxStep = %d \n"
+    print_root(run, "Syn Range = %s  PresentMinStep = %d  PresentMaxStep = %d \n"
                 % (c_g(st.present_max_step / st.present_min_step), st.present_min_step, st.present_max_step))
 
 

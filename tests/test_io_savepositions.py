@@ -2,7 +2,6 @@
 
 import filecmp
 import os
-from types import SimpleNamespace
 
 import numpy as np
 import pytest

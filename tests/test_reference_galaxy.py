@@ -6,7 +6,6 @@ Each case runs once per session in a temporary copy of its case directory (see
 The long `galaxy_np1` comparison is marked `slow`.
 """
 
-import math
 
 import numba
 import numpy as np
