@@ -42,6 +42,7 @@ def init(run) -> None:
     run.extra.setdefault("second", make_second(bool(run.cfg.WALLCLOCK)))
     st.time = st.time_begin = p.TimeBegin
     st.time_max = p.TimeMax
+    st.err_tol_theta = p.ErrTolTheta  # zeroed after the first walk with TypeOfOpeningCriterion 1
     if p.ICFormat not in (1, 2, 3):
         raise EndRun(0, "ICFormat=%d not supported.\n" % p.ICFormat)
     read_ic.read_ic(run, p.InitCondFile)
