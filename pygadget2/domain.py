@@ -117,8 +117,12 @@ def topsplit(item_keys, item_counts, threshold, maxtopnodes, root_count):
             startkey[sub] = startkey[node] + i * sub_size
             pstart[sub] = pstart[node]
         ntop += 8
+        s = _log2_exact(sub_size)
         for p in range(pstart[node], pstart[node] + blocks[node]):
-            b = (item_keys[p] - startkey[node]) // sub_size
+            if s >= 0:
+                b = (item_keys[p] - startkey[node]) >> s
+            else:
+                b = (item_keys[p] - startkey[node]) // sub_size
             sub = daughter[node] + b
             if blocks[sub] == 0:
                 pstart[sub] = p
@@ -168,6 +172,46 @@ def leaf_of_key(key, daughter, size, startkey, leaf):
     return leaf[no]
 
 
+@numba.njit(cache=True, nogil=True)
+def _log2_exact(n):
+    """log2(n) if n is a power of two, else -1."""
+    if n <= 0 or (n & (n - 1)) != 0:
+        return -1
+    s = 0
+    while (np.int64(1) << s) < n:
+        s += 1
+    return s
+
+
+@numba.njit(cache=True)
+def daughter_shifts(size):
+    """Per top-level node, log2 of its daughters' size (-1 if that is not a power of two), so
+    that `(key - startkey) // (size // 8)` can be taken as a shift: Python's floor division by
+    2^s and the arithmetic shift by s agree for every integer."""
+    shift = np.empty(size.shape[0], np.int64)
+    for no in range(size.shape[0]):
+        shift[no] = _log2_exact(size[no] // 8)
+    return shift
+
+
+@numba.njit(cache=True, nogil=True)
+def leaf_of_key_shift(key, daughter, shift, size, startkey, leaf):
+    """:func:`leaf_of_key` with the divisions done as shifts (`shift` = daughter_shifts(size))."""
+    no = 0
+    while daughter[no] >= 0:
+        s = shift[no]
+        if s >= 0:
+            b = (key - startkey[no]) >> s
+        else:
+            b = (key - startkey[no]) // (size[no] // 8)
+        if b < 0:
+            b = 0
+        elif b > 7:
+            b = 7
+        no = daughter[no] + b
+    return leaf[no]
+
+
 @numba.njit(cache=True)
 def sum_cost(keys, grav_cost, ti_endstep, ti_begstep, ptype, daughter, size, startkey, leaf,
              nleaves):
@@ -175,8 +219,9 @@ def sum_cost(keys, grav_cost, ti_endstep, ti_begstep, ptype, daughter, size, sta
     work = np.zeros(nleaves, np.float64)
     cnt = np.zeros(nleaves, np.int64)
     cnt_sph = np.zeros(nleaves, np.int64)
+    shift = daughter_shifts(size)
     for n in range(keys.shape[0]):
-        no = leaf_of_key(keys[n], daughter, size, startkey, leaf)
+        no = leaf_of_key_shift(keys[n], daughter, shift, size, startkey, leaf)
         cost = 1.0 + np.float64(grav_cost[n])
         if ti_endstep[n] > ti_begstep[n]:
             work[no] += cost / (ti_endstep[n] - ti_begstep[n])

@@ -2,7 +2,8 @@
 
 Index convention (as GADGET's): `0 .. npart-1` are particles, `npart .. npart+max_nodes-1` are
 tree nodes (the root is `npart`), indices `>= npart+max_nodes` are pseudo-particles (top-level
-leaves of other ranks).  Node data live in two packed arrays indexed by `no - npart`:
+leaves of other ranks).  Node data live in one buffer `nb` (FLOAT, (max_nodes, NODE_WIDTH), a
+node per row, 64-byte aligned) seen through two views indexed by `no - npart`:
 
 * `nf` (FLOAT, (max_nodes, 8)): centre of mass s[0..2], mass, len, geometric centre c[0..2];
 * `ni` (int32, (max_nodes, 4)): bitflags, sibling, nextnode, father;
@@ -14,14 +15,18 @@ same way as in GADGET-2.
 
 Kernels (pure numba functions of arrays):
 
-* :func:`build_tree_kernel` – `force_treebuild_single` (root = domain cube, the empty top-level
+* :func:`create_empty_nodes`, :func:`insert_particles`, :func:`update_node_data`,
+  :func:`flag_localnodes` – `force_treebuild_single` (root = domain cube, the empty top-level
   nodes first, insertion in memory order with strict `>` in FLOAT, tiny-node random re-routing
   with the RndTable) + `force_update_node_recursive` (iterative, slot order) +
   `force_flag_localnodes`;
-* :func:`walk_target` – `force_treeevaluate` / `force_treeevaluate_potential` for one target
-  given as (position, type, softening, OldAcc), so particles imported from other ranks can be
-  walked the same way (`mode` 1 skips the top-level nodes as GADGET does);
-* :func:`walk_targets` – the parallel (prange) loop over a list of targets;
+* :func:`walk` – `force_treeevaluate` / `force_treeevaluate_potential` for a list of targets
+  (local particles, or imported ones given as (position, type, softening, OldAcc) with `mode`
+  1, which skips the top-level nodes as GADGET does).  The kernel is compiled once per option
+  set (:func:`walk_kernel`: UNEQUALSOFTENINGS, ADAPTIVE_GRAVSOFT_FORGAS, PERIODIC, potential,
+  criterion, mode are compile-time constants) and reads a per-walk copy of nodes and particles
+  as exact doubles (:func:`walk_arrays`); the summation order and every opening test are
+  GADGET's, so the results are bit for bit those of the straightforward walk;
 * :func:`kick_nodes`, :func:`drift_nodes`, :func:`update_len`, :func:`update_hmax` – the
   dynamic tree updates of §3.5.
 
@@ -36,7 +41,7 @@ import numpy as np
 
 from .endrun import EndRun
 from .peano import BITS_PER_DIMENSION, peano_hilbert_key
-from .domain import leaf_of_key
+from .domain import daughter_shifts, leaf_of_key_shift
 
 RNDTABLE = 3000
 MAXTOPNODES = 200000
@@ -44,6 +49,9 @@ MAXTOPNODES = 200000
 # column indices of nf / ni
 S0, S1, S2, MASS, LEN, C0, C1, C2 = range(8)
 BITFLAGS, SIBLING, NEXTNODE, FATHER = range(4)
+# the node buffer: nf = columns 0-7, ni = int columns 8-11 of one row
+NODE_WIDTH = 12
+NB_BITFLAGS, NB_SIBLING, NB_NEXTNODE, NB_FATHER = range(8, 12)
 
 
 @dataclass
@@ -63,6 +71,8 @@ class Tree:
     domain_node_index: np.ndarray  # (NTopleaves,) node index of each top-level leaf
     my_start: int = 0
     my_last: int = 0
+    nb: np.ndarray = None  # the node buffer (C order) that nf / ni view
+    nbi: np.ndarray = None  # its int view (columns NB_BITFLAGS .. NB_FATHER)
 
 
 # --------------------------------------------------------------------------------------------
@@ -153,13 +163,14 @@ def insert_particles(pos, ptype, pid, grav_cost, fsoft, rnd_table, notreernd, co
     """Insertion loop of `force_treebuild_single`.  Returns (numnodes, failed particle or -1)."""
     npart = pos.shape[0]
     nfree = numnodes  # slot of the next free node
+    top_shift = daughter_shifts(top_size)
     for i in range(npart):
         epsilon = fsoft[ptype[i]]
         key = peano_hilbert_key(np.int64((np.float64(pos[i, 0]) - corner[0]) * fac),
                                 np.int64((np.float64(pos[i, 1]) - corner[1]) * fac),
                                 np.int64((np.float64(pos[i, 2]) - corner[2]) * fac),
                                 BITS_PER_DIMENSION)
-        leaf = leaf_of_key(key, top_daughter, top_size, top_startkey, top_leaf)
+        leaf = leaf_of_key_shift(key, top_daughter, top_shift, top_size, top_startkey, top_leaf)
         th = domain_node_index[leaf]
         parent = -1
         subnode = 0
@@ -451,15 +462,24 @@ def allocation_message(max_part: int, tree_alloc_factor: float, float_bytes: int
     return "\nAllocated %s MByte for BH-tree. %d\n\n" % (c_g(nbytes / (1024.0 * 1024.0)), size)
 
 
+def aligned_zeros(shape, dtype, align=64):
+    """np.zeros(shape, dtype) whose data start at a multiple of `align` bytes (cache line)."""
+    dtype = np.dtype(dtype)
+    nbytes = int(np.prod(shape)) * dtype.itemsize
+    raw = np.zeros(nbytes + align, np.uint8)
+    start = (-raw.ctypes.data) % align
+    return raw[start:start + nbytes].view(dtype).reshape(shape)
+
+
 def _node_arrays(max_nodes, fdt):
-    """`nf` and `ni` as two views of one buffer, so that a node's floats and ints share a row
-    (48 bytes with float32, as GADGET's struct NODE) for the cache during the walk."""
+    """The node buffer `nb` (FLOAT, (max_nodes, NODE_WIDTH), C order), its int view `nbi` and
+    the views `nf` (columns 0-7) and `ni` (int columns 8-11): one node's floats and ints share
+    a row (as GADGET's struct NODE), for the cache during the walk."""
     fdt = np.dtype(fdt)
     idt = np.int32 if fdt.itemsize == 4 else np.int64
-    buf = np.zeros((max_nodes, 12), fdt)
-    nf = buf[:, :8]
-    ni = buf.view(idt)[:, 8:12]
-    return nf, ni
+    nb = aligned_zeros((max_nodes, NODE_WIDTH), fdt)
+    nbi = nb.view(idt)
+    return nb, nbi, nb[:, :8], nbi[:, 8:12]
 
 
 def force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal, adaptive,
@@ -468,7 +488,7 @@ def force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal
     `domain` (a `domain.DomainState`).  `P.grav_cost` is updated by the tiny-node re-routing."""
     npart = P.n
     fdt = P.pos.dtype
-    nf, ni = _node_arrays(max_nodes, fdt)
+    nb, nbi, nf, ni = _node_arrays(max_nodes, fdt)
     suns = np.full((max_nodes, 8), -1, np.int32)
     vs = np.zeros((max_nodes, 3), fdt)
     hmax = np.zeros(max_nodes, fdt)
@@ -505,6 +525,7 @@ def force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal
                      P.type, hsml, n_gas, fsoft, bool(unequal), bool(adaptive), nextnode_p, father_p)
     flag_localnodes(npart, ni, dni, domain.my_start, domain.my_last)
     return Tree(npart=npart, max_nodes=max_nodes, numnodes=int(numnodes), nf=nf, ni=ni, vs=vs,
+                nb=nb, nbi=nbi,
                 hmax=hmax, maxsoft=maxsoft, nextnode_p=nextnode_p, father_p=father_p,
                 domain_node_index=dni, my_start=domain.my_start, my_last=domain.my_last)
 
@@ -535,189 +556,271 @@ def _nearest(d, periodic, boxsize, boxhalf):
     return d
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def walk_target(px, py, pz, ptype, soft, aold, theta, mode, want_pot, unequal, adaptive,
-                periodic, boxsize, npart, max_nodes, nf, ni, maxsoft, nextnode_p, part,
-                part_type, hsml, n_gas, fsoft, export_row, domain_task):
-    """One tree walk (`force_treeevaluate`, or `force_treeevaluate_potential` if `want_pot`)
-    for a target at (px, py, pz) (doubles) of type `ptype`, gas softening `soft`
-    (ADAPTIVE_GRAVSOFT_FORGAS) and `aold = ErrTolForceAcc·OldAcc`; `theta` = ErrTolTheta
-    (0 → relative criterion).  `part` is (npart, 4) FLOAT [x, y, z, m] of the local particles.
-    `mode` 0 = local target (pseudo-particles set `export_row[task] = 1`), 1 = imported target.
-    Returns (ax, ay, az, pot, ninteractions); ninteractions < 0 signals endrun(986/988).
-    """
-    boxhalf = 0.5 * boxsize
-    ax = 0.0
-    ay = 0.0
-    az = 0.0
-    pot = 0.0
-    nint = 0
-    h = fsoft[ptype]
-    if adaptive and ptype == 0:
-        h = soft
-    h_inv = 1.0 / h if h > 0 else 0.0
-    h3_inv = h_inv * h_inv * h_inv
-    theta2 = theta  # (r2 * theta) * theta as in C
-    no = npart
-    while no >= 0:
-        if no < npart:
-            q = np.uint64(no)
-            dx = part[q, 0] - px
-            dy = part[q, 1] - py
-            dz = part[q, 2] - pz
-            mass = np.float64(part[q, 3])
-            if periodic:
-                dx = _nearest(dx, periodic, boxsize, boxhalf)
-                dy = _nearest(dy, periodic, boxsize, boxhalf)
-                dz = _nearest(dz, periodic, boxsize, boxhalf)
-            r2 = dx * dx + dy * dy + dz * dz
-            if unequal:
-                if adaptive:
-                    h = soft if ptype == 0 else fsoft[ptype]
-                    pt = part_type[q]
-                    if pt == 0 and no < n_gas:
-                        if h < hsml[q]:
-                            h = hsml[q]
-                    elif h < fsoft[pt]:
-                        h = fsoft[pt]
-                else:
-                    h = fsoft[ptype]
-                    pt = part_type[q]
-                    if h < fsoft[pt]:
-                        h = fsoft[pt]
-            no = nextnode_p[q]
-        else:
-            if no >= npart + max_nodes:  # pseudo particle
-                if mode == 0:
-                    export_row[domain_task[no - (npart + max_nodes)]] = 1
-                no = nextnode_p[no - max_nodes]
-                continue
-            t = np.uint64(no - npart)
-            dx = nf[t, S0] - px
-            dy = nf[t, S1] - py
-            dz = nf[t, S2] - pz
-            mass = np.float64(nf[t, MASS])
-            if periodic:
-                dx = _nearest(dx, periodic, boxsize, boxhalf)
-                dy = _nearest(dy, periodic, boxsize, boxhalf)
-                dz = _nearest(dz, periodic, boxsize, boxhalf)
-            r2 = dx * dx + dy * dy + dz * dz
-            bf = ni[t, BITFLAGS]
-            if mode == 1:
-                if (bf & 3) == 1:
-                    no = ni[t, SIBLING]
-                    continue
-            ln = nf[t, LEN]
-            if theta != 0.0:
-                if ln * ln > r2 * theta2 * theta2:
-                    no = ni[t, NEXTNODE]
-                    continue
+# The walk reads its own copy of the tree and of the particles, made at the start of each walk
+# (:func:`walk_arrays`): rows of doubles holding the exact double values of GADGET's FLOAT data
+# (and the few products the opening tests form from them, computed as the tests compute them),
+# with the links as int32 in the same row.  Columns of the node rows:
+WS0, WS1, WS2, WMASS, WOPEN_REL, WLIM, WC0, WC1, WC2, WOPEN_BH = range(10)
+WNODE = 12  # doubles per node row; int32 columns 2*10.. of the int view:
+WBITFLAGS, WSIBLING, WNEXTNODE = 20, 21, 22
+WPART = 6  # doubles per particle row: x, y, z, m, then int32 columns 8 (nextnode), 9 (type)
+WPNEXT, WPTYPE = 8, 9
+
+
+@numba.njit(cache=True)
+def _fill_walk_arrays(npart, numnodes, nf, ni, pos, mass, ptype, nextnode_p, wn, wni, wp, wpi):
+    for t in range(numnodes):
+        ln = nf[t, LEN]
+        m = np.float64(nf[t, MASS])
+        wn[t, WS0] = nf[t, S0]
+        wn[t, WS1] = nf[t, S1]
+        wn[t, WS2] = nf[t, S2]
+        wn[t, WMASS] = m
+        wn[t, WOPEN_REL] = m * ln * ln
+        wn[t, WLIM] = 0.60 * ln
+        wn[t, WC0] = nf[t, C0]
+        wn[t, WC1] = nf[t, C1]
+        wn[t, WC2] = nf[t, C2]
+        wn[t, WOPEN_BH] = ln * ln  # FLOAT product, as the walk forms it
+        wni[t, WBITFLAGS] = ni[t, BITFLAGS]
+        wni[t, WSIBLING] = ni[t, SIBLING]
+        wni[t, WNEXTNODE] = ni[t, NEXTNODE]
+    for i in range(npart):
+        wp[i, 0] = pos[i, 0]
+        wp[i, 1] = pos[i, 1]
+        wp[i, 2] = pos[i, 2]
+        wp[i, 3] = mass[i]
+        wpi[i, WPNEXT] = nextnode_p[i]
+        wpi[i, WPTYPE] = ptype[i]
+
+
+def walk_arrays(tree, P):
+    """(wn, wni, wp, wpi): the node rows and particle rows the walk reads (see above), from the
+    current tree and particle positions (the tree may have been drifted since it was built)."""
+    wn = aligned_zeros((max(tree.numnodes, 1), WNODE), np.float64)
+    wp = aligned_zeros((max(P.n, 1), WPART), np.float64)
+    wni = wn.view(np.int32)
+    wpi = wp.view(np.int32)
+    _fill_walk_arrays(tree.npart, tree.numnodes, tree.nf, tree.ni, P.pos, P.mass, P.type,
+                      tree.nextnode_p, wn, wni, wp, wpi)
+    return wn, wni, wp, wpi
+
+
+def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode):
+    """The parallel walk over a list of targets, compiled for one option set: the flags are
+    compile-time constants of these closures, so their branches vanish (numba caches each
+    option set separately)."""
+
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def walk_one(px, py, pz, ptype, soft, aold, theta, boxsize, npart, max_nodes, wn, wni, wp,
+                 wpi, maxsoft, nextnode_pseudo, hsml, n_gas, fsoft, hpair, hraise, hinv, h3inv,
+                 export_row, domain_task):
+        """One tree walk (`force_treeevaluate`, or `force_treeevaluate_potential` if
+        `want_pot`) for a target at (px, py, pz) (doubles) of type `ptype`, gas softening
+        `soft` (ADAPTIVE_GRAVSOFT_FORGAS) and `aold = ErrTolForceAcc·OldAcc`; `theta` =
+        ErrTolTheta (BH criterion unless `relative`).  `hpair[k]` = max(h_target, fsoft[k]),
+        `hraise[k]` = fsoft[k] > h_target, `hinv`/`h3inv` = 1/hpair, 1/hpair³
+        (UNEQUALSOFTENINGS without adaptive softening).  `mode` 0 = local target
+        (pseudo-particles set `export_row[task] = 1`), 1 = imported target.
+        Returns (ax, ay, az, pot, ninteractions); ninteractions < 0 signals endrun(986/988).
+        """
+        boxhalf = 0.5 * boxsize
+        ax = 0.0
+        ay = 0.0
+        az = 0.0
+        pot = 0.0
+        nint = 0
+        h = fsoft[ptype]
+        if adaptive and ptype == 0:
+            h = soft
+        h_inv = 1.0 / h if h > 0 else 0.0
+        h3_inv = h_inv * h_inv * h_inv
+        no = npart
+        while no >= 0:
+            if no < npart:
+                q = np.uint64(no)
+                dx = wp[q, 0] - px
+                dy = wp[q, 1] - py
+                dz = wp[q, 2] - pz
+                mass = wp[q, 3]
+                if periodic:
+                    dx = _nearest(dx, periodic, boxsize, boxhalf)
+                    dy = _nearest(dy, periodic, boxsize, boxhalf)
+                    dz = _nearest(dz, periodic, boxsize, boxhalf)
+                r2 = dx * dx + dy * dy + dz * dz
+                if unequal:
+                    pt = wpi[q, WPTYPE]
+                    if adaptive:
+                        h = soft if ptype == 0 else fsoft[ptype]
+                        if pt == 0 and no < n_gas:
+                            if h < hsml[q]:
+                                h = hsml[q]
+                        elif h < fsoft[pt]:
+                            h = fsoft[pt]
+                    else:
+                        h = hpair[pt]
+                        h_inv = hinv[pt]
+                        h3_inv = h3inv[pt]
+                no = wpi[q, WPNEXT]
             else:
-                if mass * ln * ln > r2 * r2 * aold:
-                    no = ni[t, NEXTNODE]
+                if no >= npart + max_nodes:  # pseudo particle
+                    if mode == 0:
+                        export_row[domain_task[no - (npart + max_nodes)]] = 1
+                    no = nextnode_pseudo[no - (npart + max_nodes)]
                     continue
-                lim = 0.60 * ln
-                if abs(nf[t, C0] - px) < lim:
-                    if abs(nf[t, C1] - py) < lim:
-                        if abs(nf[t, C2] - pz) < lim:
-                            no = ni[t, NEXTNODE]
-                            continue
-            if unequal:
-                if adaptive:
-                    h = soft if ptype == 0 else fsoft[ptype]
-                    if h < maxsoft[t]:
-                        h = np.float64(maxsoft[t])
-                        if r2 < h * h:
-                            no = ni[t, NEXTNODE]
-                            continue
-                else:
-                    h = fsoft[ptype]
-                    mst = (bf >> 2) & 7
-                    if mst == 7:
-                        if mass > 0:
-                            return ax, ay, az, pot, -1
-                        no = ni[t, NEXTNODE]
+                t = np.uint64(no - npart)
+                dx = wn[t, WS0] - px
+                dy = wn[t, WS1] - py
+                dz = wn[t, WS2] - pz
+                mass = wn[t, WMASS]
+                if periodic:
+                    dx = _nearest(dx, periodic, boxsize, boxhalf)
+                    dy = _nearest(dy, periodic, boxsize, boxhalf)
+                    dz = _nearest(dz, periodic, boxsize, boxhalf)
+                r2 = dx * dx + dy * dy + dz * dz
+                bf = wni[t, WBITFLAGS]
+                if mode == 1:
+                    if (bf & 3) == 1:
+                        no = wni[t, WSIBLING]
                         continue
-                    if h < fsoft[mst]:
-                        h = fsoft[mst]
-                        if r2 < h * h:
-                            if (bf >> 5) & 1:
-                                no = ni[t, NEXTNODE]
+                if not relative:
+                    if wn[t, WOPEN_BH] > r2 * theta * theta:
+                        no = wni[t, WNEXTNODE]
+                        continue
+                else:
+                    if wn[t, WOPEN_REL] > r2 * r2 * aold:
+                        no = wni[t, WNEXTNODE]
+                        continue
+                    lim = wn[t, WLIM]
+                    if abs(wn[t, WC0] - px) < lim:
+                        if abs(wn[t, WC1] - py) < lim:
+                            if abs(wn[t, WC2] - pz) < lim:
+                                no = wni[t, WNEXTNODE]
                                 continue
-            no = ni[t, SIBLING]
-            if mode == 1:
-                if bf & 1:
-                    continue
-        r = np.sqrt(r2)
-        if want_pot:
-            if r >= h:
-                pot -= mass / r
-            else:
                 if unequal:
-                    h_inv = 1.0 / h
-                u = r * h_inv
-                if u < 0.5:
-                    wp = -2.8 + u * u * (5.333333333333 + u * u * (6.4 * u - 9.6))
+                    if adaptive:
+                        h = soft if ptype == 0 else fsoft[ptype]
+                        if h < maxsoft[t]:
+                            h = np.float64(maxsoft[t])
+                            if r2 < h * h:
+                                no = wni[t, WNEXTNODE]
+                                continue
+                    else:
+                        mst = (bf >> 2) & 7
+                        if mst == 7:
+                            if mass > 0:
+                                return ax, ay, az, pot, -1
+                            no = wni[t, WNEXTNODE]
+                            continue
+                        h = hpair[mst]
+                        h_inv = hinv[mst]
+                        h3_inv = h3inv[mst]
+                        if hraise[mst]:
+                            if r2 < h * h:
+                                if (bf >> 5) & 1:
+                                    no = wni[t, WNEXTNODE]
+                                    continue
+                no = wni[t, WSIBLING]
+                if mode == 1:
+                    if bf & 1:
+                        continue
+            r = np.sqrt(r2)
+            if want_pot:
+                if r >= h:
+                    pot -= mass / r
                 else:
-                    wp = (-3.2 + 0.066666666667 / u
-                          + u * u * (10.666666666667 + u * (-16.0 + u * (9.6 - 2.133333333333 * u))))
-                pot += mass * h_inv * wp
-        else:
-            if r >= h:
-                fac = mass / (r2 * r)
+                    if unequal and adaptive:
+                        h_inv = 1.0 / h
+                    u = r * h_inv
+                    if u < 0.5:
+                        wp_ = -2.8 + u * u * (5.333333333333 + u * u * (6.4 * u - 9.6))
+                    else:
+                        wp_ = (-3.2 + 0.066666666667 / u
+                               + u * u * (10.666666666667 + u * (-16.0 + u * (9.6 - 2.133333333333 * u))))
+                    pot += mass * h_inv * wp_
             else:
-                if unequal:
-                    h_inv = 1.0 / h
-                    h3_inv = h_inv * h_inv * h_inv
-                u = r * h_inv
-                if u < 0.5:
-                    fac = mass * h3_inv * (10.666666666667 + u * u * (32.0 * u - 38.4))
+                if r >= h:
+                    fac = mass / (r2 * r)
                 else:
-                    fac = mass * h3_inv * (21.333333333333 - 48.0 * u + 38.4 * u * u
-                                           - 10.666666666667 * u * u * u
-                                           - 0.066666666667 / (u * u * u))
-            ax += dx * fac
-            ay += dy * fac
-            az += dz * fac
-        nint += 1
-    return ax, ay, az, pot, nint
+                    if unequal and adaptive:
+                        h_inv = 1.0 / h
+                        h3_inv = h_inv * h_inv * h_inv
+                    u = r * h_inv
+                    if u < 0.5:
+                        fac = mass * h3_inv * (10.666666666667 + u * u * (32.0 * u - 38.4))
+                    else:
+                        fac = mass * h3_inv * (21.333333333333 - 48.0 * u + 38.4 * u * u
+                                               - 10.666666666667 * u * u * u
+                                               - 0.066666666667 / (u * u * u))
+                ax += dx * fac
+                ay += dy * fac
+                az += dz * fac
+            nint += 1
+        return ax, ay, az, pot, nint
+
+    @numba.njit(cache=True, parallel=True, error_model="numpy")
+    def walk_kernel(tpos, ttype, tsoft, toldacc, errtolforceacc, theta, boxsize, npart,
+                    max_nodes, wn, wni, wp, wpi, maxsoft, nextnode_pseudo, hsml, n_gas, fsoft,
+                    export_flags, domain_task, nthreads, acc, pot, cost):
+        m = tpos.shape[0]
+        block = 16
+        nblocks = (m + block - 1) // block
+        nt = fsoft.shape[0]
+        for tid in numba.prange(nthreads):
+            hpair = np.empty(nt, np.float64)
+            hraise = np.empty(nt, np.bool_)
+            hinv = np.empty(nt, np.float64)
+            h3inv = np.empty(nt, np.float64)
+            last_type = -1
+            for b in range(tid, nblocks, nthreads):
+                for q in range(b * block, min(m, (b + 1) * block)):
+                    tp = ttype[q]
+                    if unequal and not adaptive and tp != last_type:
+                        _softening_tables(tp, fsoft, hpair, hraise, hinv, h3inv)
+                        last_type = tp
+                    aold = errtolforceacc * np.float64(toldacc[q])
+                    ax, ay, az, pp, nint = walk_one(
+                        np.float64(tpos[q, 0]), np.float64(tpos[q, 1]), np.float64(tpos[q, 2]),
+                        tp, np.float64(tsoft[q]), aold, theta, boxsize, npart, max_nodes, wn,
+                        wni, wp, wpi, maxsoft, nextnode_pseudo, hsml, n_gas, fsoft, hpair,
+                        hraise, hinv, h3inv, export_flags[q], domain_task)
+                    if want_pot:
+                        pot[q] = pp
+                    else:
+                        acc[q, 0] = ax
+                        acc[q, 1] = ay
+                        acc[q, 2] = az
+                    cost[q] = nint
+
+    return walk_kernel
 
 
-@numba.njit(cache=True, parallel=True, error_model="numpy")
-def walk_targets(tpos, ttype, tsoft, toldacc, errtolforceacc, theta, mode, want_pot, unequal,
-                 adaptive, periodic, boxsize, npart, max_nodes, nf, ni, maxsoft, nextnode_p, part,
-                 part_type, hsml, n_gas, fsoft, export_flags, domain_task, nthreads):
-    """Walk the tree for every target (rows of `tpos` (m,3) FLOAT etc.) in parallel.
-    Returns acc (m,3) double, pot (m,) double, cost (m,) int64."""
-    m = tpos.shape[0]
-    acc = np.zeros((m, 3), np.float64)
-    pot = np.zeros(m, np.float64)
-    cost = np.zeros(m, np.int64)
-    block = 16
-    nblocks = (m + block - 1) // block
-    for tid in numba.prange(nthreads):
-        for b in range(tid, nblocks, nthreads):
-            for q in range(b * block, min(m, (b + 1) * block)):
-                aold = errtolforceacc * np.float64(toldacc[q])
-                ax, ay, az, pp, nint = walk_target(
-                    np.float64(tpos[q, 0]), np.float64(tpos[q, 1]), np.float64(tpos[q, 2]),
-                    ttype[q], np.float64(tsoft[q]), aold, theta, mode, want_pot, unequal,
-                    adaptive, periodic, boxsize, npart, max_nodes, nf, ni, maxsoft, nextnode_p,
-                    part, part_type, hsml, n_gas, fsoft, export_flags[q], domain_task)
-                acc[q, 0] = ax
-                acc[q, 1] = ay
-                acc[q, 2] = az
-                pot[q] = pp
-                cost[q] = nint
-    return acc, pot, cost
+@numba.njit(cache=True, nogil=True, inline="always")
+def _softening_tables(ptype, fsoft, hpair, hraise, hinv, h3inv):
+    """Per partner type k: the softening max(fsoft[ptype], fsoft[k]) of an interaction with
+    UNEQUALSOFTENINGS, whether it is raised above the target's, and 1/h, 1/h³ (computed as
+    the walk would compute them for each interaction)."""
+    for k in range(fsoft.shape[0]):
+        h = fsoft[ptype]
+        hraise[k] = h < fsoft[k]
+        if hraise[k]:
+            h = fsoft[k]
+        hpair[k] = h
+        h_inv = 1.0 / h
+        hinv[k] = h_inv
+        h3inv[k] = h_inv * h_inv * h_inv
 
 
-def packed_particles(P):
-    """(npart, 4) FLOAT [x, y, z, m] of the current particle positions, for the walk."""
-    part = np.empty((P.n, 4), P.pos.dtype)
-    part[:, :3] = P.pos
-    part[:, 3] = P.mass
-    return part
+_WALK_KERNELS = {}
+
+
+def walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode):
+    """The compiled walk for this option set (made on first use, cached on disk by numba)."""
+    key = (bool(unequal), bool(adaptive), bool(periodic), bool(want_pot), bool(relative), int(mode))
+    kernel = _WALK_KERNELS.get(key)
+    if kernel is None:
+        kernel = _WALK_KERNELS[key] = _make_walk_kernel(*key)
+    return kernel
 
 
 def walk(tree, P, hsml, n_gas, targets, fsoft, theta, errtolforceacc, want_pot, unequal, adaptive,
@@ -739,14 +842,19 @@ def walk(tree, P, hsml, n_gas, targets, fsoft, theta, errtolforceacc, want_pot, 
         hsml = np.zeros(0, P.pos.dtype)
     if domain_task is None:
         domain_task = np.zeros(max(1, tree.domain_node_index.shape[0]), np.int64)
-    export_flags = np.zeros((tpos.shape[0], max(1, ntask)), np.uint8)
-    acc, pot, cost = walk_targets(
-        tpos, np.asarray(ttype, np.int32), np.asarray(tsoft, np.float64), toldacc,
-        float(errtolforceacc), float(theta), int(mode), bool(want_pot), bool(unequal),
-        bool(adaptive), bool(periodic), float(boxsize), tree.npart, tree.max_nodes, tree.nf,
-        tree.ni, tree.maxsoft, tree.nextnode_p, packed_particles(P), P.type, hsml, int(n_gas),
-        np.asarray(fsoft, np.float64), export_flags, np.asarray(domain_task, np.int64),
-        numba.get_num_threads())
+    m = tpos.shape[0]
+    export_flags = np.zeros((m, max(1, ntask)), np.uint8)
+    acc = np.zeros((m, 3), np.float64)
+    pot = np.zeros(m, np.float64)
+    cost = np.zeros(m, np.int64)
+    wn, wni, wp, wpi = walk_arrays(tree, P)
+    theta = float(theta)
+    kernel = walk_kernel(unequal, adaptive, periodic, want_pot, theta == 0.0, mode)
+    kernel(tpos, np.asarray(ttype, np.int32), np.asarray(tsoft, np.float64), toldacc,
+           float(errtolforceacc), theta, float(boxsize), tree.npart, tree.max_nodes, wn, wni, wp,
+           wpi, tree.maxsoft, tree.nextnode_p[tree.npart:], hsml, int(n_gas),
+           np.asarray(fsoft, np.float64), export_flags, np.asarray(domain_task, np.int64),
+           numba.get_num_threads(), acc, pot, cost)
     return acc, pot, cost, export_flags
 
 

@@ -56,24 +56,63 @@ SENSE = np.array([-1, -1, -1, 1, 1, -1, -1, -1], dtype=np.int64)
 _QUAD_FLAT = QUADRANTS.reshape(24 * 8).copy()
 
 
+def _state_tables():
+    """The curve as a finite automaton: state = 2·rotation + (sense == -1); for the input
+    bits b = 4·bx + 2·by + bz of one level, `digit[8·state + b]` is the key digit and
+    `next[8·state + b]` the state of the next level (the rotation/sense updates of peano.c
+    applied once, ahead of time)."""
+    digit = np.zeros(48 * 8, np.int64)
+    nxt = np.zeros(48 * 8, np.int64)
+    for rotation in range(24):
+        for sense in (1, -1):
+            state = 2 * rotation + (0 if sense == 1 else 1)
+            for b in range(8):
+                quad = int(QUADRANTS.reshape(24, 8)[rotation, b])
+                digit[8 * state + b] = quad if sense == 1 else 7 - quad
+                new_sense = sense * int(SENSE[quad])
+                r = rotation
+                for _ in range(int(ROTX[quad])):
+                    r = int(ROTXMAP[r])
+                for _ in range(int(ROTY[quad])):
+                    r = int(ROTYMAP[r])
+                nxt[8 * state + b] = 2 * r + (0 if new_sense == 1 else 1)
+    return digit, nxt
+
+
+_DIGIT, _NEXT = _state_tables()
+
+
 @numba.njit(cache=True, nogil=True)
 def peano_hilbert_key(x, y, z, bits):
     """Key of the cell (x, y, z) (ints in [0, 2^bits)) on the Peano-Hilbert curve."""
-    mask = np.int64(1) << (bits - 1)
     key = np.int64(0)
+    state = 0
+    for level in range(bits - 1, -1, -1):
+        b = (((x >> level) & 1) << 2) | (((y >> level) & 1) << 1) | ((z >> level) & 1)
+        i = 8 * state + b
+        key = (key << 3) | _DIGIT[i]
+        state = _NEXT[i]
+    return key
+
+
+def peano_hilbert_key_reference(x, y, z, bits):
+    """peano.c's loop (rotation tables applied level by level), in plain Python: the
+    reference the automaton tables are tested against."""
+    mask = 1 << (bits - 1)
+    key = 0
     rotation = 0
     sense = 1
     for _ in range(bits):
         bx = 1 if (x & mask) else 0
         by = 1 if (y & mask) else 0
         bz = 1 if (z & mask) else 0
-        quad = _QUAD_FLAT[rotation * 8 + 4 * bx + 2 * by + bz]
+        quad = int(_QUAD_FLAT[rotation * 8 + 4 * bx + 2 * by + bz])
         key = (key << 3) + (quad if sense == 1 else 7 - quad)
-        sense *= SENSE[quad]
-        for _r in range(ROTX[quad]):
-            rotation = ROTXMAP[rotation]
-        for _r in range(ROTY[quad]):
-            rotation = ROTYMAP[rotation]
+        sense *= int(SENSE[quad])
+        for _r in range(int(ROTX[quad])):
+            rotation = int(ROTXMAP[rotation])
+        for _r in range(int(ROTY[quad])):
+            rotation = int(ROTYMAP[rotation])
         mask >>= 1
     return key
 

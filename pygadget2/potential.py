@@ -2,7 +2,7 @@
 logs.md §7.5).
 
 `compute_potential(run)`: comoving → set_softenings; rebuild the tree if flagged; a potential
-walk (same opening criteria as the force walk, `forcetree.walk_target` with `want_pot`) for
+walk (same opening criteria as the force walk, `forcetree.walk` with `want_pot`) for
 every particle; then, in GADGET's order and with FLOAT rounding at each store:
 `Potential += Mass/SofteningTable[type]` (self term), the comoving periodic constant, `*= G`,
 (PM potentials: later issues), the vacuum terms `−0.5·Ω0·H0²·|x|²` (comoving, not PERIODIC) or

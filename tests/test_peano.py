@@ -67,3 +67,20 @@ def test_order_sorts_gas_and_rest_separately_and_stably():
     order = peano.peano_order_permutation(keys, 3)
     assert list(order[:3]) == [1, 0, 2]  # gas block, equal keys keep their order
     assert list(order[3:]) == [6, 4, 5, 7, 3]  # rest, stable among the three 3s
+
+
+def test_state_automaton_equals_peano_c_loop():
+    # the one-lookup-per-level automaton against peano.c's level-by-level rotation updates
+    rng = np.random.default_rng(7)
+    cells = list(rng.integers(0, 1 << 18, size=(2000, 3)))
+    cells += [(0, 0, 0), ((1 << 18) - 1,) * 3, (1 << 17, 0, (1 << 18) - 1)]
+    for x, y, z in cells:
+        assert peano.peano_hilbert_key(int(x), int(y), int(z), 18) == \
+            peano.peano_hilbert_key_reference(int(x), int(y), int(z), 18)
+    for bits in (1, 2, 3):
+        n = 1 << bits
+        for x in range(n):
+            for y in range(n):
+                for z in range(n):
+                    assert peano.peano_hilbert_key(x, y, z, bits) == \
+                        peano.peano_hilbert_key_reference(x, y, z, bits)
