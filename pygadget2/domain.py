@@ -74,6 +74,14 @@ def box_wrap(pos, boxsize):
 
 
 @numba.njit(cache=True)
+def _grown(a, n, fill):
+    """A copy of `a` lengthened to `n` with `fill`."""
+    b = np.full(n, fill, a.dtype)
+    b[:a.shape[0]] = a
+    return b
+
+
+@numba.njit(cache=True)
 def topsplit(item_keys, item_counts, threshold, maxtopnodes, root_count):
     """Split the key range recursively into 8 (`domain_topsplit[_local]`).
 
@@ -84,12 +92,13 @@ def topsplit(item_keys, item_counts, threshold, maxtopnodes, root_count):
     Returns (daughter, size, startkey, count, ntopnodes) or ntopnodes = -1 if MAXTOPNODES is
     exceeded.
     """
-    daughter = np.full(maxtopnodes, -1, np.int64)
-    size = np.zeros(maxtopnodes, np.int64)
-    startkey = np.zeros(maxtopnodes, np.int64)
-    count = np.zeros(maxtopnodes, np.int64)
-    pstart = np.zeros(maxtopnodes, np.int64)
-    blocks = np.zeros(maxtopnodes, np.int64)
+    cap = min(maxtopnodes, 4096)  # grown by doubling up to maxtopnodes (no 6 × 1.6 MB per call)
+    daughter = np.full(cap, -1, np.int64)
+    size = np.zeros(cap, np.int64)
+    startkey = np.zeros(cap, np.int64)
+    count = np.zeros(cap, np.int64)
+    pstart = np.zeros(cap, np.int64)
+    blocks = np.zeros(cap, np.int64)
     size[0] = np.int64(1) << 54
     startkey[0] = 0
     count[0] = root_count
@@ -106,6 +115,14 @@ def topsplit(item_keys, item_counts, threshold, maxtopnodes, root_count):
             continue
         if ntop + 8 > maxtopnodes:
             return daughter, size, startkey, count, -1
+        if ntop + 8 > cap:
+            cap = min(2 * cap, maxtopnodes)
+            daughter = _grown(daughter, cap, -1)
+            size = _grown(size, cap, 0)
+            startkey = _grown(startkey, cap, 0)
+            count = _grown(count, cap, 0)
+            pstart = _grown(pstart, cap, 0)
+            blocks = _grown(blocks, cap, 0)
         daughter[node] = ntop
         sub_size = size[node] // 8
         for i in range(8):
@@ -366,14 +383,24 @@ def max_part_sph(run) -> int:
     return int(run.params.PartAllocFactor * (int(run.state.tot_n_gas) // run.comm.size))
 
 
+@numba.njit(cache=True)
+def _extent(pos):
+    """Per-axis minimum and maximum of `pos` (n,3) as doubles (±MAX_REAL_NUMBER if empty)."""
+    xmin = np.full(3, MAX_REAL_NUMBER)
+    xmax = np.full(3, -MAX_REAL_NUMBER)
+    for i in range(pos.shape[0]):
+        for j in range(3):
+            x = np.float64(pos[i, j])
+            if xmin[j] > x:
+                xmin[j] = x
+            if xmax[j] < x:
+                xmax[j] = x
+    return xmin, xmax
+
+
 def find_extent(pos, comm):
     """`domain_findExtent()`: (corner, center, len, fac) of the particle-extent cube."""
-    if pos.shape[0] > 0:
-        xmin = pos.min(axis=0).astype(np.float64)
-        xmax = pos.max(axis=0).astype(np.float64)
-    else:
-        xmin = np.full(3, MAX_REAL_NUMBER)
-        xmax = np.full(3, -MAX_REAL_NUMBER)
+    xmin, xmax = _extent(pos)
     xmin = np.asarray(comm.allreduce_min(xmin), np.float64)
     xmax = np.asarray(comm.allreduce_max(xmax), np.float64)
     length = 0.0

@@ -761,57 +761,58 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode):
     @numba.njit(cache=True, parallel=True, error_model="numpy")
     def walk_kernel(tpos, ttype, tsoft, toldacc, errtolforceacc, theta, boxsize, npart,
                     max_nodes, wn, wni, wp, wpi, maxsoft, nextnode_pseudo, hsml, n_gas, fsoft,
-                    export_flags, domain_task, nthreads, acc, pot, cost):
+                    export_flags, domain_task, block, acc, pot, cost):
         m = tpos.shape[0]
-        block = 16
         nblocks = (m + block - 1) // block
-        nt = fsoft.shape[0]
-        for tid in numba.prange(nthreads):
-            hpair = np.empty(nt, np.float64)
-            hraise = np.empty(nt, np.bool_)
-            hinv = np.empty(nt, np.float64)
-            h3inv = np.empty(nt, np.float64)
-            last_type = -1
-            for b in range(tid, nblocks, nthreads):
-                for q in range(b * block, min(m, (b + 1) * block)):
-                    tp = ttype[q]
-                    if unequal and not adaptive and tp != last_type:
-                        _softening_tables(tp, fsoft, hpair, hraise, hinv, h3inv)
-                        last_type = tp
-                    aold = errtolforceacc * np.float64(toldacc[q])
-                    ax, ay, az, pp, nint = walk_one(
-                        np.float64(tpos[q, 0]), np.float64(tpos[q, 1]), np.float64(tpos[q, 2]),
-                        tp, np.float64(tsoft[q]), aold, theta, boxsize, npart, max_nodes, wn,
-                        wni, wp, wpi, maxsoft, nextnode_pseudo, hsml, n_gas, fsoft, hpair,
-                        hraise, hinv, h3inv, export_flags[q], domain_task)
-                    if want_pot:
-                        pot[q] = pp
-                    else:
-                        acc[q, 0] = ax
-                        acc[q, 1] = ay
-                        acc[q, 2] = az
-                    cost[q] = nint
+        hpair, hraise, hinv, h3inv = _softening_tables(fsoft)
+        # blocks of `block` consecutive targets, handed out one at a time (the caller sets the
+        # parallel chunk size to 1): the cost per target varies a lot, and consecutive targets
+        # share most of their walk in the caches
+        for b in numba.prange(nblocks):
+            for q in range(b * block, min(m, (b + 1) * block)):
+                tp = ttype[q]
+                aold = errtolforceacc * np.float64(toldacc[q])
+                ax, ay, az, pp, nint = walk_one(
+                    np.float64(tpos[q, 0]), np.float64(tpos[q, 1]), np.float64(tpos[q, 2]),
+                    tp, np.float64(tsoft[q]), aold, theta, boxsize, npart, max_nodes, wn,
+                    wni, wp, wpi, maxsoft, nextnode_pseudo, hsml, n_gas, fsoft, hpair[tp],
+                    hraise[tp], hinv[tp], h3inv[tp], export_flags[q], domain_task)
+                if want_pot:
+                    pot[q] = pp
+                else:
+                    acc[q, 0] = ax
+                    acc[q, 1] = ay
+                    acc[q, 2] = az
+                cost[q] = nint
 
     return walk_kernel
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def _softening_tables(ptype, fsoft, hpair, hraise, hinv, h3inv):
-    """Per partner type k: the softening max(fsoft[ptype], fsoft[k]) of an interaction with
-    UNEQUALSOFTENINGS, whether it is raised above the target's, and 1/h, 1/h³ (computed as
-    the walk would compute them for each interaction)."""
-    for k in range(fsoft.shape[0]):
-        h = fsoft[ptype]
-        hraise[k] = h < fsoft[k]
-        if hraise[k]:
-            h = fsoft[k]
-        hpair[k] = h
-        h_inv = 1.0 / h
-        hinv[k] = h_inv
-        h3inv[k] = h_inv * h_inv * h_inv
+@numba.njit(cache=True)
+def _softening_tables(fsoft):
+    """For target type i and partner type k: the softening max(fsoft[i], fsoft[k]) of an
+    interaction with UNEQUALSOFTENINGS, whether it is raised above the target's, and 1/h, 1/h³
+    (the values the walk would compute for each interaction)."""
+    nt = fsoft.shape[0]
+    hpair = np.empty((nt, nt), np.float64)
+    hraise = np.empty((nt, nt), np.bool_)
+    hinv = np.empty((nt, nt), np.float64)
+    h3inv = np.empty((nt, nt), np.float64)
+    for i in range(nt):
+        for k in range(nt):
+            h = fsoft[i]
+            hraise[i, k] = h < fsoft[k]
+            if hraise[i, k]:
+                h = fsoft[k]
+            hpair[i, k] = h
+            h_inv = 1.0 / h
+            hinv[i, k] = h_inv
+            h3inv[i, k] = h_inv * h_inv * h_inv
+    return hpair, hraise, hinv, h3inv
 
 
 _WALK_KERNELS = {}
+WALK_BLOCK = 16  # targets per work item of the parallel walk
 
 
 def walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode):
@@ -850,11 +851,15 @@ def walk(tree, P, hsml, n_gas, targets, fsoft, theta, errtolforceacc, want_pot, 
     wn, wni, wp, wpi = walk_arrays(tree, P)
     theta = float(theta)
     kernel = walk_kernel(unequal, adaptive, periodic, want_pot, theta == 0.0, mode)
-    kernel(tpos, np.asarray(ttype, np.int32), np.asarray(tsoft, np.float64), toldacc,
-           float(errtolforceacc), theta, float(boxsize), tree.npart, tree.max_nodes, wn, wni, wp,
-           wpi, tree.maxsoft, tree.nextnode_p[tree.npart:], hsml, int(n_gas),
-           np.asarray(fsoft, np.float64), export_flags, np.asarray(domain_task, np.int64),
-           numba.get_num_threads(), acc, pot, cost)
+    old_chunk = numba.set_parallel_chunksize(1)
+    try:
+        kernel(tpos, np.asarray(ttype, np.int32), np.asarray(tsoft, np.float64), toldacc,
+               float(errtolforceacc), theta, float(boxsize), tree.npart, tree.max_nodes, wn, wni,
+               wp, wpi, tree.maxsoft, tree.nextnode_p[tree.npart:], hsml, int(n_gas),
+               np.asarray(fsoft, np.float64), export_flags, np.asarray(domain_task, np.int64),
+               WALK_BLOCK, acc, pot, cost)
+    finally:
+        numba.set_parallel_chunksize(old_chunk)
     return acc, pot, cost, export_flags
 
 
