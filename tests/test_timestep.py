@@ -136,3 +136,46 @@ def test_kick_rounds_dv_to_float_before_adding():
     assert dv[0, 0] == expected_dv
     assert P.vel[0, 0] == np.float32(np.float32(1.0) + expected_dv)
     assert P.ti_begstep[0] == 0 and P.ti_endstep[0] == 1024
+
+
+def _run_kernel(P, soft, min_size=0.0, nostop=False, flexsteps=False, present=(1, 1), ti_current=0,
+                max_size=0.01, interval=1.0 / TIMEBASE):
+    f = np.zeros(0, np.float32)
+    f3 = np.zeros((0, 3), np.float32)
+    active = np.flatnonzero(P.ti_endstep == ti_current).astype(np.int64)
+    steps = np.zeros(active.size, np.int32)
+    diag = np.zeros(5)
+    status, failing = timestep.assign_new_steps(
+        active, P.ti_endstep, P.ti_begstep, P.type, P.id, P.grav_accel, P.grav_pm, f3, f, f, f, f,
+        P.aphys_old, P.flex_step_grp, np.zeros(3000), soft, 5.0 / 3, 0.025, 1.0, 1.0, 1.0, 1.0,
+        1.0, False, 0.0, 0.15, max_size, max_size, min_size, interval, ti_current, present[0], present[1],
+        False, False, nostop, False, flexsteps, False, steps, diag)
+    return status, failing, steps
+
+
+def test_below_min_timestep_is_888_unless_nostop_clamps_it():
+    P = Particles.empty(1)
+    P.type[:] = 1
+    P.grav_accel[:, 0] = 1e6  # dt = sqrt(0.05/1e6) ~ 2.2e-4
+    soft = np.array([0, 1.0, 0, 0, 0, 0])
+    status, failing, _ = _run_kernel(P, soft, min_size=1e-3)
+    assert status == timestep._BELOW_MIN and failing == 0
+    status, _, steps = _run_kernel(P, soft, min_size=1e-3, nostop=True)
+    assert status == 0
+    assert steps[0] == 1 << int(np.floor(np.log2(1e-3 * TIMEBASE)))
+
+
+def test_flexsteps_puts_each_particle_on_its_group_grid():
+    P = Particles.empty(3)
+    P.type[:] = 1
+    P.grav_accel[:, 0] = 1e-6  # all want the largest allowed step
+    P.flex_step_grp[:] = [0, 5000, 123456]
+    soft = np.array([0, 1.0, 0, 0, 0, 0])
+    min_step, max_step = 1024, 1 << 20
+    status, _, steps = _run_kernel(P, soft, flexsteps=True, present=(min_step, max_step), max_size=2.0 ** -9)
+    assert status == 0
+    wanted = 1 << 19  # power-of-two floor of MaxSizeTimestep / interval
+    for k in range(3):
+        grp = (P.flex_step_grp[k] % max_step) // min_step * min_step
+        assert (P.ti_endstep[k] + grp + steps[k]) % wanted == 0  # ends on the group's grid
+        assert 0 < steps[k] <= wanted
