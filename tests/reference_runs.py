@@ -41,8 +41,9 @@ class CaseRun:
         return [line for line in self.stdout.splitlines() if not line.startswith("pygadget2:")]
 
 
-def run_case(case: str, tmp_root: Path, extra_env=None, timeout=1200) -> CaseRun:
-    """Copy the case's inputs to tmp_root/runs/<case>/ and run pygadget2 there."""
+def run_case(case: str, tmp_root: Path, extra_env=None, timeout=1200, prepare=None) -> CaseRun:
+    """Copy the case's inputs to tmp_root/runs/<case>/ and run pygadget2 there (`prepare(workdir)`,
+    if given, is called just before the start)."""
     source = REFERENCE_RUNS / case
     workdir = tmp_root / "runs" / case
     workdir.mkdir(parents=True)
@@ -53,6 +54,8 @@ def run_case(case: str, tmp_root: Path, extra_env=None, timeout=1200) -> CaseRun
     for name in (case + ".param", "Makefile.options", "outputs.txt"):
         if (source / name).exists():
             shutil.copy(source / name, workdir / name)
+    if prepare is not None:
+        prepare(workdir)
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     env.setdefault("PYGADGET2_CACHE_DIR", str(REPO / ".pygadget2-cache"))

@@ -107,6 +107,18 @@ def test_galaxy_error818_message_and_exit_status(cases):
     assert run.gadget_lines() == reference_stdout("galaxy_error818")
 
 
+def test_stop_file_ends_the_run_after_the_current_step(tmp_path):
+    def make_stop_file(workdir):
+        (workdir / "output" / "stop").write_text("")
+
+    run = run_case("galaxy_fmt1", tmp_path, prepare=make_stop_file)
+    assert run.returncode == 0, run.stdout[-2000:]
+    assert "Begin Step 0," in run.stdout and "Begin Step 1," not in run.stdout
+    assert not (run.output / "stop").exists()  # removed, as GADGET-2 does
+    assert sorted(p.name for p in run.output.glob("snapshot_*")) == ["snapshot_000"]  # no final snapshot
+    assert "pygadget2: restart files are not implemented yet (stop file)" in run.stdout
+
+
 def _forcetest_rows(path):
     rows = np.loadtxt(path)
     return rows.reshape(-1, 12)
