@@ -96,3 +96,35 @@ def test_box_wrapping(shared_dir):
     domain.domain_decomposition(run)
     assert np.all(run.P.pos >= 0) and np.all(run.P.pos < 10)
     assert np.allclose(np.sort(run.P.pos[:, 0]), np.sort([9.0, 0.0, 3.0]))
+
+
+def test_shift_descent_equals_division(galaxy):
+    run, _ = galaxy
+    d = run.domain
+    shift = domain.daughter_shifts(d.top_size)
+    internal = d.top_daughter >= 0
+    assert np.all((np.int64(1) << shift[internal]) == d.top_size[internal] // 8)
+    rng = np.random.default_rng(5)
+    keys = np.concatenate([rng.integers(0, 1 << 54, 5000), d.top_startkey, d.top_startkey - 1,
+                           [0, (1 << 54) - 1, 1 << 54, -1]])
+    for k in keys:
+        k = np.int64(k)
+        assert domain.leaf_of_key_shift(k, d.top_daughter, shift, d.top_size, d.top_startkey,
+                                        d.top_leaf) == \
+            domain.leaf_of_key(k, d.top_daughter, d.top_size, d.top_startkey, d.top_leaf)
+    # sizes that are not powers of two fall back to the division
+    assert domain.daughter_shifts(np.array([24, 64], np.int64)).tolist() == [-1, 3]
+
+
+def test_topsplit_grows_past_its_first_allocation():
+    rng = np.random.default_rng(6)
+    keys = np.sort(rng.integers(0, 1 << 54, 20000))
+    counts = np.ones(keys.shape[0], np.int64)
+    daughter, size, startkey, count, ntop = domain.topsplit(keys, counts, 2, 200000, keys.shape[0])
+    assert ntop > 4096 and daughter.shape[0] == ntop
+    leaves = daughter == -1
+    assert count[leaves].sum() == keys.shape[0]
+    assert ntop == 1 + 8 * int((~leaves).sum())
+    assert np.all(count[leaves] <= 2)
+    # the same split with room for one node less runs out of top nodes
+    assert domain.topsplit(keys, counts, 2, ntop - 1, keys.shape[0])[4] == -1

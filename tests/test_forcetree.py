@@ -186,3 +186,154 @@ def test_allocation_message_matches_gadget(shared_dir):
         text = f.read()
     msg = forcetree.allocation_message(int(1.5 * 60000), 0.8)
     assert msg in text
+
+
+def plain_walk(tree, P, fsoft, i, theta, errtol, want_pot):
+    """The straightforward walk (GADGET's force_treeevaluate with UNEQUALSOFTENINGS, one
+    target, plain Python on the FLOAT tree arrays): the reference the compiled walk must match
+    bit for bit."""
+    npart = tree.npart
+    px, py, pz = (float(v) for v in P.pos[i])
+    aold = errtol * float(P.old_acc[i])
+    ax = ay = az = pot = 0.0
+    nint = 0
+    no = npart
+    while no >= 0:
+        if no < npart:
+            dx = float(P.pos[no, 0]) - px
+            dy = float(P.pos[no, 1]) - py
+            dz = float(P.pos[no, 2]) - pz
+            mass = float(P.mass[no])
+            r2 = dx * dx + dy * dy + dz * dz
+            h = max(fsoft[P.type[i]], fsoft[P.type[no]])
+            no = int(tree.nextnode_p[no])
+        else:
+            t = no - npart
+            nf, ni = tree.nf[t], tree.ni[t]
+            dx = float(nf[forcetree.S0]) - px
+            dy = float(nf[forcetree.S1]) - py
+            dz = float(nf[forcetree.S2]) - pz
+            mass = float(nf[forcetree.MASS])
+            r2 = dx * dx + dy * dy + dz * dz
+            ln = nf[forcetree.LEN]  # FLOAT
+            if theta:
+                if float(ln * ln) > r2 * theta * theta:
+                    no = int(ni[forcetree.NEXTNODE])
+                    continue
+            else:
+                if mass * float(ln) * float(ln) > r2 * r2 * aold:
+                    no = int(ni[forcetree.NEXTNODE])
+                    continue
+                lim = 0.60 * float(ln)
+                if all(abs(float(nf[forcetree.C0 + k]) - (px, py, pz)[k]) < lim for k in range(3)):
+                    no = int(ni[forcetree.NEXTNODE])
+                    continue
+            bf = int(ni[forcetree.BITFLAGS])
+            h = fsoft[P.type[i]]
+            mst = (bf >> 2) & 7
+            if mst == 7:  # empty node
+                assert mass == 0
+                no = int(ni[forcetree.NEXTNODE])
+                continue
+            if h < fsoft[mst]:
+                h = fsoft[mst]
+                if r2 < h * h and (bf >> 5) & 1:
+                    no = int(ni[forcetree.NEXTNODE])
+                    continue
+            no = int(ni[forcetree.SIBLING])
+        r = np.sqrt(r2)
+        if want_pot:
+            if r >= h:
+                pot -= mass / r
+            else:
+                h_inv = 1.0 / h
+                u = r * h_inv
+                if u < 0.5:
+                    wp = -2.8 + u * u * (5.333333333333 + u * u * (6.4 * u - 9.6))
+                else:
+                    wp = (-3.2 + 0.066666666667 / u
+                          + u * u * (10.666666666667 + u * (-16.0 + u * (9.6 - 2.133333333333 * u))))
+                pot += mass * h_inv * wp
+        else:
+            if r >= h:
+                fac = mass / (r2 * r)
+            else:
+                h_inv = 1.0 / h
+                h3_inv = h_inv * h_inv * h_inv
+                u = r * h_inv
+                if u < 0.5:
+                    fac = mass * h3_inv * (10.666666666667 + u * u * (32.0 * u - 38.4))
+                else:
+                    fac = mass * h3_inv * (21.333333333333 - 48.0 * u + 38.4 * u * u
+                                           - 10.666666666667 * u * u * u
+                                           - 0.066666666667 / (u * u * u))
+            ax += dx * fac
+            ay += dy * fac
+            az += dz * fac
+        nint += 1
+    return np.array([ax, ay, az]), pot, nint
+
+
+@pytest.fixture(scope="module")
+def mixed_run(shared_dir):
+    rng = np.random.default_rng(11)
+    pos = rng.normal(0, 4.0, (3000, 3))
+    ptype = np.where(rng.uniform(size=3000) < 0.5, 1, 2).astype(np.int32)
+    run = small_run(shared_dir, pos, ptype)
+    run.P.old_acc[:] = rng.uniform(0.5, 2.0, run.P.n).astype(np.float32)
+    return run
+
+
+@pytest.mark.parametrize("theta,want_pot", [(0.5, False), (0.0, False), (0.5, True), (0.0, True)])
+def test_compiled_walk_equals_plain_walk_bit_for_bit(mixed_run, theta, want_pot):
+    run = mixed_run
+    fsoft = run.state.force_softening
+    targets = np.arange(0, run.P.n, 97)
+    acc, pot, cost, _e = forcetree.walk(run.tree, run.P, None, 0, targets, fsoft, theta, 0.005,
+                                        want_pot, True, False)
+    for q, i in enumerate(targets):
+        a_ref, p_ref, n_ref = plain_walk(run.tree, run.P, fsoft, int(i), theta, 0.005, want_pot)
+        assert cost[q] == n_ref
+        if want_pot:
+            assert pot[q].tobytes() == np.float64(p_ref).tobytes()
+        else:
+            assert acc[q].tobytes() == a_ref.tobytes()
+
+
+def test_walk_independent_of_thread_count_and_restores_chunk_size(mixed_run):
+    import numba
+
+    run = mixed_run
+    targets = np.arange(run.P.n)
+    before = numba.get_parallel_chunksize()
+    saved = numba.get_num_threads()
+    results = []
+    try:
+        for threads in sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)}):
+            numba.set_num_threads(threads)
+            acc, _p, cost, _e = forcetree.walk(run.tree, run.P, None, 0, targets,
+                                               run.state.force_softening, 0.0, 0.005, False,
+                                               True, False)
+            results.append((acc.tobytes(), cost.tobytes()))
+    finally:
+        numba.set_num_threads(saved)
+    assert all(r == results[0] for r in results)
+    assert numba.get_parallel_chunksize() == before
+
+
+def test_walk_arrays_hold_the_exact_float_values(mixed_run):
+    tree, P = mixed_run.tree, mixed_run.P
+    wn, wni, wp, wpi = forcetree.walk_arrays(tree, P)
+    n = tree.numnodes
+    nf = tree.nf[:n]
+    assert np.array_equal(wn[:n, forcetree.WS0], nf[:, forcetree.S0].astype(np.float64))
+    assert np.array_equal(wn[:n, forcetree.WC2], nf[:, forcetree.C2].astype(np.float64))
+    m = nf[:, forcetree.MASS].astype(np.float64)
+    ln = nf[:, forcetree.LEN]
+    assert np.array_equal(wn[:n, forcetree.WOPEN_REL], m * ln.astype(np.float64) * ln.astype(np.float64))
+    assert np.array_equal(wn[:n, forcetree.WOPEN_BH], (ln * ln).astype(np.float64))
+    assert np.array_equal(wni[:n, forcetree.WSIBLING], tree.ni[:n, forcetree.SIBLING])
+    assert np.array_equal(wpi[:P.n, forcetree.WPNEXT], tree.nextnode_p[:P.n])
+    assert np.array_equal(wpi[:P.n, forcetree.WPTYPE], P.type)
+    assert np.array_equal(wp[:P.n, :3], P.pos.astype(np.float64))
+    assert wn.ctypes.data % 64 == 0 and tree.nb.ctypes.data % 64 == 0
