@@ -72,8 +72,6 @@ def main(argv=None) -> int:
         code = _end(comm, stop)
     except (KeyboardInterrupt, SystemExit):
         raise
-    except ImportError as exc:
-        code = _not_available(comm, exc)
     except Exception:
         code = _crash(comm)
     sys.stdout.flush()
@@ -106,15 +104,8 @@ def _start(comm, options_file, args) -> int:
     elapsed = second() - t0
     run.state.cpu_this_run += elapsed
     run.state.cpu["Total"] += elapsed
-    try:
-        from .run import run as run_loop
-    except ModuleNotFoundError as exc:
-        if exc.name != "pygadget2.run":
-            raise
-        if comm.rank == 0:
-            sys.stdout.write("pygadget2: the main loop (pygadget2/run.py) does not exist yet; "
-                             "stopping after start-up, nothing was simulated\n")
-        return EXIT_PYGADGET2_ERROR
+    from .run import run as run_loop
+
     run_loop(run)
     if run.logs is not None:
         run.logs.close()
@@ -164,15 +155,6 @@ def _abort(comm, code: int) -> None:
     if comm.size > 1:
         comm.abort(code)
     os._exit(code & 255)
-
-
-def _not_available(comm, exc) -> int:
-    if comm.rank == 0:
-        sys.stdout.write("pygadget2: not available yet: %s; stopping, nothing was simulated\n" % exc)
-    sys.stderr.write("".join(traceback.format_exception(exc)))
-    if comm.size > 1:
-        _abort(comm, EXIT_PYGADGET2_ERROR)
-    return EXIT_PYGADGET2_ERROR
 
 
 def _crash(comm) -> int:
