@@ -22,11 +22,14 @@ Kernels (pure numba functions of arrays):
   `force_flag_localnodes`;
 * :func:`walk` – `force_treeevaluate` / `force_treeevaluate_potential` for a list of targets
   (local particles, or imported ones given as (position, type, softening, OldAcc) with `mode`
-  1, which skips the top-level nodes as GADGET does).  The kernel is compiled once per option
-  set (:func:`walk_kernel`: UNEQUALSOFTENINGS, ADAPTIVE_GRAVSOFT_FORGAS, PERIODIC, potential,
-  criterion, mode are compile-time constants) and reads a per-walk copy of nodes and particles
-  as exact doubles (:func:`walk_arrays`); the summation order and every opening test are
-  GADGET's, so the results are bit for bit those of the straightforward walk;
+  1, which skips the top-level nodes as GADGET does).  The parallel kernel is compiled once
+  per option set (:func:`walk_kernel`: UNEQUALSOFTENINGS, ADAPTIVE_GRAVSOFT_FORGAS, PERIODIC,
+  potential, criterion and mode are compile-time constants of a closure that captures only
+  those flags, so numba's disk cache finds it again in the next process), hands out blocks of
+  16 consecutive targets one at a time, and reads a per-walk copy of the nodes and particles
+  as exact doubles (:func:`walk_arrays`).  Summation order (depth first, children in slot
+  order, double sums), FLOAT storage and every opening test are GADGET's, so the results are
+  bit for bit those of the straightforward walk (tests/test_forcetree.py has one in Python);
 * :func:`kick_nodes`, :func:`drift_nodes`, :func:`update_len`, :func:`update_hmax` – the
   dynamic tree updates of §3.5.
 
@@ -567,9 +570,9 @@ WPART = 6  # doubles per particle row: x, y, z, m, then int32 columns 8 (nextnod
 WPNEXT, WPTYPE = 8, 9
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def _fill_walk_arrays(npart, numnodes, nf, ni, pos, mass, ptype, nextnode_p, wn, wni, wp, wpi):
-    for t in range(numnodes):
+    for t in numba.prange(numnodes):
         ln = nf[t, LEN]
         m = np.float64(nf[t, MASS])
         wn[t, WS0] = nf[t, S0]
@@ -585,7 +588,7 @@ def _fill_walk_arrays(npart, numnodes, nf, ni, pos, mass, ptype, nextnode_p, wn,
         wni[t, WBITFLAGS] = ni[t, BITFLAGS]
         wni[t, WSIBLING] = ni[t, SIBLING]
         wni[t, WNEXTNODE] = ni[t, NEXTNODE]
-    for i in range(npart):
+    for i in numba.prange(npart):
         wp[i, 0] = pos[i, 0]
         wp[i, 1] = pos[i, 1]
         wp[i, 2] = pos[i, 2]
@@ -597,6 +600,9 @@ def _fill_walk_arrays(npart, numnodes, nf, ni, pos, mass, ptype, nextnode_p, wn,
 def walk_arrays(tree, P):
     """(wn, wni, wp, wpi): the node rows and particle rows the walk reads (see above), from the
     current tree and particle positions (the tree may have been drifted since it was built)."""
+    if tree.npart + tree.max_nodes + tree.domain_node_index.shape[0] >= 2 ** 31:
+        raise EndRun(1, "pygadget2: more than 2^31 tree items (particles + nodes) are not "
+                        "supported by the tree walk\n", collective=False)
     wn = aligned_zeros((max(tree.numnodes, 1), WNODE), np.float64)
     wp = aligned_zeros((max(P.n, 1), WPART), np.float64)
     wni = wn.view(np.int32)
@@ -611,174 +617,172 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode):
     compile-time constants of these closures, so their branches vanish (numba caches each
     option set separately)."""
 
-    @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def walk_one(px, py, pz, ptype, soft, aold, theta, boxsize, npart, max_nodes, wn, wni, wp,
-                 wpi, maxsoft, nextnode_pseudo, hsml, n_gas, fsoft, hpair, hraise, hinv, h3inv,
-                 export_row, domain_task):
-        """One tree walk (`force_treeevaluate`, or `force_treeevaluate_potential` if
-        `want_pot`) for a target at (px, py, pz) (doubles) of type `ptype`, gas softening
-        `soft` (ADAPTIVE_GRAVSOFT_FORGAS) and `aold = ErrTolForceAcc·OldAcc`; `theta` =
-        ErrTolTheta (BH criterion unless `relative`).  `hpair[k]` = max(h_target, fsoft[k]),
-        `hraise[k]` = fsoft[k] > h_target, `hinv`/`h3inv` = 1/hpair, 1/hpair³
-        (UNEQUALSOFTENINGS without adaptive softening).  `mode` 0 = local target
-        (pseudo-particles set `export_row[task] = 1`), 1 = imported target.
-        Returns (ax, ay, az, pot, ninteractions); ninteractions < 0 signals endrun(986/988).
-        """
-        boxhalf = 0.5 * boxsize
-        ax = 0.0
-        ay = 0.0
-        az = 0.0
-        pot = 0.0
-        nint = 0
-        h = fsoft[ptype]
-        if adaptive and ptype == 0:
-            h = soft
-        h_inv = 1.0 / h if h > 0 else 0.0
-        h3_inv = h_inv * h_inv * h_inv
-        no = npart
-        while no >= 0:
-            if no < npart:
-                q = np.uint64(no)
-                dx = wp[q, 0] - px
-                dy = wp[q, 1] - py
-                dz = wp[q, 2] - pz
-                mass = wp[q, 3]
-                if periodic:
-                    dx = _nearest(dx, periodic, boxsize, boxhalf)
-                    dy = _nearest(dy, periodic, boxsize, boxhalf)
-                    dz = _nearest(dz, periodic, boxsize, boxhalf)
-                r2 = dx * dx + dy * dy + dz * dz
-                if unequal:
-                    pt = wpi[q, WPTYPE]
-                    if adaptive:
-                        h = soft if ptype == 0 else fsoft[ptype]
-                        if pt == 0 and no < n_gas:
-                            if h < hsml[q]:
-                                h = hsml[q]
-                        elif h < fsoft[pt]:
-                            h = fsoft[pt]
-                    else:
-                        h = hpair[pt]
-                        h_inv = hinv[pt]
-                        h3_inv = h3inv[pt]
-                no = wpi[q, WPNEXT]
-            else:
-                if no >= npart + max_nodes:  # pseudo particle
-                    if mode == 0:
-                        export_row[domain_task[no - (npart + max_nodes)]] = 1
-                    no = nextnode_pseudo[no - (npart + max_nodes)]
-                    continue
-                t = np.uint64(no - npart)
-                dx = wn[t, WS0] - px
-                dy = wn[t, WS1] - py
-                dz = wn[t, WS2] - pz
-                mass = wn[t, WMASS]
-                if periodic:
-                    dx = _nearest(dx, periodic, boxsize, boxhalf)
-                    dy = _nearest(dy, periodic, boxsize, boxhalf)
-                    dz = _nearest(dz, periodic, boxsize, boxhalf)
-                r2 = dx * dx + dy * dy + dz * dz
-                bf = wni[t, WBITFLAGS]
-                if mode == 1:
-                    if (bf & 3) == 1:
-                        no = wni[t, WSIBLING]
-                        continue
-                if not relative:
-                    if wn[t, WOPEN_BH] > r2 * theta * theta:
-                        no = wni[t, WNEXTNODE]
-                        continue
-                else:
-                    if wn[t, WOPEN_REL] > r2 * r2 * aold:
-                        no = wni[t, WNEXTNODE]
-                        continue
-                    lim = wn[t, WLIM]
-                    if abs(wn[t, WC0] - px) < lim:
-                        if abs(wn[t, WC1] - py) < lim:
-                            if abs(wn[t, WC2] - pz) < lim:
-                                no = wni[t, WNEXTNODE]
-                                continue
-                if unequal:
-                    if adaptive:
-                        h = soft if ptype == 0 else fsoft[ptype]
-                        if h < maxsoft[t]:
-                            h = np.float64(maxsoft[t])
-                            if r2 < h * h:
-                                no = wni[t, WNEXTNODE]
-                                continue
-                    else:
-                        mst = (bf >> 2) & 7
-                        if mst == 7:
-                            if mass > 0:
-                                return ax, ay, az, pot, -1
-                            no = wni[t, WNEXTNODE]
-                            continue
-                        h = hpair[mst]
-                        h_inv = hinv[mst]
-                        h3_inv = h3inv[mst]
-                        if hraise[mst]:
-                            if r2 < h * h:
-                                if (bf >> 5) & 1:
-                                    no = wni[t, WNEXTNODE]
-                                    continue
-                no = wni[t, WSIBLING]
-                if mode == 1:
-                    if bf & 1:
-                        continue
-            r = np.sqrt(r2)
-            if want_pot:
-                if r >= h:
-                    pot -= mass / r
-                else:
-                    if unequal and adaptive:
-                        h_inv = 1.0 / h
-                    u = r * h_inv
-                    if u < 0.5:
-                        wp_ = -2.8 + u * u * (5.333333333333 + u * u * (6.4 * u - 9.6))
-                    else:
-                        wp_ = (-3.2 + 0.066666666667 / u
-                               + u * u * (10.666666666667 + u * (-16.0 + u * (9.6 - 2.133333333333 * u))))
-                    pot += mass * h_inv * wp_
-            else:
-                if r >= h:
-                    fac = mass / (r2 * r)
-                else:
-                    if unequal and adaptive:
-                        h_inv = 1.0 / h
-                        h3_inv = h_inv * h_inv * h_inv
-                    u = r * h_inv
-                    if u < 0.5:
-                        fac = mass * h3_inv * (10.666666666667 + u * u * (32.0 * u - 38.4))
-                    else:
-                        fac = mass * h3_inv * (21.333333333333 - 48.0 * u + 38.4 * u * u
-                                               - 10.666666666667 * u * u * u
-                                               - 0.066666666667 / (u * u * u))
-                ax += dx * fac
-                ay += dy * fac
-                az += dz * fac
-            nint += 1
-        return ax, ay, az, pot, nint
-
     @numba.njit(cache=True, parallel=True, error_model="numpy")
     def walk_kernel(tpos, ttype, tsoft, toldacc, errtolforceacc, theta, boxsize, npart,
                     max_nodes, wn, wni, wp, wpi, maxsoft, nextnode_pseudo, hsml, n_gas, fsoft,
                     export_flags, domain_task, block, acc, pot, cost):
+        """For each target q (position `tpos[q]`, type, gas softening `tsoft[q]`
+        (ADAPTIVE_GRAVSOFT_FORGAS), OldAcc): one tree walk, GADGET's `force_treeevaluate`
+        (or `force_treeevaluate_potential` if `want_pot`) with `aold = ErrTolForceAcc·OldAcc`
+        and `theta` = ErrTolTheta (BH criterion unless `relative`).  `mode` 0 = local
+        targets (pseudo-particles set `export_flags[q, task] = 1`), 1 = imported targets.
+        Results go to acc / pot / cost (the number of interactions, -1 signals the
+        endrun(986/988) of a massive node without softening type)."""
         m = tpos.shape[0]
         nblocks = (m + block - 1) // block
-        hpair, hraise, hinv, h3inv = _softening_tables(fsoft)
+        hpair_t, hraise_t, hinv_t, h3inv_t = _softening_tables(fsoft)
         # blocks of `block` consecutive targets, handed out one at a time (the caller sets the
         # parallel chunk size to 1): the cost per target varies a lot, and consecutive targets
         # share most of their walk in the caches
         for b in numba.prange(nblocks):
             for q in range(b * block, min(m, (b + 1) * block)):
-                tp = ttype[q]
+                ptype = ttype[q]
+                px = np.float64(tpos[q, 0])
+                py = np.float64(tpos[q, 1])
+                pz = np.float64(tpos[q, 2])
+                soft = np.float64(tsoft[q])
                 aold = errtolforceacc * np.float64(toldacc[q])
-                ax, ay, az, pp, nint = walk_one(
-                    np.float64(tpos[q, 0]), np.float64(tpos[q, 1]), np.float64(tpos[q, 2]),
-                    tp, np.float64(tsoft[q]), aold, theta, boxsize, npart, max_nodes, wn,
-                    wni, wp, wpi, maxsoft, nextnode_pseudo, hsml, n_gas, fsoft, hpair[tp],
-                    hraise[tp], hinv[tp], h3inv[tp], export_flags[q], domain_task)
+                # per partner type: max(h_target, fsoft[k]), raised?, 1/h, 1/h^3
+                hpair = hpair_t[ptype]
+                hraise = hraise_t[ptype]
+                hinv = hinv_t[ptype]
+                h3inv = h3inv_t[ptype]
+                export_row = export_flags[q]
+                boxhalf = 0.5 * boxsize
+                ax = 0.0
+                ay = 0.0
+                az = 0.0
+                pot_ = 0.0
+                nint = 0
+                h = fsoft[ptype]
+                if adaptive and ptype == 0:
+                    h = soft
+                h_inv = 1.0 / h if h > 0 else 0.0
+                h3_inv = h_inv * h_inv * h_inv
+                no = npart
+                while no >= 0:
+                    if no < npart:
+                        j = np.uint64(no)
+                        dx = wp[j, 0] - px
+                        dy = wp[j, 1] - py
+                        dz = wp[j, 2] - pz
+                        mass = wp[j, 3]
+                        if periodic:
+                            dx = _nearest(dx, periodic, boxsize, boxhalf)
+                            dy = _nearest(dy, periodic, boxsize, boxhalf)
+                            dz = _nearest(dz, periodic, boxsize, boxhalf)
+                        r2 = dx * dx + dy * dy + dz * dz
+                        if unequal:
+                            pt = wpi[j, WPTYPE]
+                            if adaptive:
+                                h = soft if ptype == 0 else fsoft[ptype]
+                                if pt == 0 and no < n_gas:
+                                    if h < hsml[j]:
+                                        h = hsml[j]
+                                elif h < fsoft[pt]:
+                                    h = fsoft[pt]
+                            else:
+                                h = hpair[pt]
+                                h_inv = hinv[pt]
+                                h3_inv = h3inv[pt]
+                        no = wpi[j, WPNEXT]
+                    else:
+                        if no >= npart + max_nodes:  # pseudo particle
+                            if mode == 0:
+                                export_row[domain_task[no - (npart + max_nodes)]] = 1
+                            no = nextnode_pseudo[no - (npart + max_nodes)]
+                            continue
+                        t = np.uint64(no - npart)
+                        dx = wn[t, WS0] - px
+                        dy = wn[t, WS1] - py
+                        dz = wn[t, WS2] - pz
+                        mass = wn[t, WMASS]
+                        if periodic:
+                            dx = _nearest(dx, periodic, boxsize, boxhalf)
+                            dy = _nearest(dy, periodic, boxsize, boxhalf)
+                            dz = _nearest(dz, periodic, boxsize, boxhalf)
+                        r2 = dx * dx + dy * dy + dz * dz
+                        bf = wni[t, WBITFLAGS]
+                        if mode == 1:
+                            if (bf & 3) == 1:
+                                no = wni[t, WSIBLING]
+                                continue
+                        if not relative:
+                            if wn[t, WOPEN_BH] > r2 * theta * theta:
+                                no = wni[t, WNEXTNODE]
+                                continue
+                        else:
+                            if wn[t, WOPEN_REL] > r2 * r2 * aold:
+                                no = wni[t, WNEXTNODE]
+                                continue
+                            lim = wn[t, WLIM]
+                            if abs(wn[t, WC0] - px) < lim:
+                                if abs(wn[t, WC1] - py) < lim:
+                                    if abs(wn[t, WC2] - pz) < lim:
+                                        no = wni[t, WNEXTNODE]
+                                        continue
+                        if unequal:
+                            if adaptive:
+                                h = soft if ptype == 0 else fsoft[ptype]
+                                if h < maxsoft[t]:
+                                    h = np.float64(maxsoft[t])
+                                    if r2 < h * h:
+                                        no = wni[t, WNEXTNODE]
+                                        continue
+                            else:
+                                mst = (bf >> 2) & 7
+                                if mst == 7:
+                                    if mass > 0:
+                                        nint = -1
+                                        break
+                                    no = wni[t, WNEXTNODE]
+                                    continue
+                                h = hpair[mst]
+                                h_inv = hinv[mst]
+                                h3_inv = h3inv[mst]
+                                if hraise[mst]:
+                                    if r2 < h * h:
+                                        if (bf >> 5) & 1:
+                                            no = wni[t, WNEXTNODE]
+                                            continue
+                        no = wni[t, WSIBLING]
+                        if mode == 1:
+                            if bf & 1:
+                                continue
+                    r = np.sqrt(r2)
+                    if want_pot:
+                        if r >= h:
+                            pot_ -= mass / r
+                        else:
+                            if unequal and adaptive:
+                                h_inv = 1.0 / h
+                            u = r * h_inv
+                            if u < 0.5:
+                                wp_ = -2.8 + u * u * (5.333333333333 + u * u * (6.4 * u - 9.6))
+                            else:
+                                wp_ = (-3.2 + 0.066666666667 / u
+                                       + u * u * (10.666666666667 + u * (-16.0 + u * (9.6 - 2.133333333333 * u))))
+                            pot_ += mass * h_inv * wp_
+                    else:
+                        if r >= h:
+                            fac = mass / (r2 * r)
+                        else:
+                            if unequal and adaptive:
+                                h_inv = 1.0 / h
+                                h3_inv = h_inv * h_inv * h_inv
+                            u = r * h_inv
+                            if u < 0.5:
+                                fac = mass * h3_inv * (10.666666666667 + u * u * (32.0 * u - 38.4))
+                            else:
+                                fac = mass * h3_inv * (21.333333333333 - 48.0 * u + 38.4 * u * u
+                                                       - 10.666666666667 * u * u * u
+                                                       - 0.066666666667 / (u * u * u))
+                        ax += dx * fac
+                        ay += dy * fac
+                        az += dz * fac
+                    nint += 1
                 if want_pot:
-                    pot[q] = pp
+                    pot[q] = pot_
                 else:
                     acc[q, 0] = ax
                     acc[q, 1] = ay

@@ -337,3 +337,16 @@ def test_walk_arrays_hold_the_exact_float_values(mixed_run):
     assert np.array_equal(wpi[:P.n, forcetree.WPTYPE], P.type)
     assert np.array_equal(wp[:P.n, :3], P.pos.astype(np.float64))
     assert wn.ctypes.data % 64 == 0 and tree.nb.ctypes.data % 64 == 0
+
+
+def test_walk_kernels_are_cacheable_per_option_set():
+    # numba keys a cached closure by its cell contents: only plain flags may be captured (a
+    # captured dispatcher pickles differently in every process, so the walk would be compiled
+    # again at each start and the cache would grow without end)
+    k1 = forcetree.walk_kernel(True, False, False, False, True, 0)
+    k2 = forcetree.walk_kernel(True, False, False, True, True, 0)
+    assert k1 is forcetree.walk_kernel(True, False, False, False, True, 0) and k1 is not k2
+    for kernel in (k1, k2):
+        cells = [c.cell_contents for c in kernel.py_func.__closure__]
+        assert all(type(c) in (bool, int) for c in cells), cells
+        assert type(kernel._cache).__name__ == "FunctionCache"  # cache=True in effect
