@@ -559,67 +559,66 @@ def _nearest(d, periodic, boxsize, boxhalf):
     return d
 
 
-# The walk reads its own copy of the tree and of the particles, made at the start of each walk
-# (:func:`walk_arrays`): rows of doubles holding the exact double values of GADGET's FLOAT data
-# (and the few products the opening tests form from them, computed as the tests compute them),
-# with the links as int32 in the same row.  Columns of the node rows:
+# The walk reads its own copy of the particles and of the tree, made at the start of each walk
+# (:func:`walk_arrays`): one array of rows of doubles indexed by the tree index `no` itself
+# (particles 0..npart-1, then the nodes), holding the exact double values of GADGET's FLOAT
+# data (and the few products the opening tests form from them, computed as the tests compute
+# them), with the links as int32 in the same row.  A particle row has x, y, z, m in the
+# columns of a node's s, mass, so the distance is formed before the particle/node branch.
 WS0, WS1, WS2, WMASS, WOPEN_REL, WLIM, WC0, WC1, WC2, WOPEN_BH = range(10)
-WNODE = 12  # doubles per node row; int32 columns 2*10.. of the int view:
-WBITFLAGS, WSIBLING, WNEXTNODE = 20, 21, 22
-WPART = 6  # doubles per particle row: x, y, z, m, then int32 columns 8 (nextnode), 9 (type)
-WPNEXT, WPTYPE = 8, 9
+WROW = 12  # doubles per row; int32 columns of the int view:
+WBITFLAGS, WSIBLING, WNEXTNODE, WPTYPE = 20, 21, 22, 23  # a particle's next item is in WSIBLING
 
 
 @numba.njit(cache=True, parallel=True)
-def _fill_walk_arrays(npart, numnodes, nf, ni, pos, mass, ptype, nextnode_p, wn, wni, wp, wpi):
+def _fill_walk_arrays(npart, numnodes, nf, ni, pos, mass, ptype, nextnode_p, w, wi):
     for t in numba.prange(numnodes):
         ln = nf[t, LEN]
         m = np.float64(nf[t, MASS])
-        wn[t, WS0] = nf[t, S0]
-        wn[t, WS1] = nf[t, S1]
-        wn[t, WS2] = nf[t, S2]
-        wn[t, WMASS] = m
-        wn[t, WOPEN_REL] = m * ln * ln
-        wn[t, WLIM] = 0.60 * ln
-        wn[t, WC0] = nf[t, C0]
-        wn[t, WC1] = nf[t, C1]
-        wn[t, WC2] = nf[t, C2]
-        wn[t, WOPEN_BH] = ln * ln  # FLOAT product, as the walk forms it
-        wni[t, WBITFLAGS] = ni[t, BITFLAGS]
-        wni[t, WSIBLING] = ni[t, SIBLING]
-        wni[t, WNEXTNODE] = ni[t, NEXTNODE]
+        r = npart + t
+        w[r, WS0] = nf[t, S0]
+        w[r, WS1] = nf[t, S1]
+        w[r, WS2] = nf[t, S2]
+        w[r, WMASS] = m
+        w[r, WOPEN_REL] = m * ln * ln
+        w[r, WLIM] = 0.60 * ln
+        w[r, WC0] = nf[t, C0]
+        w[r, WC1] = nf[t, C1]
+        w[r, WC2] = nf[t, C2]
+        w[r, WOPEN_BH] = ln * ln
+        wi[r, WBITFLAGS] = ni[t, BITFLAGS]
+        wi[r, WSIBLING] = ni[t, SIBLING]
+        wi[r, WNEXTNODE] = ni[t, NEXTNODE]
     for i in numba.prange(npart):
-        wp[i, 0] = pos[i, 0]
-        wp[i, 1] = pos[i, 1]
-        wp[i, 2] = pos[i, 2]
-        wp[i, 3] = mass[i]
-        wpi[i, WPNEXT] = nextnode_p[i]
-        wpi[i, WPTYPE] = ptype[i]
+        w[i, 0] = pos[i, 0]
+        w[i, 1] = pos[i, 1]
+        w[i, 2] = pos[i, 2]
+        w[i, 3] = mass[i]
+        wi[i, WSIBLING] = nextnode_p[i]
+        wi[i, WPTYPE] = ptype[i]
 
 
 def walk_arrays(tree, P):
-    """(wn, wni, wp, wpi): the node rows and particle rows the walk reads (see above), from the
-    current tree and particle positions (the tree may have been drifted since it was built)."""
+    """(w, wi): the rows the walk reads (see above) and their int32 view, from the current
+    tree and particle positions (the tree may have been drifted since it was built)."""
     if tree.npart + tree.max_nodes + tree.domain_node_index.shape[0] >= 2 ** 31:
         raise EndRun(1, "pygadget2: more than 2^31 tree items (particles + nodes) are not "
                         "supported by the tree walk\n", collective=False)
-    wn = aligned_zeros((max(tree.numnodes, 1), WNODE), np.float64)
-    wp = aligned_zeros((max(P.n, 1), WPART), np.float64)
-    wni = wn.view(np.int32)
-    wpi = wp.view(np.int32)
+    w = aligned_zeros((tree.npart + max(tree.numnodes, 1), WROW), np.float64)
+    wi = w.view(np.int32)
     _fill_walk_arrays(tree.npart, tree.numnodes, tree.nf, tree.ni, P.pos, P.mass, P.type,
-                      tree.nextnode_p, wn, wni, wp, wpi)
-    return wn, wni, wp, wpi
+                      tree.nextnode_p, w, wi)
+    return w, wi
 
 
-def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode):
+def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True):
     """The parallel walk over a list of targets, compiled for one option set: the flags are
     compile-time constants of these closures, so their branches vanish (numba caches each
     option set separately)."""
 
     @numba.njit(cache=True, parallel=True, error_model="numpy")
     def walk_kernel(tpos, ttype, tsoft, toldacc, errtolforceacc, theta, boxsize, npart,
-                    max_nodes, wn, wni, wp, wpi, maxsoft, nextnode_pseudo, hsml, n_gas, fsoft,
+                    max_nodes, w, wi, maxsoft, nextnode_pseudo, hsml, n_gas, fsoft,
                     export_flags, domain_task, block, acc, pot, cost):
         """For each target q (position `tpos[q]`, type, gas softening `tsoft[q]`
         (ADAPTIVE_GRAVSOFT_FORGAS), OldAcc): one tree walk, GADGET's `force_treeevaluate`
@@ -661,73 +660,64 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode):
                 h3_inv = h_inv * h_inv * h_inv
                 no = npart
                 while no >= 0:
+                    if pseudo:
+                        if no >= npart + max_nodes:  # pseudo particle
+                            if mode == 0:
+                                export_row[domain_task[no - (npart + max_nodes)]] = 1
+                            no = nextnode_pseudo[no - (npart + max_nodes)]
+                            continue
+                    t = np.uint64(no)  # particles and nodes are rows of one array
+                    dx = w[t, WS0] - px
+                    dy = w[t, WS1] - py
+                    dz = w[t, WS2] - pz
+                    mass = w[t, WMASS]
+                    if periodic:
+                        dx = _nearest(dx, periodic, boxsize, boxhalf)
+                        dy = _nearest(dy, periodic, boxsize, boxhalf)
+                        dz = _nearest(dz, periodic, boxsize, boxhalf)
+                    r2 = dx * dx + dy * dy + dz * dz
                     if no < npart:
-                        j = np.uint64(no)
-                        dx = wp[j, 0] - px
-                        dy = wp[j, 1] - py
-                        dz = wp[j, 2] - pz
-                        mass = wp[j, 3]
-                        if periodic:
-                            dx = _nearest(dx, periodic, boxsize, boxhalf)
-                            dy = _nearest(dy, periodic, boxsize, boxhalf)
-                            dz = _nearest(dz, periodic, boxsize, boxhalf)
-                        r2 = dx * dx + dy * dy + dz * dz
                         if unequal:
-                            pt = wpi[j, WPTYPE]
+                            pt = wi[t, WPTYPE]
                             if adaptive:
                                 h = soft if ptype == 0 else fsoft[ptype]
                                 if pt == 0 and no < n_gas:
-                                    if h < hsml[j]:
-                                        h = hsml[j]
+                                    if h < hsml[t]:
+                                        h = hsml[t]
                                 elif h < fsoft[pt]:
                                     h = fsoft[pt]
                             else:
                                 h = hpair[pt]
                                 h_inv = hinv[pt]
                                 h3_inv = h3inv[pt]
-                        no = wpi[j, WPNEXT]
+                        no = wi[t, WSIBLING]
                     else:
-                        if no >= npart + max_nodes:  # pseudo particle
-                            if mode == 0:
-                                export_row[domain_task[no - (npart + max_nodes)]] = 1
-                            no = nextnode_pseudo[no - (npart + max_nodes)]
-                            continue
-                        t = np.uint64(no - npart)
-                        dx = wn[t, WS0] - px
-                        dy = wn[t, WS1] - py
-                        dz = wn[t, WS2] - pz
-                        mass = wn[t, WMASS]
-                        if periodic:
-                            dx = _nearest(dx, periodic, boxsize, boxhalf)
-                            dy = _nearest(dy, periodic, boxsize, boxhalf)
-                            dz = _nearest(dz, periodic, boxsize, boxhalf)
-                        r2 = dx * dx + dy * dy + dz * dz
-                        bf = wni[t, WBITFLAGS]
+                        bf = wi[t, WBITFLAGS]
                         if mode == 1:
                             if (bf & 3) == 1:
-                                no = wni[t, WSIBLING]
+                                no = wi[t, WSIBLING]
                                 continue
                         if not relative:
-                            if wn[t, WOPEN_BH] > r2 * theta * theta:
-                                no = wni[t, WNEXTNODE]
+                            if w[t, WOPEN_BH] > r2 * theta * theta:
+                                no = wi[t, WNEXTNODE]
                                 continue
                         else:
-                            if wn[t, WOPEN_REL] > r2 * r2 * aold:
-                                no = wni[t, WNEXTNODE]
+                            if w[t, WOPEN_REL] > r2 * r2 * aold:
+                                no = wi[t, WNEXTNODE]
                                 continue
-                            lim = wn[t, WLIM]
-                            if abs(wn[t, WC0] - px) < lim:
-                                if abs(wn[t, WC1] - py) < lim:
-                                    if abs(wn[t, WC2] - pz) < lim:
-                                        no = wni[t, WNEXTNODE]
+                            lim = w[t, WLIM]
+                            if abs(w[t, WC0] - px) < lim:
+                                if abs(w[t, WC1] - py) < lim:
+                                    if abs(w[t, WC2] - pz) < lim:
+                                        no = wi[t, WNEXTNODE]
                                         continue
                         if unequal:
                             if adaptive:
                                 h = soft if ptype == 0 else fsoft[ptype]
-                                if h < maxsoft[t]:
-                                    h = np.float64(maxsoft[t])
+                                if h < maxsoft[np.uint64(no - npart)]:
+                                    h = np.float64(maxsoft[np.uint64(no - npart)])
                                     if r2 < h * h:
-                                        no = wni[t, WNEXTNODE]
+                                        no = wi[t, WNEXTNODE]
                                         continue
                             else:
                                 mst = (bf >> 2) & 7
@@ -735,7 +725,7 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode):
                                     if mass > 0:
                                         nint = -1
                                         break
-                                    no = wni[t, WNEXTNODE]
+                                    no = wi[t, WNEXTNODE]
                                     continue
                                 h = hpair[mst]
                                 h_inv = hinv[mst]
@@ -743,9 +733,9 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode):
                                 if hraise[mst]:
                                     if r2 < h * h:
                                         if (bf >> 5) & 1:
-                                            no = wni[t, WNEXTNODE]
+                                            no = wi[t, WNEXTNODE]
                                             continue
-                        no = wni[t, WSIBLING]
+                        no = wi[t, WSIBLING]
                         if mode == 1:
                             if bf & 1:
                                 continue
@@ -819,13 +809,19 @@ _WALK_KERNELS = {}
 WALK_BLOCK = 16  # targets per work item of the parallel walk
 
 
-def walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode):
+def walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True):
     """The compiled walk for this option set (made on first use, cached on disk by numba)."""
-    key = (bool(unequal), bool(adaptive), bool(periodic), bool(want_pot), bool(relative), int(mode))
+    key = (bool(unequal), bool(adaptive), bool(periodic), bool(want_pot), bool(relative), int(mode), bool(pseudo))
     kernel = _WALK_KERNELS.get(key)
     if kernel is None:
         kernel = _WALK_KERNELS[key] = _make_walk_kernel(*key)
     return kernel
+
+
+def has_pseudo_particles(tree):
+    """Whether the tree holds top-level leaves of other ranks (only then must the walk test
+    for pseudo-particle indices)."""
+    return tree.domain_node_index.shape[0] > tree.my_last - tree.my_start + 1
 
 
 def walk(tree, P, hsml, n_gas, targets, fsoft, theta, errtolforceacc, want_pot, unequal, adaptive,
@@ -852,14 +848,15 @@ def walk(tree, P, hsml, n_gas, targets, fsoft, theta, errtolforceacc, want_pot, 
     acc = np.zeros((m, 3), np.float64)
     pot = np.zeros(m, np.float64)
     cost = np.zeros(m, np.int64)
-    wn, wni, wp, wpi = walk_arrays(tree, P)
+    w, wi = walk_arrays(tree, P)
     theta = float(theta)
-    kernel = walk_kernel(unequal, adaptive, periodic, want_pot, theta == 0.0, mode)
+    kernel = walk_kernel(unequal, adaptive, periodic, want_pot, theta == 0.0, mode,
+                         has_pseudo_particles(tree))
     old_chunk = numba.set_parallel_chunksize(1)
     try:
         kernel(tpos, np.asarray(ttype, np.int32), np.asarray(tsoft, np.float64), toldacc,
-               float(errtolforceacc), theta, float(boxsize), tree.npart, tree.max_nodes, wn, wni,
-               wp, wpi, tree.maxsoft, tree.nextnode_p[tree.npart:], hsml, int(n_gas),
+               float(errtolforceacc), theta, float(boxsize), tree.npart, tree.max_nodes, w, wi,
+               tree.maxsoft, tree.nextnode_p[tree.npart:], hsml, int(n_gas),
                np.asarray(fsoft, np.float64), export_flags, np.asarray(domain_task, np.int64),
                WALK_BLOCK, acc, pot, cost)
     finally:

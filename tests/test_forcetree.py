@@ -323,30 +323,67 @@ def test_walk_independent_of_thread_count_and_restores_chunk_size(mixed_run):
 
 def test_walk_arrays_hold_the_exact_float_values(mixed_run):
     tree, P = mixed_run.tree, mixed_run.P
-    wn, wni, wp, wpi = forcetree.walk_arrays(tree, P)
-    n = tree.numnodes
+    w, wi = forcetree.walk_arrays(tree, P)
+    n, npart = tree.numnodes, tree.npart
+    nodes, inodes = w[npart:npart + n], wi[npart:npart + n]
     nf = tree.nf[:n]
-    assert np.array_equal(wn[:n, forcetree.WS0], nf[:, forcetree.S0].astype(np.float64))
-    assert np.array_equal(wn[:n, forcetree.WC2], nf[:, forcetree.C2].astype(np.float64))
+    assert np.array_equal(nodes[:, forcetree.WS0], nf[:, forcetree.S0].astype(np.float64))
+    assert np.array_equal(nodes[:, forcetree.WC2], nf[:, forcetree.C2].astype(np.float64))
     m = nf[:, forcetree.MASS].astype(np.float64)
     ln = nf[:, forcetree.LEN]
-    assert np.array_equal(wn[:n, forcetree.WOPEN_REL], m * ln.astype(np.float64) * ln.astype(np.float64))
-    assert np.array_equal(wn[:n, forcetree.WOPEN_BH], (ln * ln).astype(np.float64))
-    assert np.array_equal(wni[:n, forcetree.WSIBLING], tree.ni[:n, forcetree.SIBLING])
-    assert np.array_equal(wpi[:P.n, forcetree.WPNEXT], tree.nextnode_p[:P.n])
-    assert np.array_equal(wpi[:P.n, forcetree.WPTYPE], P.type)
-    assert np.array_equal(wp[:P.n, :3], P.pos.astype(np.float64))
-    assert wn.ctypes.data % 64 == 0 and tree.nb.ctypes.data % 64 == 0
+    assert np.array_equal(nodes[:, forcetree.WOPEN_REL], m * ln.astype(np.float64) * ln.astype(np.float64))
+    assert np.array_equal(nodes[:, forcetree.WOPEN_BH], (ln * ln).astype(np.float64))
+    assert np.array_equal(inodes[:, forcetree.WSIBLING], tree.ni[:n, forcetree.SIBLING])
+    assert np.array_equal(inodes[:, forcetree.WNEXTNODE], tree.ni[:n, forcetree.NEXTNODE])
+    # particle rows: x, y, z, m in the node's s, mass columns; next item and type as ints
+    assert np.array_equal(w[:npart, forcetree.WS0:forcetree.WS2 + 1], P.pos.astype(np.float64))
+    assert np.array_equal(w[:npart, forcetree.WMASS], P.mass.astype(np.float64))
+    assert np.array_equal(wi[:npart, forcetree.WSIBLING], tree.nextnode_p[:npart])
+    assert np.array_equal(wi[:npart, forcetree.WPTYPE], P.type)
+    assert w.ctypes.data % 64 == 0 and tree.nb.ctypes.data % 64 == 0
+    assert not forcetree.has_pseudo_particles(tree)
 
 
 def test_walk_kernels_are_cacheable_per_option_set():
     # numba keys a cached closure by its cell contents: only plain flags may be captured (a
     # captured dispatcher pickles differently in every process, so the walk would be compiled
     # again at each start and the cache would grow without end)
-    k1 = forcetree.walk_kernel(True, False, False, False, True, 0)
-    k2 = forcetree.walk_kernel(True, False, False, True, True, 0)
-    assert k1 is forcetree.walk_kernel(True, False, False, False, True, 0) and k1 is not k2
+    k1 = forcetree.walk_kernel(True, False, False, False, True, 0, False)
+    k2 = forcetree.walk_kernel(True, False, False, True, True, 0, True)
+    assert k1 is forcetree.walk_kernel(True, False, False, False, True, 0, False) and k1 is not k2
     for kernel in (k1, k2):
         cells = [c.cell_contents for c in kernel.py_func.__closure__]
         assert all(type(c) in (bool, int) for c in cells), cells
         assert type(kernel._cache).__name__ == "FunctionCache"  # cache=True in effect
+
+
+def test_pseudo_particle_variant_gives_the_same_forces(mixed_run, monkeypatch):
+    run = mixed_run
+    targets = np.arange(0, run.P.n, 5)
+    args = (run.tree, run.P, None, 0, targets, run.state.force_softening, 0.0, 0.005, False,
+            True, False)
+    acc, _p, cost, _e = forcetree.walk(*args)
+    monkeypatch.setattr(forcetree, "has_pseudo_particles", lambda tree: True)
+    acc2, _p, cost2, _e = forcetree.walk(*args)
+    assert acc.tobytes() == acc2.tobytes() and cost.tobytes() == cost2.tobytes()
+
+
+def test_other_option_sets_compile_and_run(mixed_run):
+    # ADAPTIVE_GRAVSOFT_FORGAS, PERIODIC and imported targets (mode 1) are compiled on first use
+    run = mixed_run
+    P, fsoft = run.P, run.state.force_softening
+    targets = np.arange(0, P.n, 50)
+    base, _p, cost0, _e = forcetree.walk(run.tree, P, None, 0, targets, fsoft, 0.0, 0.005, False,
+                                         True, False)
+    for kwargs in (dict(adaptive=True), dict(periodic=True, boxsize=1.0e6), dict(mode=1)):
+        opts = dict(adaptive=False)
+        opts.update(kwargs)
+        adaptive = opts.pop("adaptive")
+        if opts.get("mode") == 1:
+            opts["target_data"] = (P.pos[targets], P.type[targets], np.zeros(targets.size),
+                                   P.old_acc[targets])
+        acc, _p, cost, _e = forcetree.walk(run.tree, P, None, 0, targets, fsoft, 0.0, 0.005,
+                                           False, True, adaptive, **opts)
+        assert np.all(np.isfinite(acc)) and np.all(cost > 0), kwargs
+        if "periodic" in kwargs:  # a box far larger than the particles: no image is nearer
+            assert acc.tobytes() == base.tobytes() and cost.tobytes() == cost0.tobytes()
