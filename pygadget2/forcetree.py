@@ -613,8 +613,10 @@ def walk_arrays(tree, P):
 
 def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True):
     """The parallel walk over a list of targets, compiled for one option set: the flags are
-    compile-time constants of these closures, so their branches vanish (numba caches each
-    option set separately)."""
+    compile-time constants of the closure, so their branches vanish (numba caches each option
+    set separately; the closure must capture nothing but these plain flags, or its cache key
+    would change from one process to the next).  `pseudo`: the tree may hold pseudo-particles
+    (top-level leaves of other ranks)."""
 
     @numba.njit(cache=True, parallel=True, error_model="numpy")
     def walk_kernel(tpos, ttype, tsoft, toldacc, errtolforceacc, theta, boxsize, npart,
@@ -811,7 +813,8 @@ WALK_BLOCK = 16  # targets per work item of the parallel walk
 
 def walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True):
     """The compiled walk for this option set (made on first use, cached on disk by numba)."""
-    key = (bool(unequal), bool(adaptive), bool(periodic), bool(want_pot), bool(relative), int(mode), bool(pseudo))
+    key = (bool(unequal), bool(adaptive), bool(periodic), bool(want_pot), bool(relative),
+           int(mode), bool(pseudo))
     kernel = _WALK_KERNELS.get(key)
     if kernel is None:
         kernel = _WALK_KERNELS[key] = _make_walk_kernel(*key)
