@@ -172,11 +172,11 @@ def test_readme_commands_and_ci():
                         "tools/make_example_ics.py && .venv/bin/pygadget2 --options Makefile.options "
                         "parameterfiles/collision.param")
     assert lines[1] == ("python3 -m venv .venv && .venv/bin/pip install -q -e '.[test]' && "
-                        ".venv/bin/python -m pytest -q -m \"not slow\"")
+                        ".venv/bin/python -m pytest -q")
     ci = open(os.path.join(REPO_ROOT, ".ci", "run")).read()
     assert "set -euo pipefail" in ci and "sed -n 2p README" in ci
     assert os.access(os.path.join(REPO_ROOT, ".ci", "run"), os.X_OK)
-    assert "## Performance" in lines and "(filled in by the benchmark scripts' reports)" in lines
+    assert "## Performance" in lines
     for path in ("parameterfiles/collision.param", "Makefile.options"):
         assert os.path.exists(os.path.join(REPO_ROOT, path)), path
 
