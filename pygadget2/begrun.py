@@ -210,6 +210,10 @@ def begrun(run) -> None:
     allocate_commbuffers(run)
     run.units = set_units(run.params, cfg)
     print_units(run)
+    if run.restart_flag in (0, 2):
+        from .init import refuse_unimplemented
+
+        refuse_unimplemented(run)  # before any output file is opened (and truncated)
     if cfg.PERIODIC and (not cfg.PMGRID or cfg.FORCETEST):
         from .forcetree import ewald_init
 

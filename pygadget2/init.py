@@ -3,8 +3,9 @@
 (spec: formats.md §6.6 items 5–10; logs.md §7.1 items 9–11; algorithms.md §12.1).
 
 Called by `begrun` for RestartFlag 0 and 2, after the parameters, units and log files are set.
-Features of later issues (TreePM, SPH, glass making, periodic Ewald sums) are refused here with
-a clear message before any file is read or written, instead of failing half-way.
+Features of later issues (TreePM, SPH, glass making, periodic Ewald sums, several ranks) are
+refused by `refuse_unimplemented`, which begrun calls before any output file is opened, with a
+clear message instead of failing half-way.
 """
 
 import math
@@ -28,15 +29,17 @@ def refuse_unimplemented(run) -> None:
         missing.append("PERIODIC without PMGRID (Ewald-corrected tree)")
     if cfg.MAKEGLASS:
         missing.append("MAKEGLASS")
+    if run.comm.size > 1:
+        missing.append("more than one MPI rank (the domain decomposition's particle exchange)")
     if missing:
-        raise EndRun(1, "pygadget2: not implemented yet: %s. Nothing was written.\n" % ", ".join(missing))
+        raise EndRun(1, "pygadget2: not implemented yet: %s. No snapshot or log file was written.\n"
+                 % ", ".join(missing), collective=True)
 
 
 def init(run) -> None:
     """GADGET-2's `init()`: read the ICs and prepare every particle for the first step."""
     from . import domain, gravtree, read_ic
 
-    refuse_unimplemented(run)
     p = run.params
     st = run.state
     run.extra.setdefault("second", make_second(bool(run.cfg.WALLCLOCK)))
