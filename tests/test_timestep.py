@@ -65,7 +65,9 @@ def test_c_int_overflow_gives_int_min():
     assert timestep.c_int(float("nan")) == timestep.INT_MIN
 
 
-def _step_args(P, soft, err_tol=0.025, max_size=0.01, interval=1.0 / TIMEBASE, sync=True, ti_current=0):
+def _run_kernel(P, soft, min_size=0.0, nostop=False, flexsteps=False, present=(1, 1), ti_current=0,
+                max_size=0.01, interval=1.0 / TIMEBASE, sync=False):
+    """assign_new_steps on all particles ending at ti_current: (status, failing index, steps, diag)."""
     f = np.zeros(0, np.float32)
     f3 = np.zeros((0, 3), np.float32)
     active = np.flatnonzero(P.ti_endstep == ti_current).astype(np.int64)
@@ -73,9 +75,9 @@ def _step_args(P, soft, err_tol=0.025, max_size=0.01, interval=1.0 / TIMEBASE, s
     diag = np.zeros(5)
     status, failing = timestep.assign_new_steps(
         active, P.ti_endstep, P.ti_begstep, P.type, P.id, P.grav_accel, P.grav_pm, f3, f, f, f, f,
-        P.aphys_old, P.flex_step_grp, np.zeros(3000), soft, 5.0 / 3, err_tol, 1.0, 1.0, 1.0, 1.0,
-        1.0, False, 0.0, 0.15, max_size, max_size, 0.0, interval, ti_current, 1, 1,
-        False, False, False, sync, False, False, steps, diag)
+        P.aphys_old, P.flex_step_grp, np.zeros(3000), soft, 5.0 / 3, 0.025, 1.0, 1.0, 1.0, 1.0,
+        1.0, False, 0.0, 0.15, max_size, max_size, min_size, interval, ti_current, present[0], present[1],
+        False, False, nostop, sync, flexsteps, False, steps, diag)
     return status, failing, steps, diag
 
 
@@ -84,7 +86,7 @@ def test_steps_are_power_of_two_floors_of_the_acceleration_criterion():
     P.type[:] = 1
     P.grav_accel[:, 0] = [100.0, 1000.0, 10.0]
     soft = np.array([0, 1.0, 0, 0, 0, 0])
-    status, _, steps, _ = _step_args(P, soft)
+    status, _, steps, _ = _run_kernel(P, soft)
     assert status == 0
     for k, a in enumerate([100.0, 1000.0, 10.0]):
         dt = min(np.sqrt(2 * 0.025 * 1.0 / a), 0.01)
@@ -100,10 +102,10 @@ def test_synchronization_keeps_old_step_when_not_commensurate():
     P.ti_begstep[:] = 0
     P.ti_endstep[:] = 3 * 1024  # odd multiple: TIMEBASE - 3072 is not divisible by big steps
     soft = np.array([0, 1.0, 0, 0, 0, 0])
-    status, _, steps, _ = _step_args(P, soft, max_size=0.5, sync=True, ti_current=3 * 1024)
+    status, _, steps, _ = _run_kernel(P, soft, max_size=0.5, sync=True, ti_current=3 * 1024)
     assert status == 0 and steps[0] == 3 * 1024
     P.ti_endstep[:] = 3 * 1024
-    status, _, steps, _ = _step_args(P, soft, max_size=0.5, sync=False, ti_current=3 * 1024)
+    status, _, steps, _ = _run_kernel(P, soft, max_size=0.5, sync=False, ti_current=3 * 1024)
     assert steps[0] == TIMEBASE // 2
 
 
@@ -112,7 +114,7 @@ def test_step_of_the_whole_run_is_error_818():
     P.type[:] = 1
     P.grav_accel[:, 0] = 1e-9
     soft = np.array([0, 1.0, 0, 0, 0, 0])
-    status, failing, _, diag = _step_args(P, soft, max_size=2.0)
+    status, failing, _, diag = _run_kernel(P, soft, max_size=2.0)
     assert status == timestep._ZERO_STEP and failing == 0
     assert diag[4] == TIMEBASE * 2
 
@@ -138,29 +140,14 @@ def test_kick_rounds_dv_to_float_before_adding():
     assert P.ti_begstep[0] == 0 and P.ti_endstep[0] == 1024
 
 
-def _run_kernel(P, soft, min_size=0.0, nostop=False, flexsteps=False, present=(1, 1), ti_current=0,
-                max_size=0.01, interval=1.0 / TIMEBASE):
-    f = np.zeros(0, np.float32)
-    f3 = np.zeros((0, 3), np.float32)
-    active = np.flatnonzero(P.ti_endstep == ti_current).astype(np.int64)
-    steps = np.zeros(active.size, np.int32)
-    diag = np.zeros(5)
-    status, failing = timestep.assign_new_steps(
-        active, P.ti_endstep, P.ti_begstep, P.type, P.id, P.grav_accel, P.grav_pm, f3, f, f, f, f,
-        P.aphys_old, P.flex_step_grp, np.zeros(3000), soft, 5.0 / 3, 0.025, 1.0, 1.0, 1.0, 1.0,
-        1.0, False, 0.0, 0.15, max_size, max_size, min_size, interval, ti_current, present[0], present[1],
-        False, False, nostop, False, flexsteps, False, steps, diag)
-    return status, failing, steps
-
-
 def test_below_min_timestep_is_888_unless_nostop_clamps_it():
     P = Particles.empty(1)
     P.type[:] = 1
     P.grav_accel[:, 0] = 1e6  # dt = sqrt(0.05/1e6) ~ 2.2e-4
     soft = np.array([0, 1.0, 0, 0, 0, 0])
-    status, failing, _ = _run_kernel(P, soft, min_size=1e-3)
+    status, failing, _, _ = _run_kernel(P, soft, min_size=1e-3)
     assert status == timestep._BELOW_MIN and failing == 0
-    status, _, steps = _run_kernel(P, soft, min_size=1e-3, nostop=True)
+    status, _, steps, _ = _run_kernel(P, soft, min_size=1e-3, nostop=True)
     assert status == 0
     assert steps[0] == 1 << int(np.floor(np.log2(1e-3 * TIMEBASE)))
 
@@ -172,7 +159,7 @@ def test_flexsteps_puts_each_particle_on_its_group_grid():
     P.flex_step_grp[:] = [0, 5000, 123456]
     soft = np.array([0, 1.0, 0, 0, 0, 0])
     min_step, max_step = 1024, 1 << 20
-    status, _, steps = _run_kernel(P, soft, flexsteps=True, present=(min_step, max_step), max_size=2.0 ** -9)
+    status, _, steps, _ = _run_kernel(P, soft, flexsteps=True, present=(min_step, max_step), max_size=2.0 ** -9)
     assert status == 0
     wanted = 1 << 19  # power-of-two floor of MaxSizeTimestep / interval
     for k in range(3):
