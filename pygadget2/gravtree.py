@@ -70,6 +70,7 @@ def build_tree(run):
         from .domain import domain_decomposition  # noqa: PLC0415
         domain_decomposition(run, force=True)
     hsml = run.SphP.hsml if (run.SphP is not None and run.n_gas > 0) else None
+    run.tree = None  # free the old tree first: GADGET-2 reuses its node storage, so should the peak memory
     run.tree = forcetree.force_treebuild(
         run.P, hsml, run.n_gas, run.domain, run.state.force_softening, forcetree.rnd_table_of(run),
         max_nodes_of(run), getattr(cfg, "UNEQUALSOFTENINGS", False),
