@@ -64,6 +64,9 @@ def main(argv=None) -> int:
         return 0
     options_file, args = split_arguments(argv)
     from .comm import MPIComm
+    from .system import pin_malloc_mmap_threshold
+
+    pin_malloc_mmap_threshold()
 
     comm = MPIComm()
     try:

@@ -16,3 +16,26 @@ def make_second(wallclock: bool):
 def timediff(t0: float, t1: float) -> float:
     """Elapsed seconds between two `second()` readings."""
     return t1 - t0
+
+
+M_MMAP_THRESHOLD = -3  # glibc mallopt parameter number
+
+
+def pin_malloc_mmap_threshold(nbytes: int = 128 * 1024) -> bool:
+    """Fix glibc's mmap threshold (its default start value) so that it stops adapting.
+
+    glibc raises the threshold each time a large mmapped block is freed; afterwards blocks of
+    that size come from the heap and are not returned to the system when freed.  The tree
+    walk and the domain decomposition allocate and free several MB per step, so with the
+    adaptive threshold the resident memory creeps up by their size.  GADGET-2 allocates its
+    buffers once; this keeps our peak close to what is really in use.  Returns True if set
+    (False on a C library without mallopt).
+    """
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return bool(libc.mallopt(M_MMAP_THRESHOLD, int(nbytes)))
+    except (OSError, AttributeError):
+        return False
