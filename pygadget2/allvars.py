@@ -56,6 +56,11 @@ def gamma_of(isotherm_eqs: bool) -> float:
     return 1.0 if isotherm_eqs else 5.0 / 3
 
 
+# particle fields that exist only with an option (GADGET-2's struct members under #ifdef)
+OPTIONAL_FIELDS = {"grav_pm": "PMGRID", "grav_accel_direct": "FORCETEST",
+                   "flex_step_grp": "FLEXSTEPS", "aphys_old": "PSEUDOSYMMETRIC"}
+
+
 @dataclass
 class Particles:
     """Local particles (GADGET's `P[]`), gas first.  All arrays have length `n`."""
@@ -81,15 +86,22 @@ class Particles:
         return self.mass.shape[0]
 
     @classmethod
-    def empty(cls, n: int, float_dtype=np.float32, id_dtype=np.uint32) -> "Particles":
+    def empty(cls, n: int, float_dtype=np.float32, id_dtype=np.uint32, cfg=None) -> "Particles":
+        """n particles, zeroed.  With an option set `cfg`, the fields of options that are off
+        (OPTIONAL_FIELDS) get no rows at all: GADGET-2's struct has no such members either."""
         f = float_dtype
+
+        def rows(name):
+            flag = OPTIONAL_FIELDS.get(name)
+            return 0 if (cfg is not None and flag is not None and not getattr(cfg, flag, False)) else n
+
         return cls(
             pos=np.zeros((n, 3), f),
             mass=np.zeros(n, f),
             vel=np.zeros((n, 3), f),
             grav_accel=np.zeros((n, 3), f),
-            grav_pm=np.zeros((n, 3), f),
-            grav_accel_direct=np.zeros((n, 3), f),
+            grav_pm=np.zeros((rows("grav_pm"), 3), f),
+            grav_accel_direct=np.zeros((rows("grav_accel_direct"), 3), f),
             potential=np.zeros(n, f),
             old_acc=np.zeros(n, f),
             id=np.zeros(n, id_dtype),
@@ -97,21 +109,27 @@ class Particles:
             ti_endstep=np.zeros(n, np.int32),
             ti_begstep=np.zeros(n, np.int32),
             grav_cost=np.ones(n, np.float32),
-            flex_step_grp=np.zeros(n, np.int32),
-            aphys_old=np.zeros(n, np.float32),
+            flex_step_grp=np.zeros(rows("flex_step_grp"), np.int32),
+            aphys_old=np.zeros(rows("aphys_old"), np.float32),
         )
 
     def fields(self):
         return list(self.__dataclass_fields__)
 
     def take(self, index) -> "Particles":
-        """A new Particles with the rows `index` (a permutation, a mask or a slice)."""
-        return Particles(**{name: getattr(self, name)[index] for name in self.fields()})
+        """A new Particles with the rows `index` (a permutation, a mask or a slice); fields
+        without rows (options that are off) stay without rows."""
+        n = self.n
+        return Particles(**{name: (array[index] if array.shape[0] == n else array)
+                            for name, array in ((name, getattr(self, name)) for name in self.fields())})
 
     def reorder(self, order) -> None:
         """Permute all arrays in place (used by the Peano-Hilbert sort)."""
+        n = self.n
         for name in self.fields():
-            setattr(self, name, getattr(self, name)[order])
+            array = getattr(self, name)
+            if array.shape[0] == n:
+                setattr(self, name, array[order])
 
 
 @dataclass

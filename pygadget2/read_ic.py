@@ -287,7 +287,7 @@ def _store(run, reader):
     fdt, idt = np.dtype(cfg.FLOAT_DTYPE), np.dtype(cfg.ID_DTYPE)
     chunks = reader.gas + reader.others
     n = reader.num_part
-    P = Particles.empty(n, fdt, idt)
+    P = Particles.empty(n, fdt, idt, cfg)
     P.pos[:] = _concat(chunks, "pos", (0, 3), fdt)
     P.vel[:] = _concat(chunks, "vel", (0, 3), fdt)
     P.id[:] = _concat(chunks, "id", (0,), idt)

@@ -1,0 +1,28 @@
+"""allvars: particle storage follows the option set (fields of options that are off have no rows)."""
+
+import types
+
+import numpy as np
+
+from pygadget2.allvars import OPTIONAL_FIELDS, Particles
+
+
+def test_fields_of_options_that_are_off_have_no_rows_and_survive_reordering():
+    cfg = types.SimpleNamespace(PMGRID=0, FORCETEST=0.0, FLEXSTEPS=True, PSEUDOSYMMETRIC=False)
+    P = Particles.empty(5, np.float32, np.uint32, cfg)
+    assert P.grav_pm.shape == (0, 3) and P.grav_accel_direct.shape == (0, 3)
+    assert P.aphys_old.shape == (0,) and P.flex_step_grp.shape == (5,)
+    P.id[:] = [10, 11, 12, 13, 14]
+    P.flex_step_grp[:] = [0, 1, 2, 3, 4]
+    order = np.array([4, 2, 0, 1, 3])
+    P.reorder(order)
+    assert list(P.id) == [14, 12, 10, 11, 13] and list(P.flex_step_grp) == [4, 2, 0, 1, 3]
+    assert P.grav_pm.shape == (0, 3)
+    sub = P.take(np.array([True, False, True, False, False]))
+    assert list(sub.id) == [14, 10] and sub.aphys_old.shape == (0,)
+
+
+def test_without_an_option_set_every_field_has_rows():
+    P = Particles.empty(3)
+    for name in OPTIONAL_FIELDS:
+        assert getattr(P, name).shape[0] == 3
