@@ -492,7 +492,10 @@ def force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal
     npart = P.n
     fdt = P.pos.dtype
     nb, nbi, nf, ni = _node_arrays(max_nodes, fdt)
-    suns = np.full((max_nodes, 8), -1, np.int32)
+    # every node's row is set to -1 when the node is created (_init_node), so rows of nodes
+    # never created are never touched and cost no resident memory
+    suns = np.empty((max_nodes, 8), np.int32)
+    suns[0, :] = -1
     vs = np.zeros((max_nodes, 3), fdt)
     hmax = np.zeros(max_nodes, fdt)
     maxsoft = np.zeros(max_nodes, fdt)
