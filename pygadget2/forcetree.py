@@ -831,10 +831,13 @@ def has_pseudo_particles(tree):
 
 
 def walk(tree, P, hsml, n_gas, targets, fsoft, theta, errtolforceacc, want_pot, unequal, adaptive,
-         periodic=False, boxsize=0.0, mode=0, target_data=None, ntask=1, domain_task=None):
+         periodic=False, boxsize=0.0, mode=0, target_data=None, ntask=1, domain_task=None,
+         acc_dtype=np.float64):
     """Walk the tree for the local particles `targets` (index array), or for imported targets
     `target_data = (pos (m,3), type (m,), soft (m,), oldacc (m,))` with `mode` 1.
-    Returns (acc (m,3) double, pot (m,) double, cost (m,) int64, export_flags (m, ntask))."""
+    Returns (acc (m,3), pot (m,) double, cost (m,) int64, export_flags (m, ntask)); the sums
+    are formed in double and stored as `acc_dtype` (FLOAT for the caller that only keeps the
+    rounded value: the same rounding as a later astype, half the memory)."""
     if target_data is None:
         tpos = P.pos[targets]
         ttype = P.type[targets]
@@ -851,7 +854,7 @@ def walk(tree, P, hsml, n_gas, targets, fsoft, theta, errtolforceacc, want_pot, 
         domain_task = np.zeros(max(1, tree.domain_node_index.shape[0]), np.int64)
     m = tpos.shape[0]
     export_flags = np.zeros((m, max(1, ntask)), np.uint8)
-    acc = np.zeros((m, 3), np.float64)
+    acc = np.zeros((m, 3), acc_dtype)
     pot = np.zeros(m, np.float64)
     cost = np.zeros(m, np.int64)
     w, wi = walk_arrays(tree, P)

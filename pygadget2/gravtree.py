@@ -145,7 +145,8 @@ def tree_force_once(run):
             float(run.params.ErrTolForceAcc), False, getattr(cfg, "UNEQUALSOFTENINGS", False),
             getattr(cfg, "ADAPTIVE_GRAVSOFT_FORGAS", False), periodic=getattr(cfg, "PERIODIC", False),
             boxsize=float(getattr(run.params, "BoxSize", 0.0) or 0.0), ntask=comm.size,
-            domain_task=run.domain.domain_task if run.domain is not None else None)
+            domain_task=run.domain.domain_task if run.domain is not None else None,
+            acc_dtype=P.grav_accel.dtype)
         timetree += time.perf_counter() - t0
         if int(np.min(cost, initial=0)) < 0:
             from .endrun import EndRun  # noqa: PLC0415
