@@ -76,6 +76,15 @@ def test_galaxy_fmt1_snapshots_within_gadget_rounding(cases):
         assert snap.ok, snap.format()
 
 
+def test_galaxy_fmt1_snapshots_are_bit_identical_to_gadget(cases):
+    """The README's claim: same algorithm in the same order gives GADGET-2's bits."""
+    run = cases("galaxy_fmt1")
+    for k in range(4):
+        name = "snapshot_%03d" % k
+        assert (run.output / name).read_bytes() == (run.reference / "output" / name).read_bytes(), name
+    assert (run.output / "energy.txt").read_bytes() == (run.reference / "output" / "energy.txt").read_bytes()
+
+
 @pytest.mark.parametrize("case", ["galaxy_fmt2", "galaxy_fmt3"])
 def test_galaxy_other_formats_match_gadget(cases, case):
     from pygadget2.tools.compare import compare_dirs
