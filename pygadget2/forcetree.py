@@ -839,9 +839,14 @@ def walk(tree, P, hsml, n_gas, targets, fsoft, theta, errtolforceacc, want_pot, 
     are formed in double and stored as `acc_dtype` (FLOAT for the caller that only keeps the
     rounded value: the same rounding as a later astype, half the memory)."""
     if target_data is None:
-        tpos = P.pos[targets]
-        ttype = P.type[targets]
-        toldacc = P.old_acc[targets]
+        n = P.n
+        if len(targets) == n and (n == 0 or (targets[0] == 0 and targets[-1] == n - 1)):
+            # every particle, in order (targets are sorted unique indices): no copies needed
+            tpos, ttype, toldacc = P.pos, P.type, P.old_acc
+        else:
+            tpos = P.pos[targets]
+            ttype = P.type[targets]
+            toldacc = P.old_acc[targets]
         tsoft = np.zeros(len(targets), np.float64)
         if adaptive and hsml is not None and n_gas > 0:
             gas = targets < n_gas
