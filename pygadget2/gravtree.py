@@ -10,8 +10,7 @@ one tree-force computation for the active particles and, with TypeOfOpeningCrite
 CommSum and Imbalance are accumulated per call as GADGET does.
 
 ErrTolTheta lives in `run.state.err_tol_theta` (GADGET's `All.ErrTolTheta`) and is zeroed after
-the first call with TypeOfOpeningCriterion 1.  If it is still 0 at the very first call of a run
-that did not resume from restart files (flag 1), it is taken from the parameter file.
+the first call with TypeOfOpeningCriterion 1; `init` sets it from the parameter file.
 """
 
 import time
@@ -48,14 +47,6 @@ def set_softenings(run):
     st.softening_table = table
     st.force_softening = 2.8 * table
     st.min_gas_hsml = float(getattr(p, "MinGasHsmlFractional", 0.0)) * st.force_softening[0]
-
-
-def _ensure_theta(run):
-    st = run.state
-    if not run.extra.get("_gravtree_theta_checked"):
-        run.extra["_gravtree_theta_checked"] = True
-        if st.err_tol_theta == 0 and run.restart_flag != 1 and st.ti_current == 0:
-            st.err_tol_theta = float(run.params.ErrTolTheta)
 
 
 def max_nodes_of(run) -> int:
@@ -235,7 +226,6 @@ def gravity_tree(run):
     `gravity_tree()` and, with TypeOfOpeningCriterion 1 at Ti_Current == 0, once more with the
     relative criterion.  Adds the whole time to the cpu counter Gravity."""
     t0 = time.perf_counter()
-    _ensure_theta(run)
     if not np.any(run.state.force_softening):
         set_softenings(run)
     tree_force_once(run)

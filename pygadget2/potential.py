@@ -32,7 +32,6 @@ def compute_potential(run):
     comoving = bool(int(getattr(p, "ComovingIntegrationOn", 0)))
     if comoving or not np.any(st.softening_table):
         gravtree.set_softenings(run)
-    gravtree._ensure_theta(run)  # ErrTolTheta from the parameters before the first walk
     if root:
         print("Start computation of potential for all particles...", flush=True)
     gravtree.rebuild_if_flagged(run)

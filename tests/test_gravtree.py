@@ -77,7 +77,6 @@ def test_stdout_lines(shared_dir, capsys):
 
 def test_potential_matches_gadget_snapshot(shared_dir, capsys):
     run = galaxy_run(shared_dir, "galaxy_extra_fmt2")
-    run.state.err_tol_theta = 0.0  # as left by begrun: taken from the parameters at the first walk
     domain.domain_decomposition(run)
     capsys.readouterr()
     potential.compute_potential(run)
