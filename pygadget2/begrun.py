@@ -21,7 +21,7 @@ from . import structs
 from .allvars import (BOLTZMANN, GRAVITY, HUBBLE, HYDROGEN_MASSFRAC, PROTONMASS,
                       SEC_PER_MEGAYEAR, Units, gamma_of)
 from .endrun import EndRun
-from .logs import LogFiles, c_g, print_root
+from .logs import LogFiles, c_g, c_int32, print_root
 
 GADGETVERSION = "2.0"
 
@@ -84,19 +84,14 @@ def print_units(run) -> None:
 
 
 # --- communication buffers (allocate.c) ----------------------------------------------------
-def _c_int(value: int) -> int:
-    value &= 0xFFFFFFFF
-    return value - (1 << 32) if value >= (1 << 31) else value
-
-
 def commbuffer_sizes(buffer_size_mb: int, cfg) -> dict:
     """`allocate_commbuffers()`'s bunch sizes: `BufferSize*1024*1024` in C int arithmetic,
     divided (as size_t) by the struct sizes of the option set; force and domain made even."""
     size = lambda name: structs.sizeof(name, cfg)  # noqa: E731
-    total = _c_int(buffer_size_mb * 1024 * 1024) % (1 << 64)  # int -> size_t
+    total = c_int32(buffer_size_mb * 1024 * 1024) % (1 << 64)  # int -> size_t
 
     def bunch(denominator, even):
-        count = _c_int(total // denominator)
+        count = c_int32(total // denominator)
         return count - (count & 1) if even else count
 
     return {
@@ -110,7 +105,7 @@ def commbuffer_sizes(buffer_size_mb: int, cfg) -> dict:
 def allocate_commbuffers(run) -> dict:
     """Compute the bunch sizes into `run.extra["bunch_sizes"]` and print GADGET-2's messages."""
     mb = run.params.BufferSize
-    nbytes = _c_int(mb * 1024 * 1024) % (1 << 64)
+    nbytes = c_int32(mb * 1024 * 1024) % (1 << 64)
     if nbytes >= (1 << 63):  # a negative int as size_t: malloc fails
         raise EndRun(2, "failed to allocate memory for `CommBuffer' (%s MB).\n"
                      % c_g(nbytes / (1024.0 * 1024.0)), collective=True)

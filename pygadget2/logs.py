@@ -40,6 +40,13 @@ def c_div(numerator, denominator) -> float:
     return numerator / denominator
 
 
+def c_int32(value: int) -> int:
+    """An integer converted to a 32-bit C `int` (two's-complement wrap), as C's int arithmetic
+    and casts give it (an ID passed as `int`, `BufferSize*1024*1024`, ...)."""
+    value = int(value) & 0xFFFFFFFF
+    return value - (1 << 32) if value >= (1 << 31) else value
+
+
 def print_root(run, text: str) -> None:
     """Print GADGET-2 style stdout text (with its own newlines) on rank 0 only, flushed."""
     if run.comm.rank == 0:

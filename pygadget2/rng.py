@@ -22,6 +22,7 @@ import numba
 import numpy as np
 
 from .allvars import RNDTABLE
+from .logs import c_int32
 
 _TWO48 = 1 << 48
 _ONE_BIT = 1.0 / 281474976710656.0  # 2^-48
@@ -153,10 +154,7 @@ def set_random_numbers(run) -> np.ndarray:
     return table
 
 
-def c_int(value) -> int:
-    """An ID converted to a C `int` as GADGET's `get_random_number(int id)` receives it."""
-    value = int(value) & 0xFFFFFFFF
-    return value - (1 << 32) if value >= (1 << 31) else value
+c_int = c_int32  # an ID converted to a C `int` as GADGET's `get_random_number(int id)` receives it
 
 
 def table_index(ids) -> np.ndarray:
