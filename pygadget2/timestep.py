@@ -435,24 +435,43 @@ def advance_and_find_timesteps(run) -> None:
     active = np.flatnonzero(P.ti_endstep == st.ti_current).astype(np.int64)
     sph = _sph_views(run)
     rnd_table = run.extra.get("rnd_table", np.zeros(3000))
+    cosmo = (fac1, fac2, fac3, hubble_a, atime)
     if cfg.FLEXSTEPS:
-        _update_present_steps(run, active, sph, rnd_table, gamma, fac1, fac2, fac3, hubble_a, atime)
+        _update_present_steps(run, active, sph, rnd_table, gamma, cosmo)
+    steps = _new_steps(run, active, sph, rnd_table, gamma, cosmo, plain=False)
+    _kick(run, active, steps, sph, comoving, gamma, a3inv)
+    st.cpu["TimeLine"] += run.extra["second"]() - t0
+
+
+def _new_steps(run, active, sph, rnd_table, gamma, cosmo, plain):
+    """The new integer steps of the `active` particles (assign_new_steps on the Run); aborts
+    with GADGET's 818/888 messages.  `plain`: only get_timestep and the power-of-two floor, on
+    copies of the particle state (the FLEXSTEPS pre-pass), with the step rules switched off."""
+    cfg = run.cfg
+    p = run.params
+    st = run.state
+    P = run.P
+    fac1, fac2, fac3, hubble_a, atime = cosmo
+    ti_endstep, ti_begstep, aphys_old = P.ti_endstep, P.ti_begstep, P.aphys_old
+    ti_current, present = st.ti_current, (st.present_min_step, max(st.present_max_step, 1))
+    rules = (bool(cfg.SYNCHRONIZATION), bool(cfg.FLEXSTEPS), bool(cfg.PSEUDOSYMMETRIC))
+    if plain:
+        ti_endstep, ti_begstep, aphys_old = ti_endstep.copy(), ti_begstep.copy(), aphys_old.copy()
+        ti_current, present, rules = -1, (1, 1), (False, False, False)
     steps = np.zeros(active.shape[0], np.int32)
     diag = np.zeros(5)
     status, failing = assign_new_steps(
-        active, P.ti_endstep, P.ti_begstep, P.type, P.id, P.grav_accel, P.grav_pm,
+        active, ti_endstep, ti_begstep, P.type, P.id, P.grav_accel, P.grav_pm,
         sph["hydro_accel"], sph["hsml"], sph["pressure"], sph["density"], sph["max_signal_vel"],
-        P.aphys_old, P.flex_step_grp, rnd_table, np.asarray(st.softening_table, np.float64), gamma,
-        p.ErrTolIntAccuracy, fac1, fac2, fac3, hubble_a, atime, comoving, st.time, p.CourantFac,
-        p.MaxSizeTimestep, st.dt_displacement, p.MinSizeTimestep, st.timebase_interval,
-        st.ti_current, st.present_min_step, max(st.present_max_step, 1),
-        bool(cfg.PMGRID), bool(cfg.ADAPTIVE_GRAVSOFT_FORGAS), bool(cfg.NOSTOP_WHEN_BELOW_MINTIMESTEP),
-        bool(cfg.SYNCHRONIZATION), bool(cfg.FLEXSTEPS), bool(cfg.PSEUDOSYMMETRIC), steps, diag)
+        aphys_old, P.flex_step_grp, rnd_table, np.asarray(st.softening_table, np.float64), gamma,
+        p.ErrTolIntAccuracy, fac1, fac2, fac3, hubble_a, atime, bool(p.ComovingIntegrationOn),
+        st.time, p.CourantFac, p.MaxSizeTimestep, st.dt_displacement, p.MinSizeTimestep,
+        st.timebase_interval, ti_current, present[0], present[1], bool(cfg.PMGRID),
+        bool(cfg.ADAPTIVE_GRAVSOFT_FORGAS), bool(cfg.NOSTOP_WHEN_BELOW_MINTIMESTEP), *rules, steps, diag)
     if status != _OK:
         raise EndRun(818 if status == _ZERO_STEP else 888, _step_error_message(run, status, failing, diag),
                      collective=False)
-    _kick(run, active, steps, sph, comoving, gamma, a3inv)
-    st.cpu["TimeLine"] += run.extra["second"]() - t0
+    return steps
 
 
 def _sph_views(run):
@@ -490,39 +509,22 @@ def tree_is_kept(run) -> bool:
     return run.state.num_forces_since_last_domain_decomp < run.state.tot_num_part * run.params.TreeDomainUpdateFrequency
 
 
-def _update_present_steps(run, active, sph, rnd_table, gamma, fac1, fac2, fac3, hubble_a, atime):
+def _update_present_steps(run, active, sph, rnd_table, gamma, cosmo):
     """FLEXSTEPS: PresentMinStep / PresentMaxStep and the `Syn Range` line."""
     st = run.state
     p = run.params
-    P = run.P
     if st.ti_current % (4 * st.present_min_step) == 0 and st.present_min_step < TIMEBASE:
         st.present_min_step *= 2
-    steps = np.zeros(active.shape[0], np.int32)
-    diag = np.zeros(5)
-    status, failing = assign_new_steps(
-        active, P.ti_endstep.copy(), P.ti_begstep.copy(), P.type, P.id, P.grav_accel, P.grav_pm,
-        sph["hydro_accel"], sph["hsml"], sph["pressure"], sph["density"], sph["max_signal_vel"],
-        P.aphys_old.copy(), P.flex_step_grp, rnd_table, np.asarray(st.softening_table, np.float64),
-        gamma, p.ErrTolIntAccuracy, fac1, fac2, fac3, hubble_a, atime,
-        bool(p.ComovingIntegrationOn), st.time, p.CourantFac, p.MaxSizeTimestep, st.dt_displacement,
-        p.MinSizeTimestep, st.timebase_interval, -1, 1, 1, bool(run.cfg.PMGRID),
-        bool(run.cfg.ADAPTIVE_GRAVSOFT_FORGAS), bool(run.cfg.NOSTOP_WHEN_BELOW_MINTIMESTEP),
-        False, False, False, steps, diag)
-    if status != _OK:
-        raise EndRun(818 if status == _ZERO_STEP else 888, _step_error_message(run, status, failing, diag),
-                     collective=False)
+    steps = _new_steps(run, active, sph, rnd_table, gamma, cosmo, plain=True)
     local_min = int(min(st.present_min_step, steps.min())) if steps.size else st.present_min_step
     st.present_min_step = int(run.comm.allreduce_min(local_min))
     if st.dt_displacement < p.MaxSizeTimestep:
         ti_step = c_int(st.dt_displacement / st.timebase_interval)
     else:
         ti_step = c_int(p.MaxSizeTimestep / st.timebase_interval)
-    ti_min = TIMEBASE
-    while ti_min > ti_step:
-        ti_min >>= 1
-    st.present_max_step = ti_min
+    st.present_max_step = int(_power_of_two_floor(ti_step))
     print_root(run, "Syn Range = %s  PresentMinStep = %d  PresentMaxStep = %d \n"
-                % (c_g(st.present_max_step / st.present_min_step), st.present_min_step, st.present_max_step))
+               % (c_g(st.present_max_step / st.present_min_step), st.present_min_step, st.present_max_step))
 
 
 def _step_error_message(run, status, i, diag) -> str:
