@@ -15,6 +15,7 @@ import numpy as np
 from .allvars import MAX_NGB, MAXTOPNODES
 from .endrun import EndRun
 from .logs import print_root
+from .parameters import c_atoi
 from .system import make_second
 
 
@@ -63,7 +64,7 @@ def init(run) -> None:
     st.num_current_ti_step = 0
     st.snapshot_file_count = 0
     if run.restart_flag == 2:
-        st.snapshot_file_count = _atoi(p.InitCondFile[-3:]) + 1
+        st.snapshot_file_count = c_atoi(p.InitCondFile[-3:].encode("utf-8", "surrogateescape")) + 1
     st.tot_num_of_forces = 0
     st.num_forces_since_last_domain_decomp = 0
     if comoving and p.PeriodicBoundariesOn == 1:
@@ -126,17 +127,3 @@ def check_omega(run) -> None:
                         "The mass content accounts only for Omega=%g,\nbut you specified Omega=%g in the parameterfile.\n"
                         "\nI better stop.\n" % (omega, p.Omega0))
 
-
-def _atoi(text: str) -> int:
-    """C's atoi: optional blanks and sign, then the longest run of digits; 0 if none."""
-    text = text.lstrip()
-    sign = 1
-    if text[:1] in "+-" and text:
-        sign = -1 if text[0] == "-" else 1
-        text = text[1:]
-    digits = ""
-    for ch in text:
-        if not ch.isdigit():
-            break
-        digits += ch
-    return sign * int(digits) if digits else 0
