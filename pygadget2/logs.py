@@ -12,7 +12,6 @@ The formatting helpers reproduce C's printf where Python differs:
 """
 
 import math
-import os
 
 from .endrun import EndRun
 
@@ -85,7 +84,3 @@ class LogFiles:
         for handle in self._files.values():
             handle.close()
         self._files = {}
-
-    @staticmethod
-    def path_exists(path: str) -> bool:
-        return os.path.exists(path)

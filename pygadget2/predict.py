@@ -9,7 +9,6 @@ here (only before a domain decomposition and in the POS output), exactly as in G
 
 import math
 
-import numpy as np
 from numba import njit
 
 from .timestep import tree_is_kept
@@ -73,9 +72,3 @@ def move_particles(run, ti0: int, ti1: int) -> None:
         forcetree.update_len(run.tree, P.pos)
     run.state.cpu["Predict"] += run.extra["second"]() - t0
 
-
-def box_size_vector(run) -> np.ndarray:
-    """The periodic box side per dimension (BoxSize times LONG_X/Y/Z)."""
-    cfg = run.cfg
-    factors = [cfg.LONG_X or 1.0, cfg.LONG_Y or 1.0, cfg.LONG_Z or 1.0]
-    return np.array([run.params.BoxSize * f for f in factors])
