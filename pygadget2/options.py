@@ -5,10 +5,15 @@
 GADGET-2 bakes its options into the binary with the C preprocessor.  pygadget2 reads the same
 lines and writes a small Python module, ``config.py``, under ``<cache>/<hash>/`` (cache dir
 ``$PYGADGET2_CACHE_DIR``, default ``~/.cache/pygadget2``; hash of the normalised option set).
-Kernel modules do ``from pygadget2 import config as cfg`` and test ``cfg.PERIODIC`` inside
-numba functions; numba freezes module globals as compile-time constants, so every option set
-gets its own numba cache directory ``<cache>/<hash>/numba`` and caches of different option sets
-never mix.
+
+No numba kernel reads that module: the drivers pass the option switches to the kernels as
+arguments, as array dtypes (DOUBLEPRECISION, LONGIDS) or as compile-time flags of a closure
+(forcetree.walk_kernel), all of which are part of numba's cache key.  So all option sets share
+one numba cache, ``<cache>/kernels/<version>-<key>/`` (:func:`kernel_cache_dir`), keyed by what
+the kernels are compiled from: the pygadget2 version, a hash of every ``.py`` file of the
+installed package (numba itself only checks the modification time of each kernel's own file,
+not of the callees it compiled in from other files), and the numba, llvmlite, numpy and Python
+versions.  A cache of another version or of changed sources is therefore never used.
 
 What counts in an options file (options.md §1, GNU make semantics):
 
@@ -32,7 +37,9 @@ Command line: ``python -m pygadget2.options --check FILE`` validates FILE, write
 generated module and prints the flag set (used by the top-level ``Makefile``).
 """
 
+import functools
 import hashlib
+import importlib.metadata
 import importlib.util
 import os
 import re
@@ -435,6 +442,50 @@ def config_dir(option_set: OptionSet) -> str:
     return os.path.join(cache_root(), option_set.config_hash())
 
 
+PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
+KERNEL_TOOLCHAIN = ("numba", "llvmlite", "numpy")
+
+
+@functools.lru_cache(maxsize=None)
+def source_digest(package_dir: str = PACKAGE_DIR) -> str:
+    """sha256 of every ``.py`` file under `package_dir` (relative path and content, in path
+    order): the source state the kernels are compiled from."""
+    digest = hashlib.sha256()
+    for root, dirs, files in os.walk(package_dir):
+        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+        for name in sorted(f for f in files if f.endswith(".py")):
+            path = os.path.join(root, name)
+            with open(path, "rb") as handle:
+                content = handle.read()
+            relative = os.path.relpath(path, package_dir).replace(os.sep, "/")
+            digest.update(b"%s\0%d\0" % (relative.encode(), len(content)))
+            digest.update(content)
+    return digest.hexdigest()
+
+
+def _toolchain_versions() -> str:
+    versions = []
+    for name in KERNEL_TOOLCHAIN:
+        try:
+            versions.append("%s %s" % (name, importlib.metadata.version(name)))
+        except importlib.metadata.PackageNotFoundError:
+            versions.append("%s none" % name)
+    versions.append("python %s %s" % (sys.implementation.cache_tag, sys.version.split()[0]))
+    return "\n".join(versions)
+
+
+def kernel_cache_dir(package_dir: str = PACKAGE_DIR, version: Optional[str] = None) -> str:
+    """numba's cache for the kernels of this installation, shared by every option set:
+    ``<cache>/kernels/<version>-<key>``, `key` from the version, :func:`source_digest` and
+    the toolchain versions."""
+    if version is None:
+        from . import __version__ as version
+    text = "pygadget2 %s\nsources %s\n%s\n" % (version, source_digest(package_dir),
+                                               _toolchain_versions())
+    key = hashlib.sha256(text.encode()).hexdigest()[:16]
+    return os.path.join(cache_root(), "kernels", "%s-%s" % (version, key))
+
+
 def module_text(option_set: OptionSet) -> str:
     """The source of the generated config module for `option_set` (content depends only on the
     normalised option set, so concurrent writers write the same bytes)."""
@@ -471,7 +522,7 @@ def module_text(option_set: OptionSet) -> str:
 def write_module(option_set: OptionSet) -> str:
     """Write `<cache>/<hash>/config.py` (atomically; unchanged if already there); return path."""
     directory = config_dir(option_set)
-    os.makedirs(os.path.join(directory, "numba"), exist_ok=True)
+    os.makedirs(directory, exist_ok=True)
     path = os.path.join(directory, "config.py")
     text = module_text(option_set)
     try:
@@ -489,7 +540,7 @@ def write_module(option_set: OptionSet) -> str:
 
 def activate(option_set: OptionSet):
     """Make `option_set` the configuration of this process: write the generated module, point
-    numba's cache at `<cache>/<hash>/numba` and install the module as `pygadget2.config`.
+    numba's cache at :func:`kernel_cache_dir` and install the module as `pygadget2.config`.
 
     Activating the same set again returns the active module; a different set raises
     RuntimeError (kernels compiled against one configuration cannot switch).
@@ -503,7 +554,8 @@ def activate(option_set: OptionSet):
                            "(%s) in the same process" % (active.CONFIG_HASH, wanted,
                                                         option_set.source))
     path = write_module(option_set)
-    numba_dir = os.path.join(os.path.dirname(path), "numba")
+    numba_dir = kernel_cache_dir()
+    os.makedirs(numba_dir, exist_ok=True)
     os.environ["NUMBA_CACHE_DIR"] = numba_dir
     numba = sys.modules.get("numba")
     if numba is not None:

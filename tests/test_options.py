@@ -1,13 +1,17 @@
 """Options files -> flag sets -> generated config (pygadget2/options.py; spec options.md)."""
 
+import importlib
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
+import types
 
 import pytest
 
+import pygadget2
 from conftest import REPO_ROOT, ref_runs
 from pygadget2 import options
 from pygadget2.options import OptionSet, OptionsError, parse_options, read_options
@@ -202,7 +206,7 @@ def test_activation_in_a_fresh_process(config_cache):
         "from pygadget2 import config\n"
         "assert config is cfg and sys.modules['pygadget2.config'] is cfg\n"
         "assert cfg.PMGRID == 64 and cfg.PERIODIC is True and cfg.NOGRAVITY is False\n"
-        "assert os.environ['NUMBA_CACHE_DIR'] == os.path.join(cfg.CONFIG_DIR, 'numba')\n"
+        "assert os.environ['NUMBA_CACHE_DIR'] == options.kernel_cache_dir() == cfg.NUMBA_CACHE_DIR\n"
         "assert 'numba' not in sys.modules\n"
         "assert options.activate(options.read_options('tests/data/Makefile.gadget2')) is cfg\n"
         "try:\n"
@@ -215,7 +219,7 @@ def test_activation_in_a_fresh_process(config_cache):
     lines = result.stdout.split()
     assert lines[0] == "refused"
     directory = config_cache / lines[1]
-    assert (directory / "config.py").is_file() and (directory / "numba").is_dir()
+    assert (directory / "config.py").is_file() and not (directory / "numba").exists()
     assert lines[2] == os.path.join(REPO_ROOT, "tests", "data", "Makefile.gadget2")
 
 
@@ -252,3 +256,92 @@ def test_check_command_line(config_cache, tmp_path):
                           capture_output=True, text=True, cwd=REPO_ROOT)
     assert fail.returncode == 1
     assert "%s:2: unknown option -DNOSUCHFLAG" % bad in fail.stderr
+
+
+# --- one kernel cache per installation and source state (issue 7 part 1) -------------------
+def _activated_dirs(options_file):
+    code = ("import os\n"
+            "from pygadget2 import options\n"
+            "cfg = options.activate(options.read_options(%r))\n"
+            "print(cfg.CONFIG_DIR)\n"
+            "print(os.environ['NUMBA_CACHE_DIR'])\n" % options_file)
+    result = _python(code, {})
+    assert result.returncode == 0, result.stderr
+    return result.stdout.splitlines()
+
+
+def test_option_sets_share_one_kernel_cache(config_cache):
+    galaxy_config, galaxy_kernels = _activated_dirs("Makefile.options")
+    other_config, other_kernels = _activated_dirs("tests/data/Makefile.gadget2")
+    assert galaxy_config != other_config
+    assert galaxy_kernels == other_kernels
+    assert os.path.dirname(galaxy_kernels) == str(config_cache / "kernels")
+    assert os.path.basename(galaxy_kernels).startswith(pygadget2.__version__ + "-")
+
+
+def _package_copy(destination):
+    shutil.copytree(options.PACKAGE_DIR, destination,
+                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    return str(destination)
+
+
+def test_kernel_cache_follows_the_sources(config_cache, tmp_path):
+    installed = options.kernel_cache_dir()
+    same = _package_copy(tmp_path / "same")
+    assert options.kernel_cache_dir(same) == installed  # content, not location or mtime
+    edited = _package_copy(tmp_path / "edited")
+    with open(os.path.join(edited, "peano.py"), "a") as handle:
+        handle.write("# a callee of the tree kernels changed\n")
+    assert options.kernel_cache_dir(edited) != installed
+    added = _package_copy(tmp_path / "added")
+    open(os.path.join(added, "tools", "new_module.py"), "w").close()
+    assert options.kernel_cache_dir(added) not in (installed, options.kernel_cache_dir(edited))
+
+
+def test_kernel_cache_follows_version_and_toolchain(config_cache, monkeypatch):
+    installed = options.kernel_cache_dir()
+    other_version = options.kernel_cache_dir(version="0.1.0.post1")
+    assert os.path.basename(other_version).startswith("0.1.0.post1-")
+    assert other_version != installed
+    real_version = options.importlib.metadata.version
+    monkeypatch.setattr(options.importlib.metadata, "version",
+                        lambda name: "0.0.1" if name == "numba" else real_version(name))
+    assert options.kernel_cache_dir() != installed
+
+
+def _referenced_names(code):
+    names = set(code.co_names) | set(code.co_freevars)
+    for const in code.co_consts:
+        if hasattr(const, "co_names"):
+            names |= _referenced_names(const)
+    return names
+
+
+def test_no_kernel_reads_the_configuration():
+    """The shared kernel cache is right only if no compiled kernel depends on the options
+    except through its arguments and closure flags (numba freezes globals into the code)."""
+    import numba.core.registry
+
+    kernels = []
+    for name in sorted(f[:-3] for f in os.listdir(options.PACKAGE_DIR)
+                       if f.endswith(".py") and f != "__main__.py"):
+        module = importlib.import_module("pygadget2." + name)
+        for attr, value in vars(module).items():
+            assert not (isinstance(value, types.ModuleType) and value.__name__ == "pygadget2.config"), \
+                "pygadget2.%s holds the config module as a global (%s)" % (name, attr)
+            if isinstance(value, numba.core.registry.CPUDispatcher):
+                kernels.append(value)
+    from pygadget2 import forcetree
+
+    walk = forcetree.walk_kernel(True, False, False, True, True, 0)
+    kernels.append(walk)
+    assert len(kernels) > 30
+    for kernel in kernels:
+        names = _referenced_names(kernel.py_func.__code__)
+        assert not names & {"cfg", "config", "options"}, kernel.py_func.__qualname__
+        for name in names:
+            value = kernel.py_func.__globals__.get(name)
+            assert not (isinstance(value, types.ModuleType) and value.__name__ in (
+                "pygadget2.config", "pygadget2.options")), (kernel.py_func.__qualname__, name)
+    cells = [cell.cell_contents for cell in walk.py_func.__closure__ or ()]
+    assert cells and all(type(value) in (bool, int) for value in cells)
