@@ -1,7 +1,8 @@
 # pygadget2: "make" as GADGET-2 users know it.
 #
-#   make                     read Makefile.options, check it, generate its config and
-#                            write the launcher ./Gadget2
+#   make                     read Makefile.options, check it, generate its config, compile
+#                            the kernels it uses (tiny runs, about a minute the first time)
+#                            and write the launcher ./Gadget2
 #   make OPTIONS=path        the same for another options file (e.g. your GADGET-2 Makefile)
 #   make PYTHON=/path/python use that interpreter (default: ./.venv/bin/python if present)
 #   make clean               remove ./Gadget2
@@ -25,6 +26,7 @@ check:
 $(EXEC):
 	@test -f "$(OPTIONS_ABS)" || { echo "no options file $(OPTIONS_ABS)" >&2; exit 1; }
 	"$(PYTHON_ABS)" -m pygadget2.options --check "$(OPTIONS_ABS)"
+	"$(PYTHON_ABS)" -m pygadget2.warmup "$(OPTIONS_ABS)"
 	@printf '%s\n' '#!/bin/sh' \
 	  '# GADGET-2 style launcher written by make from $(OPTIONS_ABS).' \
 	  '# Usage (as GADGET-2): mpirun -np N ./$(EXEC) <ParameterFile> [<RestartFlag>]' \

@@ -2,6 +2,7 @@
 README commands and .ci/run (spec parameters.md §1-§2, logs.md §7.1)."""
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -145,7 +146,33 @@ def test_mpiexec_parameter_error_exit_zero(tmp_path, config_cache):
     assert result.stdout.count("This is Gadget") == 1  # only rank 0 prints
 
 
-def test_make_writes_gadget2_launcher(tmp_path, config_cache):
+def _cache_listing(directory):
+    """Every file under `directory` with its modification time and size."""
+    listing = {}
+    for root, _dirs, files in os.walk(directory):
+        for name in files:
+            stat = os.stat(os.path.join(root, name))
+            listing[os.path.relpath(os.path.join(root, name), directory)] = (stat.st_mtime_ns, stat.st_size)
+    return listing
+
+
+def _bundled_example(tmp_path, time_max="0.02", criterion="1"):
+    """The README's example (tools/make_example_ics.py + collision.param) with fewer particles
+    and a short TimeMax, in tmp_path; returns the parameter file name."""
+    (tmp_path / "parameterfiles").mkdir(exist_ok=True)
+    text = open(os.path.join(REPO_ROOT, "parameterfiles", "collision.param")).read()
+    for tag, value in (("TimeMax", time_max), ("TypeOfOpeningCriterion", criterion)):
+        text = re.sub(r"(?m)^%s\s+\S+" % tag, "%s %s" % (tag, value), text)
+    name = "parameterfiles/collision_%s.param" % criterion
+    (tmp_path / name).write_text(text)
+    subprocess.run([sys.executable, os.path.join(REPO_ROOT, "tools", "make_example_ics.py"),
+                    "--n", "500"], cwd=tmp_path, check=True, capture_output=True)
+    return name
+
+
+def test_make_compiles_and_writes_gadget2_launcher(tmp_path, config_cache):
+    """`make` compiles the kernels its options file uses: after it, runs of the bundled
+    example (both opening criteria) compile nothing, and ./Gadget2 runs."""
     if shutil.which("make") is None:
         pytest.skip("make not installed")
     shutil.copy(os.path.join(REPO_ROOT, "Makefile"), tmp_path)
@@ -153,8 +180,18 @@ def test_make_writes_gadget2_launcher(tmp_path, config_cache):
     built = subprocess.run(["make", "PYTHON=%s" % sys.executable], cwd=tmp_path,
                            capture_output=True, text=True)
     assert built.returncode == 0, built.stderr
+    assert built.stdout.count("compiling kernels: ") == 3, built.stdout
     launcher = tmp_path / "Gadget2"
     assert os.access(launcher, os.X_OK)
+    kernels = config_cache / "kernels"
+    warm = _cache_listing(kernels)
+    assert sum(path.endswith(".nbi") for path in warm) > 30
+    for criterion in ("1", "0"):
+        example = _bundled_example(tmp_path, criterion=criterion)
+        run = subprocess.run(["./Gadget2", example], cwd=tmp_path, capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr
+        assert "Begin Step 1" in run.stdout
+        assert _cache_listing(kernels) == warm, "a run after make compiled kernels"
     result = subprocess.run(["./Gadget2", name, "1"], cwd=tmp_path, capture_output=True, text=True)
     assert result.returncode == 190
     assert "pygadget2:   -DSYNCHRONIZATION\n" in result.stdout
@@ -162,6 +199,7 @@ def test_make_writes_gadget2_launcher(tmp_path, config_cache):
     failed = subprocess.run(["make", "OPTIONS=bad.options", "PYTHON=%s" % sys.executable],
                             cwd=tmp_path, capture_output=True, text=True)
     assert failed.returncode != 0 and "TWODIMS requires PERIODIC" in failed.stderr
+    assert "compiling kernels" not in failed.stdout
     subprocess.run(["make", "clean"], cwd=tmp_path, capture_output=True, check=True)
     assert not launcher.exists()
 

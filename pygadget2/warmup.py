@@ -1,0 +1,232 @@
+"""`make`'s compile step: compile the numba kernels an options file will use, so that the first
+`mpirun ./Gadget2 run.param` starts warm (GADGET-2 compiles in `make` as well; no GADGET-2 file
+or spec section corresponds to this module, which only runs pygadget2 itself).
+
+    python -m pygadget2.warmup OPTIONSFILE          (called by the top-level Makefile)
+
+The robust way to compile exactly what a run needs is a real run: for every case of
+:data:`CASES` that the option set allows, a tiny run (a few hundred particles made on the fly,
+a few steps, in a temporary directory whose outputs are discarded) of ``python -m pygadget2
+--options OPTIONSFILE``, with the same interpreter and cache as the launcher.  numba writes what
+it compiles to the shared kernel cache (:func:`pygadget2.options.kernel_cache_dir`).  The cases
+cover both opening criteria and Newtonian and comoving integration; the potential, FORCETEST
+and the snapshot blocks follow from the options themselves (each case writes snapshots and
+energy statistics).  A run the solver refuses (PMGRID, PERIODIC without PMGRID, a start-up
+check of GADGET-2) is reported and skipped: what runs is compiled.  New physics adds its case
+to :data:`CASES` (its particles and parameters) and nothing else.
+"""
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Dict, Optional
+
+import numpy as np
+
+G_INTERNAL = 43007.1  # G in kpc, km/s, 1e10 Msun: the units of every case
+NOT_IMPLEMENTED = "pygadget2: not implemented yet:"
+
+
+@dataclass(frozen=True)
+class Particles:
+    """Initial conditions of a case: positions, velocities (km/s), masses, types 1-5."""
+
+    pos: np.ndarray
+    vel: np.ndarray
+    mass: np.ndarray
+    type: np.ndarray
+
+
+def plummer_cluster(per_type=80, total_mass=1.0, scale=1.0, seed=1):
+    """A Plummer sphere of `per_type` particles of each collisionless type (1-5), velocities
+    of roughly virial size: a clustered set with a range of time steps."""
+    rng = np.random.default_rng(seed)
+    n = 5 * per_type
+    u = rng.uniform(0.01, 0.95, n)
+    radius = scale / np.sqrt(u ** (-2.0 / 3.0) - 1.0)
+    sigma = 0.5 * np.sqrt(G_INTERNAL * total_mass / (6.0 * scale))
+    return Particles(pos=_on_spheres(radius, rng), vel=rng.normal(0.0, sigma, (n, 3)),
+                     mass=np.full(n, total_mass / n), type=np.repeat(np.arange(1, 6), per_type))
+
+
+def comoving_cube(per_type=80, side=2000.0, seed=2):
+    """Particles at rest in a cube of comoving side `side` kpc with the mean density of an
+    Omega0 = 1, h = 1 universe: a few steps of gentle growth."""
+    rng = np.random.default_rng(seed)
+    n = 5 * per_type
+    hubble = 0.1  # km/s/kpc
+    total_mass = 3.0 * hubble ** 2 / (8.0 * np.pi * G_INTERNAL) * side ** 3
+    return Particles(pos=rng.uniform(-side / 2, side / 2, (n, 3)), vel=np.zeros((n, 3)),
+                     mass=np.full(n, total_mass / n), type=np.repeat(np.arange(1, 6), per_type))
+
+
+def _on_spheres(radius, rng):
+    cos_theta = rng.uniform(-1.0, 1.0, radius.size)
+    phi = rng.uniform(0.0, 2.0 * np.pi, radius.size)
+    sin_theta = np.sqrt(1.0 - cos_theta ** 2)
+    return radius[:, None] * np.stack([sin_theta * np.cos(phi), sin_theta * np.sin(phi),
+                                       cos_theta], axis=1)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One warm-up run: its particles, the parameters that differ from :data:`BASE_PARAMS`,
+    the softening of each type (scaled per type when UNEQUALSOFTENINGS), and whether the
+    option set allows it."""
+
+    name: str
+    particles: Callable[[], Particles]
+    params: Dict[str, str]
+    softening: float
+    box_size: float  # used when PERIODIC
+    applies: Callable[[object], bool] = field(default=lambda cfg: True)
+
+
+NEWTONIAN = {"ComovingIntegrationOn": "0", "TimeBegin": "0", "TimeMax": "0.004",
+             "MaxSizeTimestep": "0.002", "TimeOfFirstSnapshot": "0", "TimeBetSnapshot": "0.002",
+             "TimeBetStatistics": "0.001", "Omega0": "0", "OmegaLambda": "0"}
+COMOVING = {"ComovingIntegrationOn": "1", "TimeBegin": "0.5", "TimeMax": "0.505",
+            "MaxSizeTimestep": "0.0025", "TimeOfFirstSnapshot": "0.5", "TimeBetSnapshot": "1.005",
+            "TimeBetStatistics": "1.002", "Omega0": "1", "OmegaLambda": "0"}
+
+CASES = (
+    Case("Newtonian, BH opening criterion", plummer_cluster,
+         dict(NEWTONIAN, TypeOfOpeningCriterion="0"), softening=0.05, box_size=40.0),
+    Case("Newtonian, relative opening criterion", plummer_cluster,
+         dict(NEWTONIAN, TypeOfOpeningCriterion="1"), softening=0.05, box_size=40.0),
+    Case("comoving, relative opening criterion", comoving_cube,
+         dict(COMOVING, TypeOfOpeningCriterion="1"), softening=20.0, box_size=2000.0),
+)
+
+BASE_PARAMS = {
+    "InitCondFile": "ics.dat", "OutputDir": "output/", "EnergyFile": "energy.txt",
+    "InfoFile": "info.txt", "TimingsFile": "timings.txt", "CpuFile": "cpu.txt",
+    "RestartFile": "restart", "SnapshotFileBase": "snapshot", "OutputListFilename": "outputs.txt",
+    "TimeLimitCPU": "36000", "ResubmitOn": "0", "ResubmitCommand": "none", "ICFormat": "1",
+    "SnapFormat": "1", "TypeOfTimestepCriterion": "0", "OutputListOn": "0",
+    "OmegaBaryon": "0", "HubbleParam": "1.0", "CpuTimeBetRestartFile": "36000",
+    "NumFilesPerSnapshot": "1", "NumFilesWrittenInParallel": "1", "ErrTolIntAccuracy": "0.025",
+    "CourantFac": "0.15", "MinSizeTimestep": "0", "ErrTolTheta": "0.5", "ErrTolForceAcc": "0.005",
+    "TreeDomainUpdateFrequency": "0.1", "DesNumNgb": "50", "MaxNumNgbDeviation": "2",
+    "ArtBulkViscConst": "0.8", "InitGasTemp": "0", "MinGasTemp": "0", "PartAllocFactor": "2.0",
+    "TreeAllocFactor": "3.0", "BufferSize": "10", "UnitLength_in_cm": "3.085678e21",
+    "UnitMass_in_g": "1.989e43", "UnitVelocity_in_cm_per_s": "1e5",
+    "GravityConstantInternal": "0", "MinGasHsmlFractional": "0.25", "SofteningGas": "0",
+    "SofteningGasMaxPhys": "0", "MaxRMSDisplacementFac": "0.2",
+}
+SOFTENING_TAGS = ("Halo", "Disk", "Bulge", "Stars", "Bndry")
+
+
+def parameter_text(case: Case, cfg) -> str:
+    """The case's parameter file for the option set `cfg`."""
+    values = dict(BASE_PARAMS, **case.params)
+    periodic = bool(cfg.PERIODIC)
+    values["PeriodicBoundariesOn"] = "1" if periodic else "0"
+    values["BoxSize"] = repr(case.box_size) if periodic else "0"
+    for k, tag in enumerate(SOFTENING_TAGS):
+        soft = case.softening * (1.0 + 0.25 * k if cfg.UNEQUALSOFTENINGS else 1.0)
+        values["Softening" + tag] = values["Softening%sMaxPhys" % tag] = repr(soft)
+    return "".join("%s %s\n" % item for item in values.items())
+
+
+def write_ics(path, case: Case, cfg) -> None:
+    """The case's particles as a GADGET-2 format-1 IC file with the option set's ID type."""
+    from . import snapformat
+
+    parts = case.particles()
+    pos = parts.pos + (case.box_size / 2 if cfg.PERIODIC else 0.0)
+    ids = np.arange(1, parts.type.size + 1).astype(cfg.ID_DTYPE)
+    npart = [int(np.count_nonzero(parts.type == t)) for t in range(6)]
+    header = snapformat.make_header(bytes(256), npart, npart, mass=np.zeros(6),
+                                    time=float(case.params["TimeBegin"]))
+    fields = (("POS", pos.astype(np.float32)), ("VEL", parts.vel.astype(np.float32)),
+              ("ID", ids), ("MASS", parts.mass.astype(np.float32)))
+    data = {name: {t: array[parts.type == t] for t in range(6) if npart[t]} for name, array in fields}
+    snap = snapformat.Snapshot(header=np.frombuffer(header, snapformat.HEADER_DTYPE, 1)[0],
+                               header_raw=header, data=data, format=1, byteorder="<",
+                               file_npart=[npart], file_headers=[header])
+    snapformat.write_snapshot(snap, path, fmt=1)
+
+
+@dataclass
+class Outcome:
+    """What one warm-up run did: `ran` (it got to its steps), or why it did not."""
+
+    ran: bool
+    seconds: float
+    refusal: Optional[str] = None  # the solver's reason, when it refused the option set
+    failure: Optional[str] = None  # the tail of the output, when the run failed
+
+
+def run_case(case: Case, options_file: str, cfg) -> Outcome:
+    """One tiny run of `case` with `options_file`, in a temporary directory."""
+    with tempfile.TemporaryDirectory(prefix="pygadget2-warmup-") as work:
+        os.mkdir(os.path.join(work, "output"))
+        write_ics(os.path.join(work, "ics.dat"), case, cfg)
+        with open(os.path.join(work, "warmup.param"), "w") as handle:
+            handle.write(parameter_text(case, cfg))
+        start = time.perf_counter()
+        result = subprocess.run([sys.executable, "-m", "pygadget2", "--options", options_file,
+                                 "warmup.param"], cwd=work, capture_output=True, text=True)
+        seconds = time.perf_counter() - start
+    return judge(result.returncode, result.stdout, result.stderr, seconds)
+
+
+def judge(returncode: int, stdout: str, stderr: str, seconds: float) -> Outcome:
+    """Sort a run's result into ran / refused by the solver / failed."""
+    lines = [line for line in stdout.splitlines() if line.strip()]
+    refused = [line for line in lines if line.startswith(NOT_IMPLEMENTED)]
+    if returncode == 0 and any(line.startswith("Begin Step") for line in lines):
+        return Outcome(True, seconds)
+    if refused:
+        return Outcome(False, seconds, refusal=refused[0][len("pygadget2: "):])
+    if returncode == 0 and lines:  # a GADGET-2 start-up check ended the run (endrun(0))
+        return Outcome(False, seconds, refusal="stopped at start-up: " + lines[-1])
+    tail = (stdout.splitlines() + stderr.splitlines())[-15:]
+    return Outcome(False, seconds, failure="\n".join(tail))
+
+
+def warm(options_file: str, out=sys.stdout, err=sys.stderr) -> int:
+    """Compile the kernels of `options_file` (run every applicable case); 0 unless a run
+    failed for a reason other than a refusal."""
+    from . import options
+
+    options_file = os.path.abspath(options_file)
+    try:
+        cfg = options.activate(options.read_options(options_file))
+    except options.OptionsError as exc:
+        err.write("".join(problem + "\n" for problem in exc.problems))
+        return 1
+    refusals = set()
+    for case in (c for c in CASES if c.applies(cfg)):
+        out.write("compiling kernels: %s ... " % case.name)
+        out.flush()
+        outcome = run_case(case, options_file, cfg)
+        if outcome.failure is not None:
+            out.write("failed after %.1f s\n" % outcome.seconds)
+            out.flush()
+            err.write("pygadget2: the warm-up run '%s' with %s failed; its last lines:\n%s\n"
+                      % (case.name, options_file, outcome.failure))
+            return 1
+        if outcome.refusal is not None:
+            out.write("skipped (%s)\n" % ("as above" if outcome.refusal in refusals
+                                          else outcome.refusal))
+            refusals.add(outcome.refusal)
+        else:
+            out.write("%.1f s\n" % outcome.seconds)
+    return 0
+
+
+def main(argv=None) -> int:
+    args = sys.argv[1:] if argv is None else list(argv)
+    if len(args) != 1:
+        sys.stderr.write("usage: python -m pygadget2.warmup OPTIONSFILE\n")
+        return 2
+    return warm(args[0])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
