@@ -21,13 +21,15 @@ What counts in an options file (options.md §1, GNU make semantics):
   restart the list); every ``-DNAME`` / ``-DNAME=value`` token of the value defines a flag,
   ``-UNAME`` removes one; ``-DNAME`` means ``NAME=1`` (C preprocessor rule);
 * ``#`` starts a comment to the end of the line, a trailing backslash continues a line;
-* every other line (CC, OPTIMIZE, SYSTYPE, ``ifeq ... endif``) is ignored.  ``OPT`` lines inside
-  ``ifeq`` blocks are taken unconditionally (GADGET-2's Makefiles have none there).
+* the file is read as make reads it (:mod:`pygadget2.gnumake`): the other variables (SYSTYPE,
+  CC, ...) count only where ``ifeq``/``ifneq``/``ifdef``/``ifndef`` blocks decide which
+  ``OPT`` lines make executes, or where ``OPT`` refers to them; what pygadget2 cannot decide
+  without running make is refused with file and line.
 
-Values are evaluated as GADGET-2's C code would see them: integer flags (PMGRID,
-PLACEHIGHRESREGION, SELECTIVE_NO_GRAVITY, MAKEGLASS) as C integer expressions
-(``2+4+8+16``), floating flags (ASMTH, RCUT, ENLARGEREGION, LONG_X/Y/Z, FORCETEST) as C double
-expressions.  Differences from GADGET-2 (which never complains): an unknown ``-D`` name, a
+Values are evaluated as GADGET-2's C code would see them (:mod:`pygadget2.cexpr`: C's int and
+long types, undefined results refused): integer flags (PMGRID, PLACEHIGHRESREGION,
+SELECTIVE_NO_GRAVITY, MAKEGLASS) as C integer expressions (``2+4+8+16``), floating flags
+(ASMTH, RCUT, ENLARGEREGION, LONG_X/Y/Z, FORCETEST) as C double expressions.  Differences from GADGET-2 (which never complains): an unknown ``-D`` name, a
 malformed value and the combinations that do not build (options.md §4 table: compile and link
 errors) are refused here with the file and line; the combinations GADGET-2 checks at start-up
 (LONG_X/Y/Z without NOGRAVITY) are refused by the parameter checks with GADGET-2's message
@@ -46,6 +48,8 @@ import re
 import sys
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Tuple
+
+from . import cexpr, gnumake
 
 GENERATOR_VERSION = "1"
 
@@ -169,45 +173,6 @@ def _value_text(value) -> str:
 
 
 # --- reading -----------------------------------------------------------------------------
-_ASSIGN = re.compile(r"^\s*(?:override\s+|export\s+)?OPT\s*(\+=|:=|::=|\?=|=)(.*)$")
-
-
-def _logical_lines(text: str):
-    """Yield (first line number, logical line) with backslash-newline continuations joined and
-    make comments removed (a comment also continues over a backslash-newline)."""
-    physical = text.split("\n")
-    i = 0
-    while i < len(physical):
-        start = i + 1
-        line = physical[i]
-        while _continued(line) and i + 1 < len(physical):
-            i += 1
-            line = line[:-1] + " " + physical[i]
-        i += 1
-        yield start, _strip_comment(line)
-
-
-def _continued(line: str) -> bool:
-    trailing = len(line) - len(line.rstrip("\\"))
-    return trailing % 2 == 1
-
-
-def _strip_comment(line: str) -> str:
-    out = []
-    k = 0
-    while k < len(line):
-        ch = line[k]
-        if ch == "\\" and k + 1 < len(line) and line[k + 1] == "#":
-            out.append("#")
-            k += 2
-            continue
-        if ch == "#":
-            break
-        out.append(ch)
-        k += 1
-    return "".join(out)
-
-
 def read_options(path) -> OptionSet:
     """Read a `Makefile.options` or a complete GADGET-2 `Makefile`.
 
@@ -228,15 +193,13 @@ def parse_options(text: str, source: str = "<options>") -> OptionSet:
     problems: List[str] = []
     raw: Dict[str, Tuple[Optional[str], int]] = {}
     notes: List[str] = []
-    for lineno, line in _logical_lines(text):
-        match = _ASSIGN.match(line)
-        if not match:
-            continue
-        operator, value = match.groups()
-        if operator in (":=", "::=", "="):
+    try:
+        assignments = gnumake.opt_assignments(text, source)
+    except gnumake.MakeError as exc:
+        raise OptionsError(exc.problems)
+    for lineno, operator, value in assignments:
+        if operator == "=":
             raw = {}
-        elif operator == "?=" and raw:
-            continue
         for token in value.split():
             _take_token(token, lineno, source, raw, problems, notes)
     flags: Dict[str, object] = {}
@@ -301,124 +264,25 @@ def _evaluate(name, text_value, where, problems, notes):
         problems.append("%s: -D%s= has an empty value" % (where, name))
         return None
     try:
-        value = CExpression(text_value, integer=name in INT_FLAGS).evaluate()
+        value = cexpr.CExpression(text_value, integer=name in INT_FLAGS).evaluate().value
+    except cexpr.Undefined as exc:
+        problems.append("%s: value '%s' of -D%s is not a valid C expression: %s"
+                        % (where, text_value, name, exc))
+        return None
     except ValueError as exc:
         kind = "a C integer expression" if name in INT_FLAGS else "a number"
         problems.append("%s: value '%s' of -D%s is not %s (%s)" % (where, text_value, name, kind, exc))
         return None
     if name in INT_FLAGS:
+        if not -2 ** 63 <= value < 2 ** 63:
+            problems.append("%s: value '%s' of -D%s = %d does not fit in a C long (64 bits)"
+                            % (where, text_value, name, value))
+            return None
         if name == "PMGRID" and value <= 0:
             problems.append("%s: -DPMGRID=%s: the mesh size must be positive" % (where, text_value))
             return None
         return int(value)
     return float(value)
-
-
-class CExpression:
-    """Evaluate a C constant expression of integer (or, for floating flags, double) literals
-    with `+ - * / % << >> & | ^ ~ ( )`, with C's truncating integer division."""
-
-    _TOKEN = re.compile(r"\s*(?:(0[xX][0-9a-fA-F]+[uUlL]*|"
-                        r"(?:\d+\.\d*|\.\d+|\d+)(?:[eE][+-]?\d+)?[fFlLuU]*)|(<<|>>|[-+*/%&|^~()]))")
-    _BINARY = [("|",), ("^",), ("&",), ("<<", ">>"), ("+", "-"), ("*", "/", "%")]
-
-    def __init__(self, text: str, integer: bool):
-        self.integer = integer
-        self.tokens = self._tokenize(text)
-        self.pos = 0
-
-    def _tokenize(self, text):
-        tokens, k = [], 0
-        text = text.rstrip()
-        while k < len(text):
-            match = self._TOKEN.match(text, k)
-            if not match or match.end() == k:
-                raise ValueError("unexpected '%s'" % text[k:].strip())
-            number, operator = match.groups()
-            tokens.append(("num", self._number(number)) if number else ("op", operator))
-            k = match.end()
-        return tokens
-
-    def _number(self, literal):
-        if literal[:2].lower() == "0x":
-            return int(literal.rstrip("uUlL"), 16)
-        body = literal.rstrip("fFlLuU")
-        if re.fullmatch(r"\d+", body):
-            value = int(body, 8) if len(body) > 1 and body[0] == "0" else int(body)
-            return value
-        if self.integer:
-            raise ValueError("floating-point literal %s" % literal)
-        return float(body)
-
-    def evaluate(self):
-        if not self.tokens:
-            raise ValueError("empty expression")
-        value = self._binary(0)
-        if self.pos != len(self.tokens):
-            raise ValueError("unexpected '%s'" % (self.tokens[self.pos][1],))
-        return value
-
-    def _peek(self):
-        return self.tokens[self.pos] if self.pos < len(self.tokens) else (None, None)
-
-    def _binary(self, level):
-        if level == len(self._BINARY):
-            return self._unary()
-        left = self._binary(level + 1)
-        while True:
-            kind, op = self._peek()
-            if kind != "op" or op not in self._BINARY[level]:
-                return left
-            self.pos += 1
-            left = self._apply(op, left, self._binary(level + 1))
-
-    def _apply(self, op, a, b):
-        if op in ("<<", ">>", "&", "|", "^", "%") and (isinstance(a, float) or isinstance(b, float)):
-            raise ValueError("operator %s needs integers" % op)
-        if op == "+":
-            return a + b
-        if op == "-":
-            return a - b
-        if op == "*":
-            return a * b
-        if op in ("/", "%"):
-            if b == 0:
-                raise ValueError("division by zero")
-            if isinstance(a, float) or isinstance(b, float):
-                return a / b
-            quotient = abs(a) // abs(b) * (1 if (a >= 0) == (b >= 0) else -1)
-            return quotient if op == "/" else a - b * quotient
-        if op == "<<":
-            return a << b
-        if op == ">>":
-            return a >> b
-        if op == "&":
-            return a & b
-        if op == "|":
-            return a | b
-        return a ^ b
-
-    def _unary(self):
-        kind, op = self._peek()
-        if kind == "op" and op in ("-", "+", "~"):
-            self.pos += 1
-            value = self._unary()
-            if op == "~":
-                if isinstance(value, float):
-                    raise ValueError("operator ~ needs an integer")
-                return ~value
-            return -value if op == "-" else value
-        if kind == "op" and op == "(":
-            self.pos += 1
-            value = self._binary(0)
-            if self._peek() != ("op", ")"):
-                raise ValueError("missing ')'")
-            self.pos += 1
-            return value
-        if kind == "num":
-            self.pos += 1
-            return op
-        raise ValueError("expected a number")
 
 
 def startup_refusals(cfg) -> List[str]:

@@ -3,12 +3,14 @@
 import importlib
 import json
 import os
+import pathlib
 import re
 import shutil
 import subprocess
 import sys
 import types
 
+import numpy as np
 import pytest
 
 import pygadget2
@@ -75,16 +77,25 @@ def test_repository_makefile_options_is_galaxy_set():
             assert re.search(r"-D%s\b" % name, text), name
 
 
-def test_gadget_makefile_of_the_mirror_lists_known_flags():
+PRISTINE = os.path.join(DATA, "Makefile.gadget2-2.0.7")  # GADGET-2.0.7's Makefile, unchanged
+
+
+def test_pristine_gadget_makefile_lists_known_flags():
     """Every flag named in GADGET-2.0.7's own Makefile (active or commented) is known."""
-    makefile = subprocess.run(
-        ["git", "-C", "/work/.mirror/sfebruary+Gadget-2.0.7/repo", "show", "HEAD:Gadget2/Makefile.original"],
-        capture_output=True, text=True)
-    if makefile.returncode != 0:
-        pytest.skip("GADGET-2 sources not available")
-    names = set(re.findall(r"^#?OPT\s*\+=\s*-D(\w+)", makefile.stdout, re.M))
+    text = open(PRISTINE).read()
+    names = set(re.findall(r"^#?OPT\s*\+=\s*-D(\w+)", text, re.M))
     assert len(names) > 30
     assert names <= options.KNOWN_FLAGS
+
+
+def test_pristine_gadget_makefile_as_make_reads_it():
+    """Its SYSTYPE blocks and `ifneq (HAVE_HDF5,$(findstring ...))` hold no OPT lines, so its
+    flags are its active OPT lines."""
+    got = read_options(PRISTINE)
+    assert got.flags == {"PERIODIC": True, "UNEQUALSOFTENINGS": True, "PEANOHILBERT": True,
+                         "WALLCLOCK": True, "PMGRID": 128, "SYNCHRONIZATION": True,
+                         "HAVE_HDF5": True}
+    assert got.defined == frozenset(_naive_flags(PRISTINE))
 
 
 @pytest.mark.parametrize("text,expected", [
@@ -147,6 +158,8 @@ def test_unknown_flags_reported_with_file_and_line(tmp_path):
     ("OPT += -DPMGRID=0", "must be positive"),
     ("OPT += -DASMTH=abc", "not a number"),
     ("OPT += -DSELECTIVE_NO_GRAVITY=2+", "not a C integer expression"),
+    ("OPT += -DPMGRID=08", "not a C integer expression (malformed integer constant 08)"),
+    ("OPT += -DMAKEGLASS=99999999999999999999", "too large for any C integer type"),
 ])
 def test_bad_values(text, fragment):
     with pytest.raises(OptionsError) as err:
@@ -345,3 +358,153 @@ def test_no_kernel_reads_the_configuration():
                 "pygadget2.config", "pygadget2.options")), (kernel.py_func.__qualname__, name)
     cells = [cell.cell_contents for cell in walk.py_func.__closure__ or ()]
     assert cells and all(type(value) in (bool, int) for value in cells)
+
+
+# --- make's conditionals (issue 7 part 7) ----------------------------------------------
+SYSTYPE_BLOCKS = """\
+OPT += -DPEANOHILBERT
+CC = mpicc
+SYSTYPE="Opteron"
+#SYSTYPE="MPA"
+ifeq ($(SYSTYPE),"MPA")
+CC = mpicc
+OPT += -DPERIODIC
+endif
+ifeq ($(SYSTYPE),"Opteron")
+OPT += -DWALLCLOCK
+ifneq ($(CC),icc)
+OPT += -DLONGIDS
+else
+OPT += -DDOUBLEPRECISION
+endif
+else ifeq ($(SYSTYPE),"Opteron")
+OPT += -DNOGRAVITY
+else
+OPT += -DNOTREERND
+endif
+"""
+
+
+@pytest.mark.parametrize("text,expected", [
+    (SYSTYPE_BLOCKS, {"PEANOHILBERT", "WALLCLOCK", "LONGIDS"}),
+    (SYSTYPE_BLOCKS.replace('SYSTYPE="Opteron"\n', 'SYSTYPE = "MPA"\n'), {"PEANOHILBERT", "PERIODIC", "NOTREERND"}),
+    (SYSTYPE_BLOCKS.replace('SYSTYPE="Opteron"\n', 'SYSTYPE="MPA"\nCC = icc\n'), {"PEANOHILBERT", "PERIODIC", "NOTREERND"}),
+    (SYSTYPE_BLOCKS.replace('SYSTYPE="Opteron"\n', 'SYSTYPE="Opteron"\nCC = icc\n'),
+     {"PEANOHILBERT", "WALLCLOCK", "DOUBLEPRECISION"}),
+    # the trailing blanks of a value count before a comment (make's rule): no block matches
+    (SYSTYPE_BLOCKS.replace('SYSTYPE="Opteron"\n', 'SYSTYPE="Opteron"   # ours\n'), {"PEANOHILBERT", "NOTREERND"}),
+    ("A = 1\nB := $(A)\nA = 2\nifeq ($(B),1)\nOPT += -DPERIODIC\nendif\n", {"PERIODIC"}),
+    ("A = 1\nB = $(A)\nA = 2\nifeq ($(B),1)\nOPT += -DPERIODIC\nendif\n", set()),
+    ("A ?= 1\nA ?= 2\nA += 3\nifeq ($(A),1 3)\nOPT += -DLONGIDS\nendif\n", {"LONGIDS"}),
+    ("X = yes\nifdef X\nOPT += -DLONGIDS\nendif\nE =\nifndef E\nOPT += -DWALLCLOCK\nendif\n",
+     {"LONGIDS", "WALLCLOCK"}),
+    ("ifeq 'a' \"a\"\nOPT += -DLONGIDS\nendif\nifneq (a, a)\nOPT += -DPERIODIC\nendif\n", {"LONGIDS"}),
+    ("FLAGS = -DLONGIDS\nOPT += $(FLAGS) ${MORE}\nMORE = -DWALLCLOCK\n", {"LONGIDS", "WALLCLOCK"}),
+    ("ifeq (1,2)\nifeq ($(shell hostname),x)\nOPT += -DPERIODIC\nendif\nelse\nOPT += -DLONGIDS\nendif\n",
+     {"LONGIDS"}),
+    ("define RECIPE\nOPT += -DPERIODIC\nendef\nall:\n\tOPT += -DNOGRAVITY\nOPT += -DLONGIDS\n", {"LONGIDS"}),
+])
+def test_make_conditionals(text, expected, tmp_path):
+    path = tmp_path / "Makefile"
+    path.write_text(text)
+    assert read_options(path).defined == frozenset(expected)
+    oracle = _make_oracle(path)
+    if oracle is not None:
+        assert oracle == frozenset(expected)
+
+
+def _make_oracle(path):
+    """The -D names GNU make itself puts into $(OPT) for `path` (None without make)."""
+    if shutil.which("make") is None:
+        return None
+    printer = path.parent / "print-opt.mk"
+    printer.write_text("pygadget2-print-opt: ; @printf '%s\\n' '$(OPT)'\n")
+    result = subprocess.run(["make", "-s", "-f", str(path), "-f", str(printer), "pygadget2-print-opt"],
+                            capture_output=True, text=True, cwd=path.parent, env={"PATH": os.environ["PATH"]})
+    assert result.returncode == 0, result.stderr
+    return frozenset(t[2:].split("=")[0] for t in result.stdout.split() if t.startswith("-D"))
+
+
+def test_make_oracle_agrees_on_the_gadget_makefiles():
+    for path in (PRISTINE, os.path.join(DATA, "Makefile.gadget2")):
+        oracle = _make_oracle(pathlib.Path(path))
+        if oracle is None:
+            pytest.skip("make not installed")
+        assert oracle == read_options(path).defined, path
+
+
+@pytest.mark.parametrize("text,line,fragment", [
+    ("ifeq (PMGRID,$(findstring PMGRID,$(OPT)))\nOPT += -DASMTH=2\nendif\n", 2,
+     "OPT line inside the conditional of line 1, which pygadget2 cannot decide (it calls the make "
+     "function $(findstring ...))"),
+    ("ifeq ($(SYSTYPE),\"MPA\")\nOPT += -DPERIODIC\nendif\n", 2,
+     "SYSTYPE is not set in this file (make would take it from the environment"),
+    ("ifdef USE_HDF5\nelse\nOPT += -DLONGIDS\nendif\n", 3, "USE_HDF5 is not set in this file"),
+    ("ifeq ($(findstring x,y),)\nSYSTYPE = a\nendif\nifeq ($(SYSTYPE),a)\nOPT += -DPERIODIC\nendif\n",
+     5, "SYSTYPE is set inside the conditional of line 1"),
+    ("OPT += $(EXTRA_FLAGS)\n", 1, "cannot expand this OPT value: EXTRA_FLAGS is not set in this file"),
+    ("OPT += -DPERIODIC\nifeq (a,a)\nOPT += -DLONGIDS\n", 2, "missing endif for this conditional"),
+    ("endif\n", 1, "endif without a conditional"),
+    ("include Makefile.systype\nOPT += -DPERIODIC\n", 1, "pygadget2 reads only this file"),
+    ("ifeq (a,b\nOPT += -DPERIODIC\nendif\n", 1, "invalid syntax in conditional"),
+])
+def test_undecidable_makefiles_are_refused(text, line, fragment, tmp_path):
+    path = tmp_path / "Makefile"
+    path.write_text(text)
+    with pytest.raises(OptionsError) as err:
+        read_options(path)
+    assert any(p.startswith("%s:%d: " % (path, line)) and fragment in p for p in err.value.problems), \
+        err.value.problems
+
+
+def test_functions_without_opt_lines_do_not_matter():
+    text = ("OPT += -DLONGIDS\nifneq (HAVE_HDF5,$(findstring HAVE_HDF5,$(OPT)))\nHDF5LIB =\nendif\n"
+            "ifeq ($(UNSET),x)\nCC = icc\nendif\n")
+    assert parse_options(text, "x").defined == {"LONGIDS"}
+
+
+# --- C's integer types in -D values (issue 7 part 7) ----------------------------------
+@pytest.mark.parametrize("value,fragment", [
+    ("(1<<64)", "1 << 64: shift count 64 is not in 0..31, the width of int (undefined in C)"),
+    ("1<<31", "1 << 31 = 2147483648 overflows int (undefined in C)"),
+    ("1L<<64", "shift count 64 is not in 0..63, the width of long"),
+    ("1<<-1", "shift count -1 is not in 0..31"),
+    ("-1<<2", "left shift of a negative value"),
+    ("2147483647+1", "overflows int"),
+    ("(0-2147483647-1)/-1", "overflows int"),
+    ("5/(2-2)", "division by zero"),
+    ("0xffffffffffffffff", "= 18446744073709551615 does not fit in a C long (64 bits)"),
+])
+def test_values_c_leaves_undefined_are_refused(value, fragment, tmp_path):
+    path = tmp_path / "Makefile"
+    path.write_text("OPT += -DPEANOHILBERT\nOPT += -DSELECTIVE_NO_GRAVITY=%s\n" % value)
+    with pytest.raises(OptionsError) as err:
+        read_options(path)
+    assert err.value.problems == [err.value.problems[0]]
+    problem = err.value.problems[0]
+    assert problem.startswith("%s:2: value '%s' of -DSELECTIVE_NO_GRAVITY" % (path, value)), problem
+    assert fragment in problem, problem
+
+
+@pytest.mark.parametrize("value,expected", [
+    ("1u<<31", 2 ** 31), ("1L<<40", 2 ** 40), ("2147483648", 2 ** 31),  # long
+    ("0-1u", 2 ** 32 - 1), ("-1", -1), ("~0", -1), ("0xffffffff", 2 ** 32 - 1),
+    ("-7/2", -3), ("-7%2", -1), ("(1<<5)-1", 31), ("-2147483647-1", -2 ** 31),
+    ("1u-2L", -1),  # long holds every unsigned int: the result is signed
+    ("1ul-2", 2 ** 64 - 1),  # unsigned long wraps (refused as a flag value: above LONG_MAX)
+])
+def test_c_integer_types(value, expected):
+    from pygadget2 import cexpr
+
+    assert cexpr.CExpression(value, integer=True).evaluate().value == expected
+
+
+def test_floating_values_follow_c():
+    from pygadget2 import cexpr
+
+    assert parse_options("OPT += -DASMTH=3/2", "x").flags["ASMTH"] == 1.0  # int division first
+    assert parse_options("OPT += -DASMTH=3/2.", "x").flags["ASMTH"] == 1.5
+    assert parse_options("OPT += -DRCUT=1.1f", "x").flags["RCUT"] == float(np.float32(1.1))
+    assert cexpr.CExpression("1.1f*3", integer=False).evaluate().ctype == "float"
+    with pytest.raises(OptionsError, match="not a valid C expression: 1 << 40"):
+        parse_options("OPT += -DFORCETEST=(1<<40)*1e-12", "x")
