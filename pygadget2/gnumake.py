@@ -143,13 +143,19 @@ def _reference(inner: str, variables, depth) -> str:
     return value_of(name, variables, depth)
 
 
-def value_of(name: str, variables, depth: int = 0) -> str:
+def known(name: str, variables) -> Variable:
+    """The variable `name` if this file sets it to a value pygadget2 knows (else Undecidable)."""
     var = variables.get(name)
     if var is None:
         raise Undecidable("%s is not set in this file (make would take it from the environment "
                           "or its command line)" % name)
     if var.unknown:
         raise Undecidable(var.unknown)
+    return var
+
+
+def value_of(name: str, variables, depth: int = 0) -> str:
+    var = known(name, variables)
     return expand(var.value, variables, depth + 1) if var.recursive else var.value
 
 
@@ -202,13 +208,7 @@ def condition(directive: str, argument: str, variables) -> Tuple[str, str]:
             name = expand(argument.strip(), variables)
             if not name or re.search(r"\s", name):
                 raise ValueError("%s needs one variable name" % directive)
-            var = variables.get(name)
-            if var is None:
-                raise Undecidable("%s is not set in this file (make would take it from the "
-                                  "environment or its command line)" % name)
-            if var.unknown:
-                raise Undecidable(var.unknown)
-            truth = var.value != ""
+            truth = known(name, variables).value != ""  # make's ifdef does not expand
             truth = truth if directive == "ifdef" else not truth
         else:
             first, second = _comparison(argument)
@@ -376,13 +376,18 @@ class Reader:
         else:
             self.variables.pop(name, None)
 
+    def expanded(self, lineno, text, what) -> Optional[str]:
+        """`text` expanded, or None after recording why it cannot be (`what` names it)."""
+        try:
+            return expand(text, self.variables)
+        except Undecidable as why:
+            self.problems.append("%s: %s: %s" % (self.where(lineno), what, why))
+            return None
+
     def assignment(self, lineno, name, op, raw, state, frame):
         if "$" in name:
-            try:
-                name = expand(name, self.variables)
-            except Undecidable as why:
-                self.problems.append("%s: cannot tell which variable this line sets: %s"
-                                     % (self.where(lineno), why))
+            name = self.expanded(lineno, name, "cannot tell which variable this line sets")
+            if name is None:
                 return
         if state == MAYBE:
             if name == TARGET:
@@ -403,16 +408,15 @@ class Reader:
         old = self.variables.get(TARGET)
         if op == "?=" and old is not None:
             return
-        if re.search(r"\$[({]%s[)}]" % TARGET, raw):
-            self.problems.append("%s: OPT refers to itself; use OPT += ..." % self.where(lineno))
+        if op == "!=" or re.search(r"\$[({]%s[)}]" % TARGET, raw):
+            self.problems.append("%s: OPT %s; set it with OPT = or OPT += lines" % (
+                self.where(lineno), "is set by the shell (!=)" if op == "!=" else "refers to itself"))
             return
-        simple = op in (":=", "::=", ":::=", "!=") or (op == "+=" and old is not None and not old.recursive)
+        simple = op in (":=", "::=", ":::=") or (op == "+=" and old is not None and not old.recursive)
         text = raw
         if simple and "$" in raw:
-            try:
-                text = expand(raw, self.variables)
-            except Undecidable as why:
-                self.problems.append("%s: cannot expand this OPT value: %s" % (self.where(lineno), why))
+            text = self.expanded(lineno, raw, "cannot expand this OPT value")
+            if text is None:
                 return
         self.events.append((lineno, "+=" if op == "+=" and old is not None else "=", text, simple))
 
@@ -421,11 +425,8 @@ class Reader:
         out = []
         for lineno, op, text, expanded in self.events:
             if not expanded and "$" in text:
-                try:
-                    text = expand(text, self.variables)
-                except Undecidable as why:
-                    self.problems.append("%s: cannot expand this OPT value: %s"
-                                         % (self.where(lineno), why))
+                text = self.expanded(lineno, text, "cannot expand this OPT value")
+                if text is None:
                     continue
             out.append((lineno, op, text))
         return out

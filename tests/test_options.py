@@ -400,6 +400,8 @@ endif
      {"LONGIDS", "WALLCLOCK"}),
     ("ifeq 'a' \"a\"\nOPT += -DLONGIDS\nendif\nifneq (a, a)\nOPT += -DPERIODIC\nendif\n", {"LONGIDS"}),
     ("FLAGS = -DLONGIDS\nOPT += $(FLAGS) ${MORE}\nMORE = -DWALLCLOCK\n", {"LONGIDS", "WALLCLOCK"}),
+    ("X = -DLONGIDS\nOPT = $(X)\nX = -DPERIODIC\n", {"PERIODIC"}),  # recursive: expanded when used
+    ("X = -DLONGIDS\nOPT := $(X)\nX = -DPERIODIC\nOPT += $(X)\n", {"LONGIDS", "PERIODIC"}),  # simple
     ("ifeq (1,2)\nifeq ($(shell hostname),x)\nOPT += -DPERIODIC\nendif\nelse\nOPT += -DLONGIDS\nendif\n",
      {"LONGIDS"}),
     ("define RECIPE\nOPT += -DPERIODIC\nendef\nall:\n\tOPT += -DNOGRAVITY\nOPT += -DLONGIDS\n", {"LONGIDS"}),
@@ -408,26 +410,26 @@ def test_make_conditionals(text, expected, tmp_path):
     path = tmp_path / "Makefile"
     path.write_text(text)
     assert read_options(path).defined == frozenset(expected)
-    oracle = _make_oracle(path)
+    oracle = _make_oracle(path, tmp_path)
     if oracle is not None:
         assert oracle == frozenset(expected)
 
 
-def _make_oracle(path):
+def _make_oracle(path, scratch):
     """The -D names GNU make itself puts into $(OPT) for `path` (None without make)."""
     if shutil.which("make") is None:
         return None
-    printer = path.parent / "print-opt.mk"
+    printer = scratch / "print-opt.mk"
     printer.write_text("pygadget2-print-opt: ; @printf '%s\\n' '$(OPT)'\n")
     result = subprocess.run(["make", "-s", "-f", str(path), "-f", str(printer), "pygadget2-print-opt"],
-                            capture_output=True, text=True, cwd=path.parent, env={"PATH": os.environ["PATH"]})
+                            capture_output=True, text=True, cwd=scratch, env={"PATH": os.environ["PATH"]})
     assert result.returncode == 0, result.stderr
     return frozenset(t[2:].split("=")[0] for t in result.stdout.split() if t.startswith("-D"))
 
 
-def test_make_oracle_agrees_on_the_gadget_makefiles():
+def test_make_oracle_agrees_on_the_gadget_makefiles(tmp_path):
     for path in (PRISTINE, os.path.join(DATA, "Makefile.gadget2")):
-        oracle = _make_oracle(pathlib.Path(path))
+        oracle = _make_oracle(pathlib.Path(path), tmp_path)
         if oracle is None:
             pytest.skip("make not installed")
         assert oracle == read_options(path).defined, path
@@ -445,6 +447,8 @@ def test_make_oracle_agrees_on_the_gadget_makefiles():
     ("OPT += $(EXTRA_FLAGS)\n", 1, "cannot expand this OPT value: EXTRA_FLAGS is not set in this file"),
     ("OPT += -DPERIODIC\nifeq (a,a)\nOPT += -DLONGIDS\n", 2, "missing endif for this conditional"),
     ("endif\n", 1, "endif without a conditional"),
+    ("OPT != echo -DPERIODIC\n", 1, "OPT is set by the shell (!=)"),
+    ("OPT = -DLONGIDS\nOPT = $(OPT) -DPERIODIC\n", 2, "OPT refers to itself"),
     ("include Makefile.systype\nOPT += -DPERIODIC\n", 1, "pygadget2 reads only this file"),
     ("ifeq (a,b\nOPT += -DPERIODIC\nendif\n", 1, "invalid syntax in conditional"),
 ])

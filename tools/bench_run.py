@@ -70,8 +70,16 @@ def run_timed(work: Path, case: str, threads):
         env["NUMBA_NUM_THREADS"] = str(threads)
     cmd = ["/usr/bin/time", "-f", "%M", sys.executable, "-u", "-m", "pygadget2",
            "--options", "Makefile.options", case + ".param"]
+    first_step, wall, stderr = run_to_end(cmd, work, env)
+    rss_kb = int(stderr.strip().splitlines()[-1])
+    return wall, first_step, rss_kb
+
+
+def run_to_end(cmd, cwd, env):
+    """Run a pygadget2 command; (seconds to the 'Begin Step 0' line or None, seconds to the
+    end, stderr).  Exits with the run's stderr if it failed."""
     start = time.perf_counter()
-    proc = subprocess.Popen(cmd, cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     first_step = None
     for line in proc.stdout:
         if first_step is None and line.startswith("Begin Step 0"):
@@ -80,9 +88,8 @@ def run_timed(work: Path, case: str, threads):
     proc.wait()
     wall = time.perf_counter() - start
     if proc.returncode != 0:
-        raise SystemExit("pygadget2 failed (%d):\n%s" % (proc.returncode, stderr[-2000:]))
-    rss_kb = int(stderr.strip().splitlines()[-1])
-    return wall, first_step, rss_kb
+        raise SystemExit("pygadget2 %s failed (%d):\n%s" % (cmd, proc.returncode, stderr[-2000:]))
+    return first_step, wall, stderr
 
 
 def small_ics(case: str, n: int, dest: Path):
