@@ -226,3 +226,16 @@ def test_python_m_and_console_script_agree(tmp_path):
     a = subprocess.run([script], cwd=tmp_path, capture_output=True, text=True)
     b = pygadget2([], tmp_path)
     assert (a.returncode, a.stdout) == (b.returncode, b.stdout)
+
+
+def test_licence_declared_consistently():
+    """GPL-3.0-or-later (GSL's licence; GADGET-2's GPL-2.0-or-later allows it) everywhere."""
+    setup = open(os.path.join(REPO_ROOT, "setup.cfg")).read()
+    assert re.search(r"(?m)^license = GPL-3\.0-or-later$", setup)
+    assert "GPL-2.0" not in setup
+    copying = open(os.path.join(REPO_ROOT, "COPYING")).read()
+    assert copying.split()[:6] == ["GNU", "GENERAL", "PUBLIC", "LICENSE", "Version", "3,"]
+    readme = open(os.path.join(REPO_ROOT, "README")).read()
+    notice = readme[readme.index("## Licence and NOTICE"):]
+    for credit in ("GADGET-2.0.7", "Volker Springel", "GSL", "ranlxd", "Lüscher", "QUADPACK"):
+        assert credit in notice, credit
