@@ -9,7 +9,9 @@ The robust way to compile exactly what a run needs is a real run: for every case
 a few steps, in a temporary directory whose outputs are discarded) of ``python -m pygadget2
 --options OPTIONSFILE``, with the same interpreter and cache as the launcher.  numba writes what
 it compiles to the shared kernel cache (:func:`pygadget2.options.kernel_cache_dir`).  The cases
-cover both opening criteria and Newtonian and comoving integration; the potential, FORCETEST
+cover both opening criteria, Newtonian and comoving integration, and one and two MPI ranks
+(what several ranks add: tree walks for imported targets, the particle exchange; kernels do not
+depend on the number of ranks beyond that); the potential, FORCETEST
 and the snapshot blocks follow from the options themselves (each case writes snapshots and
 energy statistics).  A run the solver refuses (PMGRID, PERIODIC without PMGRID, a start-up
 check of GADGET-2) is reported and skipped: what runs is compiled.  New physics adds its case
@@ -17,6 +19,7 @@ to :data:`CASES` (its particles and parameters) and nothing else.
 """
 
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -82,6 +85,7 @@ class Case:
     params: Dict[str, str]
     softening: float
     box_size: float  # used when PERIODIC
+    ranks: int = 1  # MPI ranks (2 compiles what several ranks add: imported targets, exchange)
     applies: Callable[[object], bool] = field(default=lambda cfg: True)
 
 
@@ -99,6 +103,10 @@ CASES = (
          dict(NEWTONIAN, TypeOfOpeningCriterion="1"), softening=0.05, box_size=40.0),
     Case("comoving, relative opening criterion", comoving_cube,
          dict(COMOVING, TypeOfOpeningCriterion="1"), softening=20.0, box_size=2000.0),
+    Case("Newtonian, BH opening criterion, 2 MPI ranks", plummer_cluster,
+         dict(NEWTONIAN, TypeOfOpeningCriterion="0"), softening=0.05, box_size=40.0, ranks=2),
+    Case("Newtonian, relative opening criterion, 2 MPI ranks", plummer_cluster,
+         dict(NEWTONIAN, TypeOfOpeningCriterion="1"), softening=0.05, box_size=40.0, ranks=2),
 )
 
 BASE_PARAMS = {
@@ -161,16 +169,27 @@ class Outcome:
     failure: Optional[str] = None  # the tail of the output, when the run failed
 
 
+def mpiexec() -> Optional[str]:
+    """The MPI launcher of this interpreter's environment (the mpich wheel's), or on PATH."""
+    beside = os.path.join(os.path.dirname(sys.executable), "mpiexec")
+    return beside if os.access(beside, os.X_OK) else shutil.which("mpiexec")
+
+
 def run_case(case: Case, options_file: str, cfg) -> Outcome:
     """One tiny run of `case` with `options_file`, in a temporary directory."""
+    command = [sys.executable, "-m", "pygadget2", "--options", options_file, "warmup.param"]
+    if case.ranks > 1:
+        launcher = mpiexec()
+        if launcher is None:
+            return Outcome(False, 0.0, refusal="no mpiexec found")
+        command = [launcher, "-n", str(case.ranks)] + command
     with tempfile.TemporaryDirectory(prefix="pygadget2-warmup-") as work:
         os.mkdir(os.path.join(work, "output"))
         write_ics(os.path.join(work, "ics.dat"), case, cfg)
         with open(os.path.join(work, "warmup.param"), "w") as handle:
             handle.write(parameter_text(case, cfg))
         start = time.perf_counter()
-        result = subprocess.run([sys.executable, "-m", "pygadget2", "--options", options_file,
-                                 "warmup.param"], cwd=work, capture_output=True, text=True)
+        result = subprocess.run(command, cwd=work, capture_output=True, text=True)
         seconds = time.perf_counter() - start
     return judge(result.returncode, result.stdout, result.stderr, seconds)
 

@@ -10,6 +10,7 @@ import sys
 import pytest
 
 from conftest import REPO_ROOT, SHARED
+from pygadget2 import warmup
 from pygadget2.parameters import TAGS
 
 GALAXY = os.path.join(SHARED, "reference", "runs", "galaxy_np1")
@@ -180,7 +181,7 @@ def test_make_compiles_and_writes_gadget2_launcher(tmp_path, config_cache):
     built = subprocess.run(["make", "PYTHON=%s" % sys.executable], cwd=tmp_path,
                            capture_output=True, text=True)
     assert built.returncode == 0, built.stderr
-    assert built.stdout.count("compiling kernels: ") == 3, built.stdout
+    assert built.stdout.count("compiling kernels: ") == len(warmup.CASES), built.stdout
     launcher = tmp_path / "Gadget2"
     assert os.access(launcher, os.X_OK)
     kernels = config_cache / "kernels"
@@ -192,6 +193,11 @@ def test_make_compiles_and_writes_gadget2_launcher(tmp_path, config_cache):
         assert run.returncode == 0, run.stderr
         assert "Begin Step 1" in run.stdout
         assert _cache_listing(kernels) == warm, "a run after make compiled kernels"
+    if os.path.exists(MPIEXEC):
+        run = subprocess.run([MPIEXEC, "-n", "2", "./Gadget2", example], cwd=tmp_path,
+                             capture_output=True, text=True)
+        assert run.returncode == 0 or "not implemented yet: more than one MPI rank" in run.stdout, run.stderr
+        assert _cache_listing(kernels) == warm, "a 2-rank run after make compiled kernels"
     result = subprocess.run(["./Gadget2", name, "1"], cwd=tmp_path, capture_output=True, text=True)
     assert result.returncode == 190
     assert "pygadget2:   -DSYNCHRONIZATION\n" in result.stdout

@@ -50,6 +50,9 @@ def test_criteria_and_integrations_covered():
     kinds = {(c.params["ComovingIntegrationOn"], c.params["TypeOfOpeningCriterion"])
              for c in warmup.CASES}
     assert {("0", "0"), ("0", "1")} <= kinds and any(k[0] == "1" for k in kinds)
+    several = {c.params["TypeOfOpeningCriterion"] for c in warmup.CASES if c.ranks > 1}
+    assert several == {"0", "1"}
+    assert [c.ranks for c in warmup.CASES] == sorted(c.ranks for c in warmup.CASES)  # 1 rank first
 
 
 def test_ics_use_the_option_sets_id_type(tmp_path):
@@ -90,7 +93,8 @@ def test_refused_option_set_is_skipped_not_failed(tmp_path, config_cache):
     lines = result.stdout.splitlines()
     assert len(lines) == len(warmup.CASES)
     assert "skipped (not implemented yet: PMGRID (TreePM long-range force)" in lines[0]
-    assert all(line.endswith("skipped (as above)") for line in lines[1:])
+    assert all("... skipped (" in line for line in lines)
+    assert "skipped (as above)" in lines[1]
     assert not os.path.exists(config_cache / "kernels") or not any(
         name.endswith(".nbi") for _r, _d, files in os.walk(config_cache / "kernels") for name in files)
 
