@@ -16,8 +16,9 @@ precision is GADGET's `FLOAT` (float32, float64 with DOUBLEPRECISION); integer t
 are int32 as in GADGET-2.  Nothing here is a module-level mutable global.
 """
 
+import time
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any, Callable, NamedTuple, Optional
 
 import numpy as np
 
@@ -35,6 +36,7 @@ CM_PER_MPC = 3.085678e24
 TIMEBASE = 1 << 28
 MAXTOPNODES = 200000
 BITS_PER_DIMENSION = 18
+PEANOCELLS = 1 << (3 * BITS_PER_DIMENSION)
 RNDTABLE = 3000
 MAX_REAL_NUMBER = 1e37
 MIN_REAL_NUMBER = 1e-37
@@ -61,15 +63,117 @@ OPTIONAL_FIELDS = {"grav_pm": "PMGRID", "grav_accel_direct": "FORCETEST",
                    "flex_step_grp": "FLEXSTEPS", "aphys_old": "PSEUDOSYMMETRIC"}
 
 
+class ParticleArrays(NamedTuple):
+    """The arrays of :class:`Particles` as one argument for the numba kernels (numba compiles
+    a NamedTuple of arrays into a struct of arrays: a new field is added here and in
+    `Particles`, not in every kernel signature)."""
+
+    pos: np.ndarray
+    mass: np.ndarray
+    vel: np.ndarray
+    grav_accel: np.ndarray
+    grav_pm: np.ndarray
+    grav_accel_direct: np.ndarray
+    potential: np.ndarray
+    old_acc: np.ndarray
+    id: np.ndarray
+    type: np.ndarray
+    ti_endstep: np.ndarray
+    ti_begstep: np.ndarray
+    grav_cost: np.ndarray
+    flex_step_grp: np.ndarray
+    aphys_old: np.ndarray
+
+
+class SphArrays(NamedTuple):
+    """The arrays of :class:`SphParticles` as one kernel argument (indexed by particle index:
+    gas comes first in `P`)."""
+
+    entropy: np.ndarray
+    density: np.ndarray
+    hsml: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    num_ngb: np.ndarray
+    pressure: np.ndarray
+    dt_entropy: np.ndarray
+    hydro_accel: np.ndarray
+    vel_pred: np.ndarray
+    div_vel: np.ndarray
+    curl_vel: np.ndarray
+    rot: np.ndarray
+    dhsml_density_factor: np.ndarray
+    max_signal_vel: np.ndarray
+
+
+_VECTOR_FIELDS = {"pos", "vel", "grav_accel", "grav_pm", "grav_accel_direct",
+                  "hydro_accel", "vel_pred", "rot"}
+
+
+class _Rows:
+    """Row operations shared by the particle containers: every field is an array whose first
+    axis is the particle index (fields of options that are off have no rows and stay so)."""
+
+    def fields(self):
+        return list(self.__dataclass_fields__)
+
+    def _has_rows(self, array) -> bool:
+        return array.shape[0] == self.n
+
+    def take(self, index):
+        """A new container with the rows `index` (a permutation, a mask or a slice)."""
+        return type(self)(**{name: (array[index] if self._has_rows(array) else array)
+                             for name, array in ((name, getattr(self, name)) for name in self.fields())})
+
+    def reorder(self, order) -> None:
+        """Permute all arrays (used by the Peano-Hilbert sort)."""
+        for name in self.fields():
+            array = getattr(self, name)
+            if self._has_rows(array):
+                setattr(self, name, array[order])
+
+    def concatenate(self, other):
+        """Rows of `self` followed by the rows of `other` (same field set)."""
+        return type(self)(**{name: (np.concatenate((getattr(self, name), getattr(other, name)))
+                                    if self._has_rows(getattr(self, name)) else getattr(self, name))
+                             for name in self.fields()})
+
+    def record_dtype(self) -> np.dtype:
+        """A structured dtype with one record per particle (the fields that have rows): the
+        unit of the particle exchange between ranks.  (Take it from a container with rows:
+        with none, fields of options that are off cannot be told from the others.)"""
+        return np.dtype([(name, getattr(self, name).dtype, getattr(self, name).shape[1:])
+                         for name in self.fields() if self._has_rows(getattr(self, name))])
+
+    def pack(self, index, dtype) -> np.ndarray:
+        """The rows `index` (an index array) as records of `dtype` (a :meth:`record_dtype`)."""
+        index = np.asarray(index, np.int64)
+        out = np.empty(index.shape[0], dtype)
+        for name in out.dtype.names:
+            out[name] = getattr(self, name)[index]
+        return out
+
+    def unpacked(self, records: np.ndarray):
+        """A new container (the field set of `self`) holding `records`."""
+        values = {}
+        for name in self.fields():
+            array = getattr(self, name)
+            if self._has_rows(array):
+                values[name] = np.ascontiguousarray(records[name], dtype=array.dtype)
+            else:
+                values[name] = array
+        return type(self)(**values)
+
+
 @dataclass
-class Particles:
+class Particles(_Rows):
     """Local particles (GADGET's `P[]`), gas first.  All arrays have length `n`."""
 
     pos: np.ndarray  # (n,3) FLOAT
     mass: np.ndarray  # (n,)  FLOAT
     vel: np.ndarray  # (n,3) FLOAT, the internal velocity u = a^2 dx/dt, half-step value
     grav_accel: np.ndarray  # (n,3) FLOAT
-    grav_pm: np.ndarray  # (n,3) FLOAT (zeros without PMGRID)
+    grav_pm: np.ndarray  # (n,3) FLOAT (PMGRID)
     grav_accel_direct: np.ndarray  # (n,3) FLOAT (FORCETEST)
     potential: np.ndarray  # (n,)  FLOAT
     old_acc: np.ndarray  # (n,)  FLOAT
@@ -93,7 +197,7 @@ class Particles:
 
         def rows(name):
             flag = OPTIONAL_FIELDS.get(name)
-            return 0 if (cfg is not None and flag is not None and not getattr(cfg, flag, False)) else n
+            return 0 if (cfg is not None and flag is not None and not getattr(cfg, flag)) else n
 
         return cls(
             pos=np.zeros((n, 3), f),
@@ -113,27 +217,13 @@ class Particles:
             aphys_old=np.zeros(rows("aphys_old"), np.float32),
         )
 
-    def fields(self):
-        return list(self.__dataclass_fields__)
-
-    def take(self, index) -> "Particles":
-        """A new Particles with the rows `index` (a permutation, a mask or a slice); fields
-        without rows (options that are off) stay without rows."""
-        n = self.n
-        return Particles(**{name: (array[index] if array.shape[0] == n else array)
-                            for name, array in ((name, getattr(self, name)) for name in self.fields())})
-
-    def reorder(self, order) -> None:
-        """Permute all arrays in place (used by the Peano-Hilbert sort)."""
-        n = self.n
-        for name in self.fields():
-            array = getattr(self, name)
-            if array.shape[0] == n:
-                setattr(self, name, array[order])
+    def arrays(self) -> ParticleArrays:
+        """The kernel bundle of these arrays (views, no copies)."""
+        return ParticleArrays(**{name: getattr(self, name) for name in ParticleArrays._fields})
 
 
 @dataclass
-class SphParticles:
+class SphParticles(_Rows):
     """SPH data of the local gas particles (GADGET's `SphP[]`), length `n_gas`."""
 
     entropy: np.ndarray
@@ -159,18 +249,33 @@ class SphParticles:
     @classmethod
     def empty(cls, n: int, float_dtype=np.float32) -> "SphParticles":
         f = float_dtype
-        vec = {"hydro_accel", "vel_pred", "rot"}
-        return cls(**{name: np.zeros((n, 3) if name in vec else n, f) for name in cls.__dataclass_fields__})
+        return cls(**{name: np.zeros((n, 3) if name in _VECTOR_FIELDS else n, f)
+                      for name in cls.__dataclass_fields__})
 
-    def fields(self):
-        return list(self.__dataclass_fields__)
+    def arrays(self) -> SphArrays:
+        """The kernel bundle of these arrays (views, no copies)."""
+        return SphArrays(**{name: getattr(self, name) for name in SphArrays._fields})
 
-    def take(self, index) -> "SphParticles":
-        return SphParticles(**{name: getattr(self, name)[index] for name in self.fields()})
 
-    def reorder(self, order) -> None:
-        for name in self.fields():
-            setattr(self, name, getattr(self, name)[order])
+@dataclass
+class Allocation:
+    """GADGET-2's allocation sizes `All.MaxPart`, `All.MaxPartSph` and `MaxNodes`, in one place.
+
+    GADGET-2 aborts when they are exceeded; pygadget2 grows them instead (and says so): they
+    still decide what GADGET-2 prints and where it splits the domain (`maxload`)."""
+
+    max_part: int = 0
+    max_part_sph: int = 0
+    max_nodes: int = 0
+
+    @classmethod
+    def of(cls, part_alloc_factor: float, tree_alloc_factor: float, tot_num_part: int,
+           tot_n_gas: int, ntask: int) -> "Allocation":
+        """`MaxPart = PartAllocFactor·(TotNumPart/NTask)` (integer division, C int conversion),
+        `MaxPartSph` likewise for gas, `MaxNodes = TreeAllocFactor·MaxPart`."""
+        max_part = int(part_alloc_factor * (int(tot_num_part) // ntask))
+        max_part_sph = int(part_alloc_factor * (int(tot_n_gas) // ntask))
+        return cls(max_part, max_part_sph, int(tree_alloc_factor * max_part))
 
 
 @dataclass
@@ -237,27 +342,53 @@ CPU_COUNTERS = (
 
 
 @dataclass
+class BunchSizes:
+    """`allocate_commbuffers()`'s capacities of the communication buffer (particles per bunch)."""
+
+    force: int = 0
+    density: int = 0
+    hydro: int = 0
+    domain: int = 0
+
+
+@dataclass
 class Run:
     """The run object: everything a driver needs, passed explicitly.
 
     `params` is the parsed parameter file (attributes named as GADGET-2's tags), `cfg` the
-    active compiled option set (the generated config module), `comm` the communicator.
+    active compiled option set (the generated config module), `comm` the communication layer
+    (:mod:`pygadget2.comm`).  The rest is what GADGET-2 keeps in globals: the particles, the
+    time state, the allocation sizes, the random table, the tree and the domain, the drift
+    tables, the open log files.
     """
 
     params: Any
     cfg: Any
     comm: Any
+    parameter_file: str = ""
+    restart_flag: int = 0
+    second: Callable[[], float] = time.perf_counter  # GADGET's second(): the timer of cpu.txt
     units: Optional[Units] = None
     P: Optional[Particles] = None
     SphP: Optional[SphParticles] = None
     state: TimeState = field(default_factory=TimeState)
-    restart_flag: int = 0
+    alloc: Allocation = field(default_factory=Allocation)
+    bunch_sizes: BunchSizes = field(default_factory=BunchSizes)
+    rng: Any = None  # the ranlxd1 generator (rng.Ranlxd1), seeded 42 by begrun
+    rnd_table: Optional[np.ndarray] = None  # GADGET's RndTable (RNDTABLE doubles)
+    drift_tables: Any = None  # driftfac.DriftTables (comoving runs)
     header_carry: bytes = bytes(64)  # header bytes 192..255 of the last IC header read
+    flag_entropy_instead_u: int = 0  # the IC header's flag (carried into snapshots)
     logs: Any = None  # the open log files (energy/info/timings/cpu), rank 0 only
-    tree: Any = None  # the current gravity tree (forcetree), rebuilt when flagged
-    extra: dict = field(default_factory=dict)
-    domain: Any = None  # the last domain decomposition (domain.DomainState), set by domain.py
+    tree: Any = None  # the current gravity tree (forcetree.Tree), rebuilt when flagged
+    domain: Any = None  # the last domain decomposition (domain.DomainState)
 
     @property
     def n_gas(self) -> int:
         return 0 if self.SphP is None else self.SphP.n
+
+    def sph_arrays(self) -> SphArrays:
+        """The SPH kernel bundle; empty arrays of the FLOAT type when there is no gas."""
+        if self.SphP is None:
+            self.SphP = SphParticles.empty(0, self.cfg.FLOAT_DTYPE)
+        return self.SphP.arrays()

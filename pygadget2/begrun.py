@@ -19,7 +19,7 @@ import sys
 
 from . import structs
 from .allvars import (BOLTZMANN, GRAVITY, HUBBLE, HYDROGEN_MASSFRAC, PROTONMASS,
-                      SEC_PER_MEGAYEAR, Units, gamma_of)
+                      SEC_PER_MEGAYEAR, BunchSizes, Units, gamma_of)
 from .endrun import EndRun
 from .logs import LogFiles, c_g, c_int32, print_root
 
@@ -45,7 +45,7 @@ def set_units(params, cfg) -> Units:
     pressure = mass / length / math.pow(time_s, 2)
     energy = mass * math.pow(length, 2) / math.pow(time_s, 2)
     meanweight = 4.0 / (1 + 3 * HYDROGEN_MASSFRAC)
-    if getattr(cfg, "ISOTHERM_EQS", False):
+    if cfg.ISOTHERM_EQS:
         min_egy_spec = 0.0
     else:
         gamma_minus1 = gamma_of(False) - 1
@@ -103,14 +103,14 @@ def commbuffer_sizes(buffer_size_mb: int, cfg) -> dict:
 
 
 def allocate_commbuffers(run) -> dict:
-    """Compute the bunch sizes into `run.extra["bunch_sizes"]` and print GADGET-2's messages."""
+    """Compute the bunch sizes into `run.bunch_sizes` and print GADGET-2's messages."""
     mb = run.params.BufferSize
     nbytes = c_int32(mb * 1024 * 1024) % (1 << 64)
     if nbytes >= (1 << 63):  # a negative int as size_t: malloc fails
         raise EndRun(2, "failed to allocate memory for `CommBuffer' (%s MB).\n"
                      % c_g(nbytes / (1024.0 * 1024.0)), collective=True)
     sizes = commbuffer_sizes(mb, run.cfg)
-    run.extra["bunch_sizes"] = sizes
+    run.bunch_sizes = BunchSizes(**sizes)
     print_root(run,
                 "\nAllocated %d MByte communication buffer per processor.\n\n" % mb
                 + "Communication buffer has room for %d particles in gravity computation\n" % sizes["force"]
@@ -123,7 +123,7 @@ def allocate_commbuffers(run) -> dict:
 
 # --- parameters -----------------------------------------------------------------------------
 def read_parameters(run):
-    """Rank 0 reads the parameter file (run.extra["parameter_file"]); every rank gets the result
+    """Rank 0 reads the parameter file (run.parameter_file); every rank gets the result
     or raises the same EndRun (GADGET-2 broadcasts the error flag and the All struct)."""
     from .parameters import read_parameter_file
 
@@ -131,7 +131,7 @@ def read_parameters(run):
     result = None
     if comm.rank == 0:
         try:
-            result = read_parameter_file(run.extra["parameter_file"], comm.size, run.cfg)
+            result = read_parameter_file(run.parameter_file, comm.size, run.cfg)
         except EndRun as stop:
             result = ("EndRun", stop.code, stop.message)  # exceptions do not pickle their code
         sys.stdout.flush()
@@ -216,7 +216,8 @@ def begrun(run) -> None:
     open_outputfiles(run)
     from . import rng
 
-    run.extra.setdefault("rng", rng.Ranlxd1(42))
+    if run.rng is None:
+        run.rng = rng.Ranlxd1(42)
     if cfg.PMGRID:
         hook = _optional_hook("longrange", "long_range_init")
         if hook is not None:

@@ -10,12 +10,33 @@ Two implementations with the same methods:
 * :class:`SerialComm` is the single-process stand-in for tools and unit tests, so that reading a
   snapshot or testing a kernel does not initialise MPI.
 
-Reductions over numpy arrays return new arrays; scalar reductions return Python scalars.
+Besides the reductions, the layer offers the two patterns GADGET-2's physics is built from:
+
+* :meth:`Comm.sendrecv_records` – a pairwise exchange with one partner (the domain
+  decomposition's particle exchange, in GADGET-2's partner order);
+* :func:`export_rounds` – GADGET-2's export/import scheme of the tree walks (`gravtree.c`,
+  `potential.c`, `density.c`, `hydra.c`): targets whose walk touched another rank's domain
+  are sent there in bunches limited by the communication buffer, walked there, and the
+  results come back and are added in GADGET-2's hypercube order (`rank ^ 1`, `rank ^ 2`, ...),
+  so that the sums have GADGET-2's bits.  The physics supplies what is sent, how an imported
+  target is evaluated and how a result is added; one rank takes the same path with nothing to
+  send.
+
+Records are numpy structured arrays; they travel as bytes.  Reductions over numpy arrays
+return new arrays; scalar reductions return Python scalars.
 """
 
 import sys
 
 import numpy as np
+
+
+def hypercube_partners(rank: int, size: int):
+    """GADGET-2's partner order `rank ^ ngrp` for ngrp = 1 .. 2^PTask - 1 (partners < size)."""
+    ptask = 0
+    while (1 << ptask) < size:
+        ptask += 1
+    return [rank ^ ngrp for ngrp in range(1, 1 << ptask) if (rank ^ ngrp) < size]
 
 
 class SerialComm:
@@ -54,6 +75,15 @@ class SerialComm:
     def alltoallv_array(self, array, send_counts):
         """Send `array[start_j:start_j+send_counts[j]]` to rank j; returns what arrived, in rank order."""
         return np.array(array, copy=True)
+
+    def allgatherv_records(self, records):
+        return [np.array(records, copy=True)]
+
+    def alltoallv_records(self, per_rank, template):
+        return [np.array(per_rank[0], copy=True)]
+
+    def sendrecv_records(self, records, partner, template):
+        raise RuntimeError("SerialComm has no partner to exchange with")
 
     def abort(self, code):
         sys.stdout.flush()
@@ -134,11 +164,129 @@ class MPIComm:
         )
         return out
 
+    def allgatherv_records(self, records):
+        """Every rank's records (structured array, one dtype), as a list in rank order."""
+        records = np.ascontiguousarray(records)
+        counts = np.asarray(self._comm.allgather(records.shape[0]), np.int64)
+        out = np.empty(int(counts.sum()), records.dtype)
+        self._bytes_allgatherv(records, out, counts * records.dtype.itemsize)
+        return np.split(out, np.cumsum(counts)[:-1])
+
+    def alltoallv_records(self, per_rank, template):
+        """Send `per_rank[j]` (structured arrays of `template`'s dtype) to rank j; returns the
+        records received from each rank, as a list in rank order."""
+        dtype = np.dtype(template)
+        send_counts = np.array([len(r) for r in per_rank], np.int64)
+        recv_counts = np.asarray(self._comm.alltoall(list(send_counts)), np.int64)
+        send = np.concatenate([np.asarray(r, dtype) for r in per_rank]) if len(per_rank) else np.zeros(0, dtype)
+        out = np.empty(int(recv_counts.sum()), dtype)
+        from mpi4py import MPI
+
+        size = dtype.itemsize
+        sdispl = np.concatenate(([0], np.cumsum(send_counts)[:-1])) * size
+        rdispl = np.concatenate(([0], np.cumsum(recv_counts)[:-1])) * size
+        self._comm.Alltoallv([_as_bytes(send), send_counts * size, sdispl, MPI.BYTE],
+                             [_as_bytes(out), recv_counts * size, rdispl, MPI.BYTE])
+        return np.split(out, np.cumsum(recv_counts)[:-1])
+
+    def sendrecv_records(self, records, partner, template):
+        """Send `records` to `partner` and receive what it sends (one pairwise exchange)."""
+        dtype = np.dtype(template)
+        records = np.ascontiguousarray(records, dtype)
+        count = self._comm.sendrecv(records.shape[0], dest=partner, source=partner)
+        out = np.empty(count, dtype)
+        from mpi4py import MPI
+
+        self._comm.Sendrecv([_as_bytes(records), MPI.BYTE], dest=partner, recvbuf=[_as_bytes(out), MPI.BYTE],
+                            source=partner)
+        return out
+
+    def _bytes_allgatherv(self, send, out, byte_counts):
+        from mpi4py import MPI
+
+        displ = np.concatenate(([0], np.cumsum(byte_counts)[:-1]))
+        self._comm.Allgatherv([_as_bytes(send), MPI.BYTE], [_as_bytes(out), byte_counts, displ, MPI.BYTE])
+
     def abort(self, code):
         sys.stdout.flush()
         sys.stderr.flush()
         self._comm.Abort(code)
 
 
+def _as_bytes(array):
+    return np.ascontiguousarray(array).view(np.uint8).reshape(-1)
+
+
 def _copy(value):
     return value.copy() if isinstance(value, np.ndarray) else value
+
+
+# --------------------------------------------------------------------------------------------
+# GADGET-2's export/import rounds of the tree walks
+# --------------------------------------------------------------------------------------------
+
+def export_list(export_flags):
+    """(target index, task) of every export, in GADGET-2's order: targets in walk order, the
+    tasks of one target ascending (the `for(j = 0; j < NTask; j++) if(Exportflag[j])` loop)."""
+    targets, tasks = np.nonzero(export_flags)
+    return targets.astype(np.int64), tasks.astype(np.int64)
+
+
+def bunch_bounds(export_targets, n_targets, bunch_size, ntask):
+    """The target ranges [start, end) of GADGET-2's bunches: a bunch takes targets in order
+    while fewer than `bunch_size - NTask` exports have been collected before the next one.
+
+    Returns a list of (target start, target end, export start, export end)."""
+    limit = bunch_size - ntask
+    counts = np.bincount(export_targets, minlength=n_targets) if n_targets else np.zeros(0, np.int64)
+    bounds = []
+    start = 0
+    export_start = 0
+    while start < n_targets:
+        end = start
+        nexport = 0
+        while end < n_targets and nexport < limit:
+            nexport += int(counts[end])
+            end += 1
+        bounds.append((start, end, export_start, export_start + nexport))
+        export_start += nexport
+        start = end
+    return bounds
+
+
+def export_rounds(comm, export_flags, bunch_size, make_payload, evaluate_imported, add_result):
+    """GADGET-2's bunch loop for one walk whose local part is done (its export flags known).
+
+    * `export_flags` (m, NTask): which local targets must also be walked on which rank;
+    * `make_payload(targets)` -> records sent for those local target indices;
+    * `evaluate_imported(records)` -> result records, one per imported record (mode 1 walk);
+    * `add_result(targets, results)` adds results to local targets; it is called once per
+      partner, in hypercube order, so that every target sums its contributions in GADGET-2's
+      order (own rank first, then `rank ^ 1`, `rank ^ 2`, ...).
+
+    Every rank runs the same number of rounds (the largest number of bunches of any rank);
+    returns (rounds, number of exports of this rank)."""
+    size = comm.size
+    targets, tasks = export_list(export_flags)
+    if size == 1:
+        return (1 if export_flags.shape[0] else 0), 0
+    bounds = bunch_bounds(targets, export_flags.shape[0], bunch_size, size)
+    rounds = int(comm.allreduce_max(len(bounds)))
+    order = hypercube_partners(comm.rank, size)
+    for r in range(rounds):
+        if r < len(bounds):
+            e0, e1 = bounds[r][2], bounds[r][3]
+            bunch_targets, bunch_tasks = targets[e0:e1], tasks[e0:e1]
+        else:
+            bunch_targets = bunch_tasks = np.zeros(0, np.int64)
+        by_task = [bunch_targets[bunch_tasks == j] for j in range(size)]
+        payload = make_payload(np.concatenate(by_task)) if bunch_targets.size else make_payload(bunch_targets)
+        split = np.cumsum([len(t) for t in by_task])[:-1]
+        imported = comm.alltoallv_records(np.split(payload, split), payload.dtype)
+        lengths = [len(x) for x in imported]
+        results = evaluate_imported(np.concatenate(imported)) if sum(lengths) else evaluate_imported(payload[:0])
+        returned = comm.alltoallv_records(np.split(results, np.cumsum(lengths)[:-1]), results.dtype)
+        for partner in order:
+            if len(by_task[partner]):
+                add_result(by_task[partner], returned[partner])
+    return rounds, int(targets.size)

@@ -22,14 +22,12 @@ from typing import Any
 import numba
 import numpy as np
 
-from .endrun import EndRun
-from .logs import c_g
 from . import peano
-
-TOPNODEFACTOR = 20.0
-REDUC_FAC = 0.98
-MAXTOPNODES = 200000
-MAX_REAL_NUMBER = 1e37
+from .allvars import (BITS_PER_DIMENSION, MAX_REAL_NUMBER, MAXTOPNODES, PEANOCELLS, REDUC_FAC,
+                      TOPNODEFACTOR, Particles, SphParticles)
+from .endrun import EndRun
+from .logs import c_g, d09
+from .peano import daughter_shifts, leaf_of_key_shift, log2_exact
 
 
 @dataclass
@@ -55,6 +53,7 @@ class DomainState:
     my_last: int
     work: Any = None  # DomainWork per leaf
     count: Any = None  # DomainCount per leaf
+    keys: Any = None  # the Peano-Hilbert keys of the local particles, in their order
 
 
 # --------------------------------------------------------------------------------------------
@@ -99,7 +98,7 @@ def topsplit(item_keys, item_counts, threshold, maxtopnodes, root_count):
     count = np.zeros(cap, np.int64)
     pstart = np.zeros(cap, np.int64)
     blocks = np.zeros(cap, np.int64)
-    size[0] = np.int64(1) << 54
+    size[0] = PEANOCELLS
     startkey[0] = 0
     count[0] = root_count
     pstart[0] = 0
@@ -134,7 +133,7 @@ def topsplit(item_keys, item_counts, threshold, maxtopnodes, root_count):
             startkey[sub] = startkey[node] + i * sub_size
             pstart[sub] = pstart[node]
         ntop += 8
-        s = _log2_exact(sub_size)
+        s = log2_exact(sub_size)
         for p in range(pstart[node], pstart[node] + blocks[node]):
             if s >= 0:
                 b = (item_keys[p] - startkey[node]) >> s
@@ -173,60 +172,6 @@ def number_leaves(daughter):
                 stack[nstack] = daughter[no] + i
                 nstack += 1
     return leaf, nleaves
-
-
-@numba.njit(cache=True, nogil=True)
-def leaf_of_key(key, daughter, size, startkey, leaf):
-    """The top-level leaf (in PH numbering) that holds `key`."""
-    no = 0
-    while daughter[no] >= 0:
-        b = (key - startkey[no]) // (size[no] // 8)
-        if b < 0:
-            b = 0
-        elif b > 7:
-            b = 7
-        no = daughter[no] + b
-    return leaf[no]
-
-
-@numba.njit(cache=True, nogil=True)
-def _log2_exact(n):
-    """log2(n) if n is a power of two, else -1."""
-    if n <= 0 or (n & (n - 1)) != 0:
-        return -1
-    s = 0
-    while (np.int64(1) << s) < n:
-        s += 1
-    return s
-
-
-@numba.njit(cache=True)
-def daughter_shifts(size):
-    """Per top-level node, log2 of its daughters' size (-1 if that is not a power of two), so
-    that `(key - startkey) // (size // 8)` can be taken as a shift: Python's floor division by
-    2^s and the arithmetic shift by s agree for every integer."""
-    shift = np.empty(size.shape[0], np.int64)
-    for no in range(size.shape[0]):
-        shift[no] = _log2_exact(size[no] // 8)
-    return shift
-
-
-@numba.njit(cache=True, nogil=True)
-def leaf_of_key_shift(key, daughter, shift, size, startkey, leaf):
-    """:func:`leaf_of_key` with the divisions done as shifts (`shift` = daughter_shifts(size))."""
-    no = 0
-    while daughter[no] >= 0:
-        s = shift[no]
-        if s >= 0:
-            b = (key - startkey[no]) >> s
-        else:
-            b = (key - startkey[no]) // (size[no] // 8)
-        if b < 0:
-            b = 0
-        elif b > 7:
-            b = 7
-        no = daughter[no] + b
-    return leaf[no]
 
 
 @numba.njit(cache=True)
@@ -361,28 +306,6 @@ class _Split:
 # driver
 # --------------------------------------------------------------------------------------------
 
-def _cfg(run):
-    if run.cfg is not None:
-        return run.cfg
-    from pygadget2 import config  # noqa: PLC0415 (generated module, activated by the caller)
-    return config
-
-
-def max_part(run) -> int:
-    """GADGET's `All.MaxPart = PartAllocFactor * (TotNumPart / NTask)` (integer division)."""
-    value = run.extra.get("max_part")
-    if value is not None:
-        return int(value)
-    return int(run.params.PartAllocFactor * (int(run.state.tot_num_part) // run.comm.size))
-
-
-def max_part_sph(run) -> int:
-    value = run.extra.get("max_part_sph")
-    if value is not None:
-        return int(value)
-    return int(run.params.PartAllocFactor * (int(run.state.tot_n_gas) // run.comm.size))
-
-
 @numba.njit(cache=True)
 def _extent(pos):
     """Per-axis minimum and maximum of `pos` (n,3) as doubles (±MAX_REAL_NUMBER if empty)."""
@@ -410,7 +333,7 @@ def find_extent(pos, comm):
     length *= 1.001
     center = 0.5 * (xmin + xmax)
     corner = 0.5 * (xmin + xmax) - 0.5 * length
-    fac = 1.0 / length * float(1 << peano.BITS_PER_DIMENSION)
+    fac = 1.0 / length * float(1 << BITS_PER_DIMENSION)
     return corner, center, length, fac
 
 
@@ -444,8 +367,7 @@ def determine_top_tree(keys, tot_num_part, comm):
 
 def check_softenings(run):
     """Without UNEQUALSOFTENINGS two present types must have equal SofteningTable values."""
-    cfg = _cfg(run)
-    if getattr(cfg, "UNEQUALSOFTENINGS", False):
+    if run.cfg.UNEQUALSOFTENINGS:
         return
     ntype = np.bincount(run.P.type, minlength=6)[:6]
     ntype = np.asarray(run.comm.allreduce_sum(ntype))
@@ -460,14 +382,23 @@ def check_softenings(run):
 def is_due(run) -> bool:
     """GADGET's trigger: `NumForcesSinceLastDomainDecomp > TotNumPart·TreeDomainUpdateFrequency`
     (always true on the first call, when no decomposition exists yet)."""
-    cfg = _cfg(run)
     st = run.state
     limit = float(st.tot_num_part) * float(run.params.TreeDomainUpdateFrequency)
-    if getattr(cfg, "PMGRID", 0) and st.pm_ti_endstep == st.ti_current:
+    if run.cfg.PMGRID and st.pm_ti_endstep == st.ti_current:
         st.num_forces_since_last_domain_decomp = int(1 + limit)
-    if getattr(run, "domain", None) is None:
+    if run.domain is None:
         return True
     return st.num_forces_since_last_domain_decomp > limit
+
+
+def periodic_box(run):
+    """The box side per axis: BoxSize, times LONG_X/Y/Z where set."""
+    box = np.full(3, float(run.params.BoxSize))
+    for k, name in enumerate(("LONG_X", "LONG_Y", "LONG_Z")):
+        factor = getattr(run.cfg, name)
+        if factor:
+            box[k] *= float(factor)
+    return box
 
 
 def domain_decomposition(run, force: bool = False) -> bool:
@@ -475,38 +406,47 @@ def domain_decomposition(run, force: bool = False) -> bool:
 
     Done when due (see :func:`is_due`) or when `force` is set.  Resets
     `num_forces_since_last_domain_decomp`, sets `tree_reconstruct_flag`, stores the
-    :class:`DomainState` as `run.domain`, puts the particles into PH order (PEANOHILBERT) and
-    adds the times to the cpu counters Domain and Peano.
+    :class:`DomainState` as `run.domain`, moves the particles to the ranks that own their
+    leaves, puts them into PH order (PEANOHILBERT) and adds the times to the cpu counters
+    Domain and Peano.
     """
     if not (force or is_due(run)):
         return False
-    cfg = _cfg(run)
     comm = run.comm
     root = comm.rank == 0
     st = run.state
     t0 = time.perf_counter()
-    if getattr(cfg, "PERIODIC", False):
-        box = np.full(3, float(run.params.BoxSize))
-        for k, name in enumerate(("LONG_X", "LONG_Y", "LONG_Z")):
-            factor = getattr(cfg, name, 0) or 0
-            if factor:
-                box[k] *= float(factor)
-        box_wrap(run.P.pos, box)
+    if run.cfg.PERIODIC:
+        box_wrap(run.P.pos, periodic_box(run))
     st.num_forces_since_last_domain_decomp = 0
     st.tree_reconstruct_flag = True
     if root:
         print("domain decomposition... ", flush=True)
-    if not np.any(st.softening_table):
-        from . import gravtree  # noqa: PLC0415
-        gravtree.set_softenings(run)
     check_softenings(run)
+    domain = decompose(run)
+    keys = exchange_particles(run, domain)
+    if root:
+        print("domain decomposition done. ", flush=True)
+    st.cpu["Domain"] += time.perf_counter() - t0
+    if run.cfg.PEANOHILBERT:
+        t0 = time.perf_counter()
+        keys = peano.peano_hilbert_order(run, keys)
+        st.cpu["Peano"] += time.perf_counter() - t0
+    domain.keys = keys
+    run.domain = domain
+    return True
 
+
+def decompose(run) -> DomainState:
+    """`domain_decompose()` up to the exchange: extent, keys, top-level tree, costs, the split
+    and its work-load shift, with GADGET's stdout lines."""
+    comm = run.comm
+    root = comm.rank == 0
     P = run.P
     corner, center, length, fac = find_extent(P.pos, comm)
     keys = peano.peano_keys(P.pos, corner, fac)
-    tot = int(st.tot_num_part) if st.tot_num_part else int(comm.allreduce_sum(P.n))
+    tot = int(run.state.tot_num_part)
     daughter, size, startkey, count, leaf, ntop, nleaves = determine_top_tree(keys, tot, comm)
-
     work, cnt, cnt_sph = sum_cost(keys, P.grav_cost, P.ti_endstep, P.ti_begstep, P.type,
                                   daughter, size, startkey, leaf, nleaves)
     if root:
@@ -514,46 +454,239 @@ def domain_decomposition(run, force: bool = False) -> bool:
     work = np.asarray(comm.allreduce_sum(work), np.float64)
     cnt = np.asarray(comm.allreduce_sum(cnt), np.int64)
     cnt_sph = np.asarray(comm.allreduce_sum(cnt_sph), np.int64)
-
-    ntask = comm.size
-    maxload = int(max_part(run) * REDUC_FAC)
-    maxloadsph = int(max_part_sph(run) * REDUC_FAC)
-    split = _Split(ntask, nleaves, cnt, cnt_sph, maxload, maxloadsph)
-    if split.find(0, ntask, 0, nleaves - 1) != 0:
-        if root:
-            print("\nNo domain decomposition that stays within memory bounds is possible.",
-                  flush=True)
-        raise EndRun(0, "")
-    list_work = split.shift(work, ntask, nleaves)
+    split = _find_split(run, nleaves, cnt, cnt_sph)
+    list_work = split.shift(work, comm.size, nleaves)
     if root:
-        sumload = int(split.load.sum())
+        ntask = comm.size
         print("work-load balance=%s   memory-balance=%s" % (
-            c_g(list_work.max() / (list_work.sum() / ntask)),
-            c_g(split.load.max() / (sumload / ntask))), flush=True)
-
-    run.domain = DomainState(
+            c_g(list_work.max() / (_sequential_sum(list_work) / ntask)),
+            c_g(split.load.max() / (float(split.load.sum()) / ntask))), flush=True)
+    return DomainState(
         corner=corner, center=center, length=length, fac=fac,
         top_daughter=daughter, top_size=size, top_startkey=startkey, top_count=count,
         top_leaf=leaf, n_topnodes=ntop, n_topleaves=nleaves, domain_task=split.domain_task,
         start_list=split.start, end_list=split.end,
         my_start=int(split.start[comm.rank]), my_last=int(split.end[comm.rank]),
-        work=work, count=cnt)
+        work=work, count=cnt, keys=keys)
 
-    if ntask > 1:
-        leaves = np.array([leaf_of_key(k, daughter, size, startkey, leaf) for k in keys],
-                          np.int64)
-        to_go = int(comm.allreduce_sum(int(np.sum(split.domain_task[leaves] != comm.rank))))
-        if to_go > 0:
-            raise EndRun(1, "domain decomposition: the particle exchange between %d tasks is not "
-                            "implemented yet (%d particles would move)\n" % (ntask, to_go),
+
+def _find_split(run, nleaves, cnt, cnt_sph):
+    """`domain_findSplit(0, NTask, 0, NTopleaves-1)` within GADGET's memory bounds
+    (`maxload = MaxPart·REDUC_FAC`).  Where GADGET-2 stops ("No domain decomposition that stays
+    within memory bounds is possible."), pygadget2 raises MaxPart until a split fits and says so."""
+    comm = run.comm
+    alloc = run.alloc
+    while True:
+        maxload = int(alloc.max_part * REDUC_FAC)
+        maxloadsph = int(alloc.max_part_sph * REDUC_FAC)
+        split = _Split(comm.size, nleaves, cnt, cnt_sph, maxload, maxloadsph)
+        if split.find(0, comm.size, 0, nleaves - 1) == 0:
+            return split
+        if nleaves < comm.size:
+            raise EndRun(1, "pygadget2: the domain has %d top-level leaves, fewer than the %d ranks "
+                            "(too few particles for this many ranks?)\n" % (nleaves, comm.size),
                          collective=True)
-    if root:
-        print("domain decomposition done. ", flush=True)
-    t1 = time.perf_counter()
-    st.cpu["Domain"] += t1 - t0
-    if getattr(cfg, "PEANOHILBERT", False):
-        t0 = time.perf_counter()
-        keys = peano.peano_hilbert_order(run, keys)
-        st.cpu["Peano"] += time.perf_counter() - t0
-    run.extra["domain_keys"] = keys
-    return True
+        grow_allocation(run, "No domain decomposition that stays within memory bounds is possible")
+
+
+def grow_allocation(run, reason: str) -> None:
+    """Raise MaxPart and MaxPartSph by a quarter where GADGET-2 would stop (pygadget2's arrays
+    grow as needed; the bounds only steer the decomposition)."""
+    alloc = run.alloc
+    alloc.max_part = int(alloc.max_part * 1.25) + 1
+    alloc.max_part_sph = int(alloc.max_part_sph * 1.25) + 1
+    if run.comm.rank == 0:
+        print("pygadget2: %s with PartAllocFactor %g; raising MaxPart to %d (as if "
+              "PartAllocFactor were larger)" % (reason, float(run.params.PartAllocFactor), alloc.max_part),
+              flush=True)
+
+
+def _sequential_sum(values) -> float:
+    total = 0.0
+    for v in values:
+        total += float(v)
+    return total
+
+
+# --------------------------------------------------------------------------------------------
+# the particle exchange (domain_countToGo, domain_findExchangeNumbers,
+# domain_exchangeParticles)
+# --------------------------------------------------------------------------------------------
+
+@numba.njit(cache=True)
+def destinations(keys, daughter, size, startkey, leaf, domain_task):
+    """The rank that owns each key's top-level leaf."""
+    shift = daughter_shifts(size)
+    out = np.empty(keys.shape[0], np.int64)
+    for n in range(keys.shape[0]):
+        out[n] = domain_task[leaf_of_key_shift(keys[n], daughter, shift, size, startkey, leaf)]
+    return out
+
+
+@numba.njit(cache=True)
+def removal_plan(ptype, dest, partner, sphflag, send_count, n_gas):
+    """What `domain_exchangeParticles` does to the local list before sending: the first
+    `send_count` particles (gas if `sphflag`, else non-gas) bound for `partner` are taken out in
+    scan order, each replaced by the last particle (for gas: by the last gas particle, whose
+    place takes the last particle).  Returns (rows sent, rows kept in their new order, N_gas)."""
+    numpart = ptype.shape[0]
+    idx = np.arange(numpart)
+    sent = np.empty(send_count, np.int64)
+    count = 0
+    i = 0
+    ngas = n_gas
+    while count < send_count and i < numpart:
+        r = idx[i]
+        if (ptype[r] == 0) != sphflag or dest[r] != partner:
+            i += 1
+            continue
+        sent[count] = r
+        if sphflag:
+            idx[i] = idx[ngas - 1]
+            idx[ngas - 1] = idx[numpart - 1]
+            ngas -= 1
+        else:
+            idx[i] = idx[numpart - 1]
+        count += 1
+        numpart -= 1
+    return sent[:count], idx[:numpart], ngas
+
+
+def receive_order(numpart, n_gas, recv_count, sphflag):
+    """The order of [kept rows, received rows] after `domain_exchangeParticles` stored what
+    arrived: non-gas is appended; gas goes behind the local gas, the non-gas particles making
+    room (the first `recv_count` of them move to the end, or all shift up if there are fewer)."""
+    received = np.arange(numpart, numpart + recv_count)
+    if not sphflag:
+        return np.concatenate((np.arange(numpart), received))
+    gas = np.arange(n_gas)
+    rest = np.arange(n_gas, numpart)
+    if rest.shape[0] > recv_count:
+        rest = np.concatenate((rest[recv_count:], rest[:recv_count]))
+    return np.concatenate((gas, received, rest))
+
+
+class _ExchangeBook:
+    """The global bookkeeping every rank keeps identically (list_NumPart, list_N_gas, toGo,
+    toGoSph) and `domain_findExchangeNumbers`."""
+
+    def __init__(self, run, to_go, to_go_sph):
+        comm = run.comm
+        self.ntask = comm.size
+        self.numpart = np.array(comm.allgather(run.P.n), np.int64)
+        self.n_gas = np.array(comm.allgather(run.n_gas), np.int64)
+        self.to_go = to_go
+        self.to_go_sph = to_go_sph
+        self.bunch = int(run.bunch_sizes.domain)
+        self.alloc = run.alloc
+
+    def numbers(self, task, partner, sphflag):
+        nt = self.ntask
+        if sphflag:
+            a, b = self.to_go_sph[task, partner], self.to_go_sph[partner, task]
+        else:
+            a = self.to_go[task, partner] - self.to_go_sph[task, partner]
+            b = self.to_go[partner, task] - self.to_go_sph[partner, task]
+        send, recv = min(a, self.bunch), min(b, self.bunch)
+        send, recv = _fixed_point(send, recv, self.alloc.max_part, self.numpart[task], self.numpart[partner])
+        if sphflag:
+            send, recv = _fixed_point(send, recv, self.alloc.max_part_sph, self.n_gas[task], self.n_gas[partner])
+        del nt
+        return int(send), int(recv)
+
+    def book(self, task, partner, sphflag, send, recv):
+        self.numpart[task] += recv - send
+        self.numpart[partner] -= recv - send
+        if sphflag:
+            self.n_gas[task] += recv - send
+            self.n_gas[partner] -= recv - send
+            self.to_go_sph[task, partner] -= send
+            self.to_go_sph[partner, task] -= recv
+        self.to_go[task, partner] -= send
+        self.to_go[partner, task] -= recv
+
+
+def _fixed_point(send, recv, limit, n_a, n_b):
+    while True:
+        old = (send, recv)
+        send = min(limit - n_b + recv, send)
+        recv = min(limit - n_a + send, recv)
+        if (send, recv) == old:
+            return send, recv
+
+
+def exchange_particles(run, domain) -> np.ndarray:
+    """GADGET-2's exchange loop of `domain_decompose()`: while particles are on the wrong rank,
+    print `exchange of %d%09d particles`, and for each partner group `ngrp` and each pair
+    (task, task^ngrp), exchange gas and then the other particles within the bunch and memory
+    limits.  Returns the keys of the local particles in their new order."""
+    comm = run.comm
+    keys = domain.keys
+    if comm.size == 1:
+        return keys
+    dest = _destinations(domain, keys)
+    book = _ExchangeBook(run, *_count_to_go(run, dest))
+    ptask = 0
+    while (1 << ptask) < comm.size:
+        ptask += 1
+    sumtogo = int(book.to_go.sum())
+    while sumtogo > 0:
+        if comm.rank == 0:
+            print("exchange of %s particles" % d09(sumtogo), flush=True)
+        for ngrp in range(1, 1 << ptask):
+            for task in range(comm.size):
+                partner = task ^ ngrp
+                if partner < comm.size and task < partner:
+                    for sphflag in ((True, False) if run.state.tot_n_gas > 0 else (False,)):
+                        send, recv = book.numbers(task, partner, sphflag)
+                        book.book(task, partner, sphflag, send, recv)
+                        if comm.rank == task:
+                            keys, dest = _swap(run, domain, keys, dest, partner, sphflag, send, recv)
+                        elif comm.rank == partner:
+                            keys, dest = _swap(run, domain, keys, dest, task, sphflag, recv, send)
+        new_sum = int(book.to_go.sum())
+        if new_sum == sumtogo:
+            grow_allocation(run, "the particle exchange is stuck at the memory bounds")
+        sumtogo = new_sum
+    return keys
+
+
+def _destinations(domain, keys):
+    return destinations(keys, domain.top_daughter, domain.top_size, domain.top_startkey,
+                        domain.top_leaf, domain.domain_task)
+
+
+def _count_to_go(run, dest):
+    """`domain_countToGo()`: toGo[task, partner] and toGoSph of all ranks."""
+    comm = run.comm
+    leaving = dest != comm.rank
+    local = np.bincount(dest[leaving], minlength=comm.size).astype(np.int64)
+    local_sph = np.bincount(dest[leaving & (run.P.type == 0)], minlength=comm.size).astype(np.int64)
+    to_go = np.array(comm.allgather(local), np.int64).reshape(comm.size, comm.size)
+    to_go_sph = np.array(comm.allgather(local_sph), np.int64).reshape(comm.size, comm.size)
+    return to_go, to_go_sph
+
+
+def _swap(run, domain, keys, dest, partner, sphflag, send_count, recv_count):
+    """One `domain_exchangeParticles(partner, sphflag, send_count, recv_count)` on this rank."""
+    P, SphP = run.P, run.SphP
+    sent, kept, n_gas = removal_plan(P.type, dest, partner, sphflag, send_count, run.n_gas)
+    if sent.shape[0] != send_count:
+        raise EndRun(88, "Houston, we got a problem...\nThisTask=%d count=%d send_count=%d\n"
+                     % (run.comm.rank, sent.shape[0], send_count), collective=False)
+    cfg = run.cfg
+    p_dtype = Particles.empty(1, cfg.FLOAT_DTYPE, cfg.ID_DTYPE, cfg).record_dtype()
+    out_p = P.pack(sent, p_dtype)
+    in_p = run.comm.sendrecv_records(out_p, partner, p_dtype)
+    moved = P.take(kept).concatenate(P.unpacked(in_p))
+    order = receive_order(kept.shape[0], n_gas, in_p.shape[0], sphflag)
+    new_keys = np.concatenate((keys[kept], peano.peano_keys(moved.pos[kept.shape[0]:], domain.corner, domain.fac)))
+    if sphflag:
+        s_dtype = SphParticles.empty(1, cfg.FLOAT_DTYPE).record_dtype()
+        in_s = run.comm.sendrecv_records(SphP.pack(sent, s_dtype), partner, s_dtype)
+        run.SphP = SphP.take(kept[:n_gas]).concatenate(SphP.unpacked(in_s))
+    moved.reorder(order)
+    run.P = moved
+    new_keys = new_keys[order]
+    new_dest = np.concatenate((dest[kept], np.full(in_p.shape[0], run.comm.rank, np.int64)))[order]
+    return new_keys, new_dest

@@ -26,6 +26,7 @@ call evaluates the table afresh, which gives the same value anyway.
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -289,11 +290,11 @@ def _time_limits(run):
 
 def init_drift_table(run) -> DriftTables:
     """GADGET's `init_drift_table()`: build the tables and keep them in
-    `run.extra["drift_tables"]` (comoving runs; called at the end of begrun)."""
+    `run.drift_tables` (comoving runs; called at the end of begrun)."""
     time_begin, time_max = _time_limits(run)
     tables = build_drift_tables(time_begin, time_max, run.units.Hubble, run.params.Omega0,
-                                run.params.OmegaLambda, bool(getattr(run.cfg, "ISOTHERM_EQS", False)))
-    run.extra["drift_tables"] = tables
+                                run.params.OmegaLambda, bool(run.cfg.ISOTHERM_EQS))
+    run.drift_tables = tables
     return tables
 
 
@@ -327,7 +328,7 @@ def table_factors(table, log_tb, log_tm, interval, ti0, ti1):
 
 
 def _tables(run) -> DriftTables:
-    tables = run.extra.get("drift_tables")
+    tables = run.drift_tables
     if tables is None:
         raise RuntimeError("drift tables requested before init_drift_table (comoving runs only)")
     return tables
@@ -365,9 +366,52 @@ def factors(run, name, ti0, ti1) -> np.ndarray:
     return out.reshape(shape)
 
 
-def kernel_arguments(run):
-    """(drift, gravkick, hydrokick, log_tb, log_tm, interval) for jitted kernels that call
-    :func:`table_factor` themselves."""
+class Timeline(NamedTuple):
+    """What a kernel needs to turn two integer times into a drift or kick factor: the table
+    lookups for comoving runs, `(ti1 - ti0)·Timebase_interval` otherwise."""
+
+    comoving: bool
+    interval: float
+    drift: np.ndarray
+    gravkick: np.ndarray
+    hydrokick: np.ndarray
+    log_time_begin: float
+    log_time_max: float
+
+
+_NO_TABLE = np.zeros(1)
+
+
+def timeline_of(run) -> Timeline:
+    """The :class:`Timeline` bundle of the Run (empty tables for Newtonian runs)."""
+    interval = float(run.state.timebase_interval)
+    if not run.params.ComovingIntegrationOn:
+        return Timeline(False, interval, _NO_TABLE, _NO_TABLE, _NO_TABLE, 0.0, 1.0)
     tables = _tables(run)
-    return (tables.drift, tables.gravkick, tables.hydrokick, tables.log_time_begin,
-            tables.log_time_max, float(run.state.timebase_interval))
+    return Timeline(True, interval, tables.drift, tables.gravkick, tables.hydrokick,
+                    tables.log_time_begin, tables.log_time_max)
+
+
+@numba.njit(cache=True)
+def _timeline_factor(tl, table, ti0, ti1):
+    if tl.comoving:
+        return table_factor(table, tl.log_time_begin, tl.log_time_max, tl.interval, ti0, ti1)
+    return (ti1 - ti0) * tl.interval
+
+
+@numba.njit(cache=True)
+def drift_factor(tl, ti0, ti1):
+    """`get_drift_factor(ti0, ti1)` (comoving) or the time difference (numba-callable)."""
+    return _timeline_factor(tl, tl.drift, ti0, ti1)
+
+
+@numba.njit(cache=True)
+def gravkick_factor(tl, ti0, ti1):
+    """`get_gravkick_factor(ti0, ti1)` (comoving) or the time difference (numba-callable)."""
+    return _timeline_factor(tl, tl.gravkick, ti0, ti1)
+
+
+@numba.njit(cache=True)
+def hydrokick_factor(tl, ti0, ti1):
+    """`get_hydrokick_factor(ti0, ti1)` (comoving) or the time difference (numba-callable)."""
+    return _timeline_factor(tl, tl.hydrokick, ti0, ti1)

@@ -36,18 +36,16 @@ Kernels (pure numba functions of arrays):
 The driver :func:`force_treebuild` makes a :class:`Tree` from the Run.
 """
 
-import warnings
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
+from .allvars import BITS_PER_DIMENSION, MAXTOPNODES, RNDTABLE
 from .endrun import EndRun
-from .peano import BITS_PER_DIMENSION, peano_hilbert_key
-from .domain import daughter_shifts, leaf_of_key_shift
-
-RNDTABLE = 3000
-MAXTOPNODES = 200000
+from .peano import daughter_shifts, leaf_of_key_shift, peano_hilbert_key
+from .rng import rnd_index
 
 # column indices of nf / ni
 S0, S1, S2, MASS, LEN, C0, C1, C2 = range(8)
@@ -214,7 +212,7 @@ def insert_particles(pos, ptype, pid, grav_cost, fsoft, rnd_table, notreernd, co
                 if not notreernd:
                     if nf[nfree, LEN] < 1.0e-3 * epsilon:
                         rid = np.float32(np.float32(pid[i] & 0xffff) + grav_cost[i])
-                        subnode = np.int64(8.0 * rnd_table[np.int64(rid) % RNDTABLE])
+                        subnode = np.int64(8.0 * rnd_table[rnd_index(np.int64(rid))])
                         grav_cost[i] = grav_cost[i] + np.float32(1.0)
                         if subnode >= 8:
                             subnode = 7
@@ -487,8 +485,11 @@ def _node_arrays(max_nodes, fdt):
 
 def force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal, adaptive,
                     notreernd, rank=0):
-    """Build the tree for the particles `P` (a `Particles`) on the cube and top-level tree of
-    `domain` (a `domain.DomainState`).  `P.grav_cost` is updated by the tiny-node re-routing."""
+    """`force_treebuild_single`: the local tree of the particles `P` (a `Particles`) on the
+    cube and top-level tree of `domain` (a `domain.DomainState`), with the other ranks'
+    top-level leaves as (still massless) pseudo-particles.  `P.grav_cost` is updated by the
+    tiny-node re-routing.  The caller then updates the pseudo-particles
+    (:func:`update_pseudoparticles`) and flags the top-level nodes (:func:`flag_local`)."""
     npart = P.n
     fdt = P.pos.dtype
     nb, nbi, nf, ni = _node_arrays(max_nodes, fdt)
@@ -529,28 +530,85 @@ def force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal
         hsml = np.zeros(0, fdt)
     update_node_data(npart, max_nodes, nf, ni, suns, vs, hmax, maxsoft, P.pos, P.mass, P.vel,
                      P.type, hsml, n_gas, fsoft, bool(unequal), bool(adaptive), nextnode_p, father_p)
-    flag_localnodes(npart, ni, dni, domain.my_start, domain.my_last)
     return Tree(npart=npart, max_nodes=max_nodes, numnodes=int(numnodes), nf=nf, ni=ni, vs=vs,
                 nb=nb, nbi=nbi,
                 hmax=hmax, maxsoft=maxsoft, nextnode_p=nextnode_p, father_p=father_p,
                 domain_node_index=dni, my_start=domain.my_start, my_last=domain.my_last)
 
 
-def rnd_table_of(run):
-    """`run.extra["rnd_table"]` (GADGET's RndTable, filled by rng.py) or zeros with a warning."""
-    table = run.extra.get("rnd_table")
-    if table is None:
-        if not run.extra.get("_warned_rnd_table"):
-            warnings.warn("forcetree: run.extra['rnd_table'] is not set; using zeros for the "
-                          "tiny-node re-routing", stacklevel=2)
-            run.extra["_warned_rnd_table"] = True
-        return np.zeros(RNDTABLE)
-    return np.asarray(table, np.float64)
-
-
 # --------------------------------------------------------------------------------------------
 # walk
 # --------------------------------------------------------------------------------------------
+
+@numba.njit(cache=True, nogil=True)
+def spline_force_factor(u):
+    """The softened force kernel of algorithms.md §2 (GADGET's decimal literals): for
+    u = r/h < 1 the force factor is `m · h^-3 · spline_force_factor(u)` (times the separation)."""
+    if u < 0.5:
+        return 10.666666666667 + u * u * (32.0 * u - 38.4)
+    return (21.333333333333 - 48.0 * u + 38.4 * u * u - 10.666666666667 * u * u * u
+            - 0.066666666667 / (u * u * u))
+
+
+@numba.njit(cache=True, nogil=True)
+def spline_potential_factor(u):
+    """The softened potential kernel of algorithms.md §2: for u = r/h < 1 the potential is
+    `m · h^-1 · spline_potential_factor(u)`."""
+    if u < 0.5:
+        return -2.8 + u * u * (5.333333333333 + u * u * (6.4 * u - 9.6))
+    return (-3.2 + 0.066666666667 / u
+            + u * u * (10.666666666667 + u * (-16.0 + u * (9.6 - 2.133333333333 * u))))
+
+
+class WalkTargets(NamedTuple):
+    """The targets of a walk: local particles, or particles imported from other ranks."""
+
+    pos: np.ndarray  # (m,3) FLOAT
+    type: np.ndarray  # (m,) int32
+    soft: np.ndarray  # (m,) double: Hsml of gas targets (ADAPTIVE_GRAVSOFT_FORGAS), else 0
+    old_acc: np.ndarray  # (m,) FLOAT
+
+
+class WalkTree(NamedTuple):
+    """What the walk reads of the tree (:func:`walk_tree`)."""
+
+    w: np.ndarray  # rows of exact doubles (see `walk_arrays`)
+    wi: np.ndarray  # their int32 view
+    maxsoft: np.ndarray
+    nextnode_pseudo: np.ndarray  # Nextnode of the pseudo-particles
+    hsml: np.ndarray  # Hsml of the local gas particles (ADAPTIVE_GRAVSOFT_FORGAS)
+    domain_task: np.ndarray  # int64, rank of each top-level leaf
+    fsoft: np.ndarray  # ForceSoftening (double, per type)
+    npart: int
+    max_nodes: int
+    n_gas: int
+
+
+class WalkParams(NamedTuple):
+    err_tol_force_acc: float
+    theta: float  # ErrTolTheta (0: the relative criterion)
+    boxsize: float
+    block: int  # targets per work item of the parallel loop
+
+
+class WalkResults(NamedTuple):
+    acc: np.ndarray  # (m,3), the sums stored as acc_dtype
+    pot: np.ndarray  # (m,) double
+    cost: np.ndarray  # (m,) int64 interactions
+    export_flags: np.ndarray  # (m, NTask) uint8
+
+
+class WalkFlags(NamedTuple):
+    """The compile-time switches of a walk kernel (one compiled kernel per combination)."""
+
+    unequal: bool = False
+    adaptive: bool = False
+    periodic: bool = False
+    want_pot: bool = False
+    relative: bool = False
+    mode: int = 0
+    pseudo: bool = True
+
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _nearest(d, periodic, boxsize, boxhalf):
@@ -622,16 +680,22 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
     (top-level leaves of other ranks)."""
 
     @numba.njit(cache=True, parallel=True, error_model="numpy")
-    def walk_kernel(tpos, ttype, tsoft, toldacc, errtolforceacc, theta, boxsize, npart,
-                    max_nodes, w, wi, maxsoft, nextnode_pseudo, hsml, n_gas, fsoft,
-                    export_flags, domain_task, block, acc, pot, cost):
-        """For each target q (position `tpos[q]`, type, gas softening `tsoft[q]`
-        (ADAPTIVE_GRAVSOFT_FORGAS), OldAcc): one tree walk, GADGET's `force_treeevaluate`
-        (or `force_treeevaluate_potential` if `want_pot`) with `aold = ErrTolForceAcc·OldAcc`
-        and `theta` = ErrTolTheta (BH criterion unless `relative`).  `mode` 0 = local
-        targets (pseudo-particles set `export_flags[q, task] = 1`), 1 = imported targets.
-        Results go to acc / pot / cost (the number of interactions, -1 signals the
+    def walk_kernel(targets, tree, params, results):
+        """For each target q of the WalkTargets `targets` (position, type, gas softening `soft`
+        (ADAPTIVE_GRAVSOFT_FORGAS), OldAcc): one walk of the WalkTree `tree`, GADGET's
+        `force_treeevaluate` (or `force_treeevaluate_potential` if `want_pot`) with
+        `aold = ErrTolForceAcc·OldAcc` and `theta` = ErrTolTheta (BH criterion unless
+        `relative`).  `mode` 0 = local targets (pseudo-particles set
+        `export_flags[q, task] = 1`), 1 = imported targets.  Results go to the WalkResults
+        `results`: acc / pot / cost (the number of interactions, -1 signals the
         endrun(986/988) of a massive node without softening type)."""
+        tpos, ttype, tsoft, toldacc = targets.pos, targets.type, targets.soft, targets.old_acc
+        w, wi, maxsoft, hsml, fsoft = tree.w, tree.wi, tree.maxsoft, tree.hsml, tree.fsoft
+        nextnode_pseudo, domain_task = tree.nextnode_pseudo, tree.domain_task
+        npart, max_nodes, n_gas = tree.npart, tree.max_nodes, tree.n_gas
+        errtolforceacc, theta, boxsize, block = (params.err_tol_force_acc, params.theta,
+                                                 params.boxsize, params.block)
+        acc, pot, cost, export_flags = results.acc, results.pot, results.cost, results.export_flags
         m = tpos.shape[0]
         nblocks = (m + block - 1) // block
         hpair_t, hraise_t, hinv_t, h3inv_t = _softening_tables(fsoft)
@@ -751,13 +815,7 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                         else:
                             if unequal and adaptive:
                                 h_inv = 1.0 / h
-                            u = r * h_inv
-                            if u < 0.5:
-                                wp_ = -2.8 + u * u * (5.333333333333 + u * u * (6.4 * u - 9.6))
-                            else:
-                                wp_ = (-3.2 + 0.066666666667 / u
-                                       + u * u * (10.666666666667 + u * (-16.0 + u * (9.6 - 2.133333333333 * u))))
-                            pot_ += mass * h_inv * wp_
+                            pot_ += mass * h_inv * spline_potential_factor(r * h_inv)
                     else:
                         if r >= h:
                             fac = mass / (r2 * r)
@@ -765,13 +823,7 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                             if unequal and adaptive:
                                 h_inv = 1.0 / h
                                 h3_inv = h_inv * h_inv * h_inv
-                            u = r * h_inv
-                            if u < 0.5:
-                                fac = mass * h3_inv * (10.666666666667 + u * u * (32.0 * u - 38.4))
-                            else:
-                                fac = mass * h3_inv * (21.333333333333 - 48.0 * u + 38.4 * u * u
-                                                       - 10.666666666667 * u * u * u
-                                                       - 0.066666666667 / (u * u * u))
+                            fac = mass * h3_inv * spline_force_factor(r * h_inv)
                         ax += dx * fac
                         ay += dy * fac
                         az += dz * fac
@@ -815,7 +867,7 @@ WALK_BLOCK = 16  # targets per work item of the parallel walk
 
 
 def walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True):
-    """The compiled walk for this option set (made on first use, cached on disk by numba)."""
+    """The compiled walk for these switches (made on first use, cached on disk by numba)."""
     key = (bool(unequal), bool(adaptive), bool(periodic), bool(want_pot), bool(relative),
            int(mode), bool(pseudo))
     kernel = _WALK_KERNELS.get(key)
@@ -830,52 +882,56 @@ def has_pseudo_particles(tree):
     return tree.domain_node_index.shape[0] > tree.my_last - tree.my_start + 1
 
 
-def walk(tree, P, hsml, n_gas, targets, fsoft, theta, errtolforceacc, want_pot, unequal, adaptive,
-         periodic=False, boxsize=0.0, mode=0, target_data=None, ntask=1, domain_task=None,
-         acc_dtype=np.float64):
-    """Walk the tree for the local particles `targets` (index array), or for imported targets
-    `target_data = (pos (m,3), type (m,), soft (m,), oldacc (m,))` with `mode` 1.
-    Returns (acc (m,3), pot (m,) double, cost (m,) int64, export_flags (m, ntask)); the sums
-    are formed in double and stored as `acc_dtype` (FLOAT for the caller that only keeps the
-    rounded value: the same rounding as a later astype, half the memory)."""
-    if target_data is None:
-        n = P.n
-        if len(targets) == n and (n == 0 or (targets[0] == 0 and targets[-1] == n - 1)):
-            # every particle, in order (targets are sorted unique indices): no copies needed
-            tpos, ttype, toldacc = P.pos, P.type, P.old_acc
-        else:
-            tpos = P.pos[targets]
-            ttype = P.type[targets]
-            toldacc = P.old_acc[targets]
-        tsoft = np.zeros(len(targets), np.float64)
-        if adaptive and hsml is not None and n_gas > 0:
-            gas = targets < n_gas
-            tsoft[gas] = hsml[targets[gas]]
+def local_targets(P, targets, hsml=None, n_gas=0, adaptive=False) -> WalkTargets:
+    """The WalkTargets of the local particles `targets` (sorted unique indices; no copies when
+    they are all particles in order)."""
+    n = P.n
+    if len(targets) == n and (n == 0 or (targets[0] == 0 and targets[-1] == n - 1)):
+        tpos, ttype, toldacc = P.pos, P.type, P.old_acc
     else:
-        tpos, ttype, tsoft, toldacc = target_data
+        tpos, ttype, toldacc = P.pos[targets], P.type[targets], P.old_acc[targets]
+    tsoft = np.zeros(len(targets), np.float64)
+    if adaptive and hsml is not None and n_gas > 0:
+        gas = targets < n_gas
+        tsoft[gas] = hsml[targets[gas]]
+    return WalkTargets(tpos, np.asarray(ttype, np.int32), tsoft, toldacc)
+
+
+def walk_tree(tree, P, fsoft, hsml=None, n_gas=0, domain_task=None) -> WalkTree:
+    """The WalkTree of `tree` for the current particle positions (one per force computation:
+    local and imported targets walk the same copy)."""
     if hsml is None or n_gas == 0:
-        hsml = np.zeros(0, P.pos.dtype)
+        hsml, n_gas = np.zeros(0, P.pos.dtype), 0
     if domain_task is None:
         domain_task = np.zeros(max(1, tree.domain_node_index.shape[0]), np.int64)
-    m = tpos.shape[0]
-    export_flags = np.zeros((m, max(1, ntask)), np.uint8)
-    acc = np.zeros((m, 3), acc_dtype)
-    pot = np.zeros(m, np.float64)
-    cost = np.zeros(m, np.int64)
     w, wi = walk_arrays(tree, P)
-    theta = float(theta)
-    kernel = walk_kernel(unequal, adaptive, periodic, want_pot, theta == 0.0, mode,
-                         has_pseudo_particles(tree))
+    return WalkTree(w, wi, tree.maxsoft, tree.nextnode_p[tree.npart:], hsml,
+                    np.asarray(domain_task, np.int64), np.asarray(fsoft, np.float64),
+                    tree.npart, tree.max_nodes, int(n_gas))
+
+
+def walk_flags(cfg, tree, want_pot, theta, mode=0) -> WalkFlags:
+    """The WalkFlags of an option set for a walk with opening angle `theta` (0 = relative)."""
+    return WalkFlags(unequal=bool(cfg.UNEQUALSOFTENINGS), adaptive=bool(cfg.ADAPTIVE_GRAVSOFT_FORGAS),
+                     periodic=bool(cfg.PERIODIC), want_pot=bool(want_pot), relative=float(theta) == 0.0,
+                     mode=int(mode), pseudo=has_pseudo_particles(tree))
+
+
+def walk(view: WalkTree, targets: WalkTargets, params: WalkParams, flags: WalkFlags, ntask=1,
+         acc_dtype=np.float64) -> WalkResults:
+    """Walk the tree `view` for `targets`; the sums are formed in double and stored as
+    `acc_dtype` (FLOAT for the caller that only keeps the rounded value: the same rounding as a
+    later astype, half the memory)."""
+    m = targets.pos.shape[0]
+    results = WalkResults(np.zeros((m, 3), acc_dtype), np.zeros(m, np.float64), np.zeros(m, np.int64),
+                          np.zeros((m, max(1, ntask)), np.uint8))
+    kernel = walk_kernel(*flags)
     old_chunk = numba.set_parallel_chunksize(1)
     try:
-        kernel(tpos, np.asarray(ttype, np.int32), np.asarray(tsoft, np.float64), toldacc,
-               float(errtolforceacc), theta, float(boxsize), tree.npart, tree.max_nodes, w, wi,
-               tree.maxsoft, tree.nextnode_p[tree.npart:], hsml, int(n_gas),
-               np.asarray(fsoft, np.float64), export_flags, np.asarray(domain_task, np.int64),
-               WALK_BLOCK, acc, pot, cost)
+        kernel(targets, view, params, results)
     finally:
         numba.set_parallel_chunksize(old_chunk)
-    return acc, pot, cost, export_flags
+    return results
 
 
 # --------------------------------------------------------------------------------------------
@@ -884,13 +940,14 @@ def walk(tree, P, hsml, n_gas, targets, fsoft, theta, errtolforceacc, want_pot, 
 
 @numba.njit(cache=True)
 def kick_nodes_kernel(npart, nf, ni, vs, father_p, idx, dv, mass):
-    """For each kicked particle `idx[q]`, every ancestor node gets `vs += dv·m/M_node`."""
+    """For each kicked particle `idx[q]`, every ancestor node gets `vs += dv·m/M_node`, in the
+    FLOAT arithmetic of `advance_and_find_timesteps` (dv, m and M_node are FLOAT there)."""
     for q in range(idx.shape[0]):
         no = father_p[idx[q]]
         while no >= 0:
             t = no - npart
             for j in range(3):
-                vs[t, j] = vs[t, j] + np.float64(dv[q, j]) * np.float64(mass[q]) / np.float64(nf[t, MASS])
+                vs[t, j] = vs[t, j] + dv[q, j] * mass[q] / nf[t, MASS]  # FLOAT arithmetic, as in C
             no = ni[t, FATHER]
 
 
@@ -898,8 +955,8 @@ def kick_nodes(tree, idx, dv, mass):
     """`Extnodes[no].vs += dv·m/M_node` for all ancestors of the particles `idx` (dv (k,3),
     mass (k,) or the full mass array indexed by idx)."""
     idx = np.asarray(idx, np.int64)
-    dv = np.asarray(dv, np.float64).reshape(-1, 3)
-    mass = np.asarray(mass)
+    dv = np.asarray(dv, tree.vs.dtype).reshape(-1, 3)
+    mass = np.asarray(mass, tree.vs.dtype)
     if mass.shape[0] != idx.shape[0]:
         mass = mass[idx]
     kick_nodes_kernel(tree.npart, tree.nf, tree.ni, tree.vs, tree.father_p, idx, dv, mass)
@@ -980,3 +1037,131 @@ def update_hmax_kernel(npart, ni, hmax, father_p, hsml):
 def update_hmax(tree, hsml):
     """`force_update_hmax()` (local part): node hmax grows to the gas particles' Hsml."""
     update_hmax_kernel(tree.npart, tree.ni, tree.hmax, tree.father_p, hsml)
+
+
+# --------------------------------------------------------------------------------------------
+# the top-level nodes across ranks (force_update_pseudoparticles, force_update_len's
+# top-level part)
+# --------------------------------------------------------------------------------------------
+
+def moment_dtype(fdt):
+    """GADGET's `struct DomainNODE`: the moments of one top-level leaf sent to the other ranks."""
+    return np.dtype([("s", fdt, (3,)), ("vs", fdt, (3,)), ("mass", fdt), ("bitflags", np.int32),
+                     ("maxsoft", fdt), ("len", fdt)])
+
+
+def local_leaf_moments(tree) -> np.ndarray:
+    """The moments of this rank's top-level leaves (`force_exchange_pseudodata`'s read-out)."""
+    nodes = tree.domain_node_index[tree.my_start:tree.my_last + 1] - tree.npart
+    out = np.zeros(nodes.shape[0], moment_dtype(tree.nf.dtype))
+    out["s"] = tree.nf[nodes, S0:S2 + 1]
+    out["vs"] = tree.vs[nodes]
+    out["mass"] = tree.nf[nodes, MASS]
+    out["bitflags"] = tree.ni[nodes, BITFLAGS]
+    out["maxsoft"] = tree.maxsoft[nodes]
+    out["len"] = tree.nf[nodes, LEN]
+    return out
+
+
+@numba.njit(cache=True)
+def treeupdate_pseudos_kernel(npart, nf, ni, vs, maxsoft, dni, my_start, my_last, ms, mvs, mmass,
+                              mbits, mmaxsoft, fsoft, unequal, adaptive):
+    """`force_treeupdate_pseudos`: each other rank's top-level leaf and its ancestors take the
+    leaf's moments (FLOAT arithmetic, as GADGET-2 does it: the old local value is replaced)."""
+    for i in range(dni.shape[0]):
+        if my_start <= i <= my_last:
+            continue
+        t = dni[i] - npart
+        sold0, sold1, sold2 = nf[t, S0], nf[t, S1], nf[t, S2]
+        vold0, vold1, vold2 = vs[t, 0], vs[t, 1], vs[t, 2]
+        massold = nf[t, MASS]
+        massnew = mmass[i]
+        maxsofttype = (mbits[i] >> 2) & 7
+        diffsoftflag = (mbits[i] >> 5) & 1
+        msoft = mmaxsoft[i]
+        while True:
+            mm = nf[t, MASS] + massnew - massold
+            if mm > 0:
+                m0 = nf[t, MASS]
+                nf[t, S0] = (m0 * nf[t, S0] + massnew * ms[i, 0] - massold * sold0) / mm
+                nf[t, S1] = (m0 * nf[t, S1] + massnew * ms[i, 1] - massold * sold1) / mm
+                nf[t, S2] = (m0 * nf[t, S2] + massnew * ms[i, 2] - massold * sold2) / mm
+                vs[t, 0] = (m0 * vs[t, 0] + massnew * mvs[i, 0] - massold * vold0) / mm
+                vs[t, 1] = (m0 * vs[t, 1] + massnew * mvs[i, 1] - massold * vold1) / mm
+                vs[t, 2] = (m0 * vs[t, 2] + massnew * mvs[i, 2] - massold * vold2) / mm
+            nf[t, MASS] = mm
+            if unequal:
+                if adaptive:
+                    if maxsoft[t] < msoft:
+                        maxsoft[t] = msoft
+                    msoft = maxsoft[t]
+                else:
+                    bf = ni[t, BITFLAGS]
+                    diffsoftflag |= (bf >> 5) & 1
+                    own = (bf >> 2) & 7
+                    if maxsofttype == 7:
+                        maxsofttype = own
+                    elif own != 7:
+                        if fsoft[own] > fsoft[maxsofttype]:
+                            maxsofttype = own
+                            diffsoftflag = 1
+                        elif fsoft[own] < fsoft[maxsofttype]:
+                            diffsoftflag = 1
+                    ni[t, BITFLAGS] = (bf & 3) + 4 * maxsofttype + 32 * diffsoftflag
+            no = ni[t, FATHER]
+            if no < 0:
+                break
+            t = no - npart
+
+
+def update_pseudoparticles(tree, comm, fsoft, unequal, adaptive) -> None:
+    """`force_update_pseudoparticles`: share the moments of every rank's top-level leaves and
+    put the other ranks' into this rank's top-level nodes (nothing to do on one rank)."""
+    if comm.size == 1:
+        return
+    moments = np.concatenate(comm.allgatherv_records(local_leaf_moments(tree)))
+    treeupdate_pseudos_kernel(tree.npart, tree.nf, tree.ni, tree.vs, tree.maxsoft, tree.domain_node_index,
+                              tree.my_start, tree.my_last, moments["s"], moments["vs"], moments["mass"],
+                              moments["bitflags"], moments["maxsoft"], np.asarray(fsoft, np.float64),
+                              bool(unequal), bool(adaptive))
+
+
+def flag_local(tree) -> None:
+    """`force_flag_localnodes` on the tree (bit 0: top-level node, bit 1: with local particles)."""
+    flag_localnodes(tree.npart, tree.ni, tree.domain_node_index, tree.my_start, tree.my_last)
+
+
+@numba.njit(cache=True)
+def update_len_toptree_kernel(npart, nf, ni, dni, my_start, my_last, leaf_len):
+    """`force_update_node_len_toptree`: the other ranks' top-level leaves take their owner's
+    side length if larger, and their ancestors grow to contain them (x-offset, 0.999999)."""
+    for i in range(dni.shape[0]):
+        if my_start <= i <= my_last:
+            continue
+        t = dni[i] - npart
+        if nf[t, LEN] < leaf_len[i]:
+            nf[t, LEN] = leaf_len[i]
+        p = ni[t, FATHER]
+        while p >= 0:
+            tp = p - npart
+            dm = nf[tp, C0] - nf[t, C0]
+            if dm < 0:
+                dm = -dm
+            dm = dm + dm + nf[t, LEN]
+            if 0.999999 * dm > nf[tp, LEN]:
+                nf[tp, LEN] = dm
+                t = tp
+                p = ni[tp, FATHER]
+            else:
+                break
+
+
+def update_len_all(tree, pos, comm) -> None:
+    """`force_update_len()`: the local nodes, then the side lengths of every rank's top-level
+    leaves shared and applied to the top-level tree."""
+    update_len(tree, pos)
+    if comm.size == 1:
+        return
+    moments = np.concatenate(comm.allgatherv_records(local_leaf_moments(tree)))
+    update_len_toptree_kernel(tree.npart, tree.nf, tree.ni, tree.domain_node_index, tree.my_start,
+                              tree.my_last, np.ascontiguousarray(moments["len"]))

@@ -8,74 +8,89 @@ Momentum, angular momentum and centre of mass are computed by GADGET-2 but never
 they are not computed here.
 """
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
-from .driftfac import table_factor
+from .allvars import gamma_of
+from .driftfac import Timeline, gravkick_factor, hydrokick_factor, timeline_of
 from .logs import c_g
 
 
+class EnergyConfig(NamedTuple):
+    """The constants of one energy sum, as one kernel argument."""
+
+    timeline: Timeline
+    ti_current: int
+    kick_pm: float  # PMGRID: the PM kick from the PM step's midpoint to Ti_Current
+    a1: float  # a, a^2, a^3 (1 for Newtonian runs)
+    a2: float
+    a3: float
+    gamma_minus1: float
+    isotherm: bool
+    use_pm: bool
+
+
 @njit(cache=True)
-def _energy_sums(mass, potential, vel, grav_accel, grav_pm, ptype, ti_begstep, ti_endstep,
-                 hydro_accel, entropy, dt_entropy, density, ti_current, interval, comoving,
-                 gravkick_table, hydrokick_table, log_tb, log_tm, kick_pm, use_pm,
-                 a1, a2, a3, gamma_minus1, isotherm):
+def _synchronised_kicks(i, p, e):
+    """(gravity kick, hydro kick, entropy time) from the step midpoint of particle i to Ti_Current."""
+    tl = e.timeline
+    mid = (p.ti_begstep[i] + p.ti_endstep[i]) // 2
+    dt_entr = (e.ti_current - mid) * tl.interval
+    if tl.comoving:
+        kick_g = (gravkick_factor(tl, p.ti_begstep[i], e.ti_current)
+                  - gravkick_factor(tl, p.ti_begstep[i], mid))
+        kick_h = (hydrokick_factor(tl, p.ti_begstep[i], e.ti_current)
+                  - hydrokick_factor(tl, p.ti_begstep[i], mid))
+        return kick_g, kick_h, dt_entr
+    return dt_entr, dt_entr, dt_entr
+
+
+@njit(cache=True)
+def _energy_sums(p, s, e):
     mass_comp = np.zeros(6)
     pot_comp = np.zeros(6)
     kin_comp = np.zeros(6)
     int_comp = np.zeros(6)
-    for i in range(mass.shape[0]):
-        t = ptype[i]
-        mid = (ti_begstep[i] + ti_endstep[i]) // 2
-        dt_entr = (ti_current - mid) * interval
-        if comoving:
-            kick_g = (table_factor(gravkick_table, log_tb, log_tm, interval, ti_begstep[i], ti_current)
-                      - table_factor(gravkick_table, log_tb, log_tm, interval, ti_begstep[i], mid))
-            kick_h = (table_factor(hydrokick_table, log_tb, log_tm, interval, ti_begstep[i], ti_current)
-                      - table_factor(hydrokick_table, log_tb, log_tm, interval, ti_begstep[i], mid))
-        else:
-            kick_g = kick_h = dt_entr
-        mass_comp[t] += mass[i]
-        pot_comp[t] += 0.5 * mass[i] * potential[i] / a1
-        v0 = vel[i, 0] + grav_accel[i, 0] * kick_g
-        v1 = vel[i, 1] + grav_accel[i, 1] * kick_g
-        v2 = vel[i, 2] + grav_accel[i, 2] * kick_g
+    for i in range(p.mass.shape[0]):
+        t = p.type[i]
+        kick_g, kick_h, dt_entr = _synchronised_kicks(i, p, e)
+        mass_comp[t] += p.mass[i]
+        pot_comp[t] += 0.5 * p.mass[i] * p.potential[i] / e.a1
+        v0 = p.vel[i, 0] + p.grav_accel[i, 0] * kick_g
+        v1 = p.vel[i, 1] + p.grav_accel[i, 1] * kick_g
+        v2 = p.vel[i, 2] + p.grav_accel[i, 2] * kick_g
         entr = 0.0
         if t == 0:
-            v0 += hydro_accel[i, 0] * kick_h
-            v1 += hydro_accel[i, 1] * kick_h
-            v2 += hydro_accel[i, 2] * kick_h
-            entr = entropy[i] + dt_entropy[i] * dt_entr
-        if use_pm:
-            v0 += grav_pm[i, 0] * kick_pm
-            v1 += grav_pm[i, 1] * kick_pm
-            v2 += grav_pm[i, 2] * kick_pm
-        kin_comp[t] += 0.5 * mass[i] * (v0 * v0 + v1 * v1 + v2 * v2) / a2
+            v0 += s.hydro_accel[i, 0] * kick_h
+            v1 += s.hydro_accel[i, 1] * kick_h
+            v2 += s.hydro_accel[i, 2] * kick_h
+            entr = s.entropy[i] + s.dt_entropy[i] * dt_entr
+        if e.use_pm:
+            v0 += p.grav_pm[i, 0] * e.kick_pm
+            v1 += p.grav_pm[i, 1] * e.kick_pm
+            v2 += p.grav_pm[i, 2] * e.kick_pm
+        kin_comp[t] += 0.5 * p.mass[i] * (v0 * v0 + v1 * v1 + v2 * v2) / e.a2
         if t == 0:
-            if isotherm:
+            if e.isotherm:
                 egyspec = entr
             else:
-                egyspec = entr / gamma_minus1 * (density[i] / a3) ** gamma_minus1
-            int_comp[0] += mass[i] * egyspec
+                egyspec = entr / e.gamma_minus1 * (s.density[i] / e.a3) ** e.gamma_minus1
+            int_comp[0] += p.mass[i] * egyspec
     return mass_comp, pot_comp, kin_comp, int_comp
 
 
 def compute_global_quantities(run):
     """(MassComp, EnergyPotComp, EnergyKinComp, EnergyIntComp) summed over all ranks (on rank 0)."""
-    from .timestep import _sph_views, kick_tables
-
-    P = run.P
     st = run.state
     comoving = bool(run.params.ComovingIntegrationOn)
     a = st.time if comoving else 1.0
-    gravkick, hydrokick, log_tb, log_tm = kick_tables(run, comoving)
-    sph = _sph_views(run)
-    gamma = 1.0 if run.cfg.ISOTHERM_EQS else 5.0 / 3
-    sums = _energy_sums(P.mass, P.potential, P.vel, P.grav_accel, P.grav_pm, P.type, P.ti_begstep,
-                        P.ti_endstep, sph["hydro_accel"], sph["entropy"], sph["dt_entropy"],
-                        sph["density"], st.ti_current, st.timebase_interval, comoving,
-                        gravkick, hydrokick, log_tb, log_tm, _pm_sync_kick(run, comoving),
-                        bool(run.cfg.PMGRID), a, a * a, a * a * a, gamma - 1, bool(run.cfg.ISOTHERM_EQS))
+    config = EnergyConfig(timeline=timeline_of(run), ti_current=int(st.ti_current),
+                          kick_pm=_pm_sync_kick(run, comoving), a1=a, a2=a * a, a3=a * a * a,
+                          gamma_minus1=gamma_of(run.cfg.ISOTHERM_EQS) - 1,
+                          isotherm=bool(run.cfg.ISOTHERM_EQS), use_pm=bool(run.cfg.PMGRID))
+    sums = _energy_sums(run.P.arrays(), run.sph_arrays(), config)
     return tuple(run.comm.reduce_sum(s) for s in sums)
 
 

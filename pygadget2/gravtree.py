@@ -9,6 +9,13 @@ one tree-force computation for the active particles and, with TypeOfOpeningCrite
 (both calls together), so the caller must not add it again; TreeConstruction, TreeWalk,
 CommSum and Imbalance are accumulated per call as GADGET does.
 
+At several ranks every rank walks its active particles through its own tree (local particles,
+the top-level nodes with the other ranks' moments as pseudo-particles); a particle whose walk
+reached another rank's pseudo-particle is exported there (:func:`pygadget2.comm.export_rounds`,
+bunches limited by the communication buffer as in GADGET-2), walked there in mode 1, and the
+FLOAT partial results are added in GADGET-2's order.  The potential (`potential.py`) uses the
+same path.
+
 ErrTolTheta lives in `run.state.err_tol_theta` (GADGET's `All.ErrTolTheta`) and is zeroed after
 the first call with TypeOfOpeningCriterion 1; `init` sets it from the parameter file.
 """
@@ -18,16 +25,11 @@ import time
 import numpy as np
 
 from . import forcetree
+from .comm import export_rounds
+from .endrun import EndRun
 from .logs import c_div, c_g, d09
 
 SOFTENING_TAGS = ("Gas", "Halo", "Disk", "Bulge", "Stars", "Bndry")
-
-
-def _cfg(run):
-    if run.cfg is not None:
-        return run.cfg
-    from pygadget2 import config  # noqa: PLC0415
-    return config
 
 
 def set_softenings(run):
@@ -36,7 +38,7 @@ def set_softenings(run):
     p = run.params
     st = run.state
     table = np.zeros(6)
-    comoving = bool(int(getattr(p, "ComovingIntegrationOn", 0)))
+    comoving = bool(p.ComovingIntegrationOn)
     for t, name in enumerate(SOFTENING_TAGS):
         eps = float(getattr(p, "Softening" + name))
         if comoving:
@@ -46,29 +48,29 @@ def set_softenings(run):
             table[t] = eps
     st.softening_table = table
     st.force_softening = 2.8 * table
-    st.min_gas_hsml = float(getattr(p, "MinGasHsmlFractional", 0.0)) * st.force_softening[0]
+    st.min_gas_hsml = float(p.MinGasHsmlFractional) * st.force_softening[0]
 
 
-def max_nodes_of(run) -> int:
-    from .domain import max_part  # noqa: PLC0415
-    return int(float(run.params.TreeAllocFactor) * max_part(run))
+def gas_hsml(run):
+    """The smoothing lengths of the local gas (None without gas)."""
+    return run.SphP.hsml if (run.SphP is not None and run.n_gas > 0) else None
 
 
 def build_tree(run):
     """`force_treebuild(NumPart)` for the Run: a new `run.tree` on `run.domain`."""
-    cfg = _cfg(run)
-    if run.domain is None:
-        from .domain import domain_decomposition  # noqa: PLC0415
-        domain_decomposition(run, force=True)
-    hsml = run.SphP.hsml if (run.SphP is not None and run.n_gas > 0) else None
+    cfg = run.cfg
+    st = run.state
     run.tree = None  # free the old tree first: GADGET-2 reuses its node storage, so should the peak memory
-    run.tree = forcetree.force_treebuild(
-        run.P, hsml, run.n_gas, run.domain, run.state.force_softening, forcetree.rnd_table_of(run),
-        max_nodes_of(run), getattr(cfg, "UNEQUALSOFTENINGS", False),
-        getattr(cfg, "ADAPTIVE_GRAVSOFT_FORGAS", False), getattr(cfg, "NOTREERND", False),
+    tree = forcetree.force_treebuild(
+        run.P, gas_hsml(run), run.n_gas, run.domain, st.force_softening, run.rnd_table,
+        run.alloc.max_nodes, cfg.UNEQUALSOFTENINGS, cfg.ADAPTIVE_GRAVSOFT_FORGAS, cfg.NOTREERND,
         rank=run.comm.rank)
-    run.state.time_of_last_tree_construction = run.state.time
-    return run.tree
+    forcetree.update_pseudoparticles(tree, run.comm, st.force_softening, cfg.UNEQUALSOFTENINGS,
+                                     cfg.ADAPTIVE_GRAVSOFT_FORGAS)
+    forcetree.flag_local(tree)
+    run.tree = tree
+    st.time_of_last_tree_construction = st.time
+    return tree
 
 
 def rebuild_if_flagged(run):
@@ -88,88 +90,175 @@ def rebuild_if_flagged(run):
 def active_mask(run):
     """Particles that get a tree force: `Ti_endstep == Ti_Current`, without the
     SELECTIVE_NO_GRAVITY types."""
-    cfg = _cfg(run)
     P = run.P
     mask = P.ti_endstep == run.state.ti_current
-    sng = int(getattr(cfg, "SELECTIVE_NO_GRAVITY", 0) or 0)
+    sng = int(run.cfg.SELECTIVE_NO_GRAVITY)
     if sng:
         mask &= ((1 << P.type) & sng) == 0
     return mask
 
 
-def _check_periodic(run, cfg):
-    if getattr(cfg, "PERIODIC", False) and not getattr(cfg, "PMGRID", 0):
-        from .endrun import EndRun  # noqa: PLC0415
+def check_periodic(run):
+    if run.cfg.PERIODIC and not run.cfg.PMGRID:
         raise EndRun(1, "pygadget2: PERIODIC without PMGRID needs the Ewald correction, which is "
                         "not implemented yet.\n", collective=True)
 
 
+# --------------------------------------------------------------------------------------------
+# one walk of the local targets, with the export to the other ranks
+# --------------------------------------------------------------------------------------------
+
+def export_dtype(fdt):
+    """GADGET's `struct gravdata_in` as sent: position, type, gas softening, OldAcc."""
+    return np.dtype([("pos", fdt, (3,)), ("type", np.int32), ("soft", np.float64), ("old_acc", fdt)])
+
+
+def result_dtype(fdt):
+    """The result of an imported target: acceleration (or potential) and interactions."""
+    return np.dtype([("acc", fdt, (3,)), ("pot", fdt), ("ninteractions", np.int64)])
+
+
+class GravityWalk:
+    """Timers and counts of one gravity walk over all ranks (gravity_tree's diagnostics)."""
+
+    def __init__(self):
+        self.timetree = 0.0
+        self.timecomm = 0.0
+        self.timeimbalance = 0.0
+        self.costtotal = 0.0
+        self.nexport = 0
+        self.iterations = 0
+
+
+def walk_with_exports(run, targets, want_pot, stats: GravityWalk):
+    """The tree walk of the local particles `targets` on every rank, with GADGET-2's export of
+    targets to the ranks whose pseudo-particles their walk reached.  Returns (acc FLOAT (m,3)
+    or potential FLOAT (m,), interactions (m,) FLOAT as GravCost sums them)."""
+    cfg = run.cfg
+    st = run.state
+    P = run.P
+    comm = run.comm
+    fdt = P.pos.dtype
+    hsml = gas_hsml(run)
+    theta = st.err_tol_theta
+    view = forcetree.walk_tree(run.tree, P, st.force_softening, hsml, run.n_gas, run.domain.domain_task)
+    params = forcetree.WalkParams(float(run.params.ErrTolForceAcc), float(theta),
+                                  float(run.params.BoxSize), forcetree.WALK_BLOCK)
+    t0 = time.perf_counter()
+    local = forcetree.walk(view, forcetree.local_targets(P, targets, hsml, run.n_gas, cfg.ADAPTIVE_GRAVSOFT_FORGAS),
+                           params, forcetree.walk_flags(cfg, run.tree, want_pot, theta, 0), comm.size, fdt)
+    stats.timetree += time.perf_counter() - t0
+    values = local.pot.astype(fdt) if want_pot else local.acc
+    cost = local.cost.astype(np.float32)
+    stats.costtotal += float(local.cost.sum())
+    _check_cost(local.cost)
+    if comm.size > 1:
+        t0 = time.perf_counter()
+        comm.barrier()
+        stats.timeimbalance += time.perf_counter() - t0
+    remote_type = np.int32(P.type[0]) if P.n else np.int32(0)
+
+    def make_payload(k):
+        out = np.zeros(k.shape[0], export_dtype(fdt))
+        idx = targets[k]
+        out["pos"] = P.pos[idx]
+        out["type"] = P.type[idx]
+        out["old_acc"] = P.old_acc[idx]
+        if cfg.ADAPTIVE_GRAVSOFT_FORGAS and hsml is not None:
+            gas = idx < run.n_gas
+            out["soft"][gas] = hsml[idx[gas]]
+        return out
+
+    def evaluate_imported(records):
+        t1 = time.perf_counter()
+        ttype = records["type"] if cfg.UNEQUALSOFTENINGS else np.full(records.shape[0], remote_type, np.int32)
+        imported = forcetree.WalkTargets(np.ascontiguousarray(records["pos"]), np.ascontiguousarray(ttype),
+                                         np.ascontiguousarray(records["soft"]),
+                                         np.ascontiguousarray(records["old_acc"]))
+        res = forcetree.walk(view, imported, params, forcetree.walk_flags(cfg, run.tree, want_pot, theta, 1),
+                             comm.size, fdt)
+        _check_cost(res.cost)
+        out = np.zeros(records.shape[0], result_dtype(fdt))
+        out["acc"] = res.acc
+        out["pot"] = res.pot
+        out["ninteractions"] = res.cost
+        stats.costtotal += float(res.cost.sum())
+        stats.timetree += time.perf_counter() - t1
+        return out
+
+    def add_result(k, res):
+        if want_pot:
+            values[k] = values[k] + res["pot"]
+        else:
+            values[k] = values[k] + res["acc"]
+        cost[k] = cost[k] + res["ninteractions"].astype(np.float32)
+
+    t0 = time.perf_counter()
+    tree_before = stats.timetree
+    rounds, nexport = export_rounds(comm, local.export_flags, run.bunch_sizes.force, make_payload,
+                                    evaluate_imported, add_result)
+    stats.timecomm += (time.perf_counter() - t0) - (stats.timetree - tree_before)
+    stats.iterations = rounds
+    stats.nexport += nexport
+    return values, cost
+
+
+def _check_cost(cost):
+    if cost.size and int(cost.min()) < 0:
+        raise EndRun(986, "", collective=False)
+
+
+# --------------------------------------------------------------------------------------------
+# gravity_tree()
+# --------------------------------------------------------------------------------------------
+
 def tree_force_once(run):
     """GADGET's `gravity_tree()`: one tree-force computation, the post-walk terms, the
     timings.txt block; returns the number of active particles."""
-    cfg = _cfg(run)
+    cfg = run.cfg
     st = run.state
     P = run.P
     comm = run.comm
     root = comm.rank == 0
-    if int(getattr(run.params, "ComovingIntegrationOn", 0)):
+    if run.params.ComovingIntegrationOn:
         set_softenings(run)
     rebuild_if_flagged(run)
-    mask = active_mask(run)
-    targets = np.flatnonzero(mask)
+    targets = np.flatnonzero(active_mask(run))
     ntot = int(comm.allreduce_sum(int(targets.size)))
-    costtotal = 0.0
-    ewaldcount = 0.0
-    timetree = 0.0
-    iter_count = 0
-    nexport = 0
-    if not getattr(cfg, "NOGRAVITY", False):
-        _check_periodic(run, cfg)
+    stats = GravityWalk()
+    if not cfg.NOGRAVITY:
+        check_periodic(run)
         if root:
             print("Begin tree force.", flush=True)
-        if ntot > 0:
-            iter_count = 1
-        t0 = time.perf_counter()
-        hsml = run.SphP.hsml if (run.SphP is not None and run.n_gas > 0) else None
-        acc, _pot, cost, _exp = forcetree.walk(
-            run.tree, P, hsml, run.n_gas, targets, st.force_softening, st.err_tol_theta,
-            float(run.params.ErrTolForceAcc), False, getattr(cfg, "UNEQUALSOFTENINGS", False),
-            getattr(cfg, "ADAPTIVE_GRAVSOFT_FORGAS", False), periodic=getattr(cfg, "PERIODIC", False),
-            boxsize=float(getattr(run.params, "BoxSize", 0.0) or 0.0), ntask=comm.size,
-            domain_task=run.domain.domain_task if run.domain is not None else None,
-            acc_dtype=P.grav_accel.dtype)
-        timetree += time.perf_counter() - t0
-        if int(np.min(cost, initial=0)) < 0:
-            from .endrun import EndRun  # noqa: PLC0415
-            raise EndRun(986, "", collective=False)
-        costtotal = float(cost.sum())
-        _finish_forces(run, cfg, targets, acc, cost)
+        acc, cost = walk_with_exports(run, targets, False, stats)
+        P.grav_cost[targets] = cost
+        _finish_forces(run, targets, acc)
         if int(run.params.TypeOfOpeningCriterion) == 1:
             st.err_tol_theta = 0.0
         if root:
             print("tree is done.", flush=True)
     else:
         P.grav_accel[targets] = 0
-    _write_timings(run, ntot, nexport, iter_count, costtotal, ewaldcount, timetree)
+    _write_timings(run, ntot, stats)
     return ntot
 
 
-def _finish_forces(run, cfg, targets, acc, cost):
+def _finish_forces(run, targets, acc):
     """Store the walk result and apply GADGET's post-walk steps in FLOAT, in its order."""
+    cfg = run.cfg
     P = run.P
     fdt = P.grav_accel.dtype
     G = float(run.units.G)
     hubble = float(run.units.Hubble)
-    comoving = bool(int(getattr(run.params, "ComovingIntegrationOn", 0)))
-    vacuum = not getattr(cfg, "PERIODIC", False) and not getattr(cfg, "PMGRID", 0)
+    comoving = bool(run.params.ComovingIntegrationOn)
+    vacuum = not cfg.PERIODIC and not cfg.PMGRID
     ga = acc.astype(fdt)
-    P.grav_cost[targets] = cost.astype(np.float32)
     pos = P.pos[targets].astype(np.float64)
     if vacuum and comoving:
         fac = 0.5 * hubble * hubble * float(run.params.Omega0) / G
         ga = (ga.astype(np.float64) + fac * pos).astype(fdt)
     a = ga.astype(np.float64)
-    if getattr(cfg, "PMGRID", 0):
+    if cfg.PMGRID:
         a = a + P.grav_pm[targets].astype(np.float64) / G
     P.old_acc[targets] = np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1] + a[:, 2] * a[:, 2]).astype(P.old_acc.dtype)
     ga = (ga.astype(np.float64) * G).astype(fdt)
@@ -180,45 +269,50 @@ def _finish_forces(run, cfg, targets, acc, cost):
     P.grav_accel[targets] = ga
 
 
-def _write_timings(run, ntot, nexport, iter_count, costtotal, ewaldcount, timetree):
+def _write_timings(run, ntot, stats: GravityWalk):
     """The timings.txt block of logs.md §5.1 and the cpu counters TreeWalk/Imbalance/CommSum."""
     comm = run.comm
     st = run.state
     ntask = comm.size
-    times = comm.gather(timetree)
-    costs = comm.gather(costtotal)
+    times = comm.gather(stats.timetree)
+    comms = comm.gather(stats.timecomm)
+    costs = comm.gather(stats.costtotal)
     nodes = comm.gather(run.tree.numnodes if run.tree is not None else 0)
     nparts = comm.gather(run.P.n)
-    ewalds = comm.gather(ewaldcount)
-    nexport = comm.reduce_sum(nexport)
+    nexport = comm.reduce_sum(stats.nexport)
+    imbalance = comm.reduce_sum(stats.timeimbalance)
     if comm.rank != 0:
         return
     st.tot_num_of_forces += ntot
     maxt = max(times)
-    sumt = float(sum(times))
-    plb_max = 0.0
-    fac = ntask / float(st.tot_num_part if st.tot_num_part else sum(nparts))
-    for n in nparts:
-        plb_max = max(plb_max, n * fac)
+    sumt = _sequential(times)
+    fac = ntask / float(st.tot_num_part)
+    plb_max = max(n * fac for n in nparts)
     maxnodes = max(nodes)
-    from .domain import max_part  # noqa: PLC0415
-    filled = c_div(maxnodes, float(run.params.TreeAllocFactor) * max_part(run))
+    filled = c_div(maxnodes, float(run.params.TreeAllocFactor) * run.alloc.max_part)
     text = ("Step= %d  t= %s  dt= %s \n" % (st.num_current_ti_step, c_g(st.time), c_g(st.time_step))
             + "Nf= %s  total-Nf= %s  ex-frac= %s  iter= %d\n" % (
-                d09(ntot), d09(st.tot_num_of_forces), c_g(c_div(nexport, ntot)), iter_count)
+                d09(ntot), d09(st.tot_num_of_forces), c_g(c_div(nexport, ntot)), stats.iterations)
             + "work-load balance: %s  max=%s avg=%s PE0=%s\n" % (
                 c_g(c_div(maxt, sumt / ntask)), c_g(maxt), c_g(sumt / ntask), c_g(times[0]))
             + "particle-load balance: %s\n" % c_g(plb_max)
             + "max. nodes: %d, filled: %s\n" % (maxnodes, c_g(filled))
             + "part/sec=%s | %s  ia/part=%s (%s)\n" % (
                 c_g(ntot / (sumt + 1.0e-20)), c_g(c_div(ntot, maxt * ntask)),
-                c_g(c_div(float(sum(costs)), ntot)), c_g(c_div(float(sum(ewalds)), ntot)))
+                c_g(c_div(_sequential(costs), ntot)), c_g(c_div(0.0, ntot)))
             + "\n")
     if run.logs is not None:
         run.logs.write("timings", text)
     st.cpu["TreeWalk"] += sumt / ntask
-    st.cpu["Imbalance"] += 0.0
-    st.cpu["CommSum"] += 0.0
+    st.cpu["Imbalance"] += imbalance / ntask
+    st.cpu["CommSum"] += _sequential(comms) / ntask
+
+
+def _sequential(values) -> float:
+    total = 0.0
+    for v in values:
+        total += float(v)
+    return total
 
 
 def gravity_tree(run):
@@ -226,8 +320,6 @@ def gravity_tree(run):
     `gravity_tree()` and, with TypeOfOpeningCriterion 1 at Ti_Current == 0, once more with the
     relative criterion.  Adds the whole time to the cpu counter Gravity."""
     t0 = time.perf_counter()
-    if not np.any(run.state.force_softening):
-        set_softenings(run)
     tree_force_once(run)
     if int(run.params.TypeOfOpeningCriterion) == 1 and run.state.ti_current == 0:
         tree_force_once(run)

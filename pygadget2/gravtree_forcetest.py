@@ -33,8 +33,10 @@ import time
 import numba
 import numpy as np
 
+from .comm import hypercube_partners
 from .endrun import EndRun
 from .logs import c_div, c_g
+from .forcetree import spline_force_factor
 from .rng import random_numbers_for
 
 
@@ -74,12 +76,8 @@ def direct_accelerations(target_pos, target_soft_type, source_pos, source_mass, 
             if u >= 1:
                 r_inv = 1 / r
                 fac = m * r_inv * r_inv * r_inv
-            elif u < 0.5:
-                fac = m * h_inv * h_inv * h_inv * (10.666666666667 + u * u * (32.0 * u - 38.4))
             else:
-                fac = m * h_inv * h_inv * h_inv * (21.333333333333 - 48.0 * u + 38.4 * u * u
-                                                   - 10.666666666667 * u * u * u
-                                                   - 0.066666666667 / (u * u * u))
+                fac = m * h_inv * h_inv * h_inv * spline_force_factor(u)
             ax += dx * fac
             ay += dy * fac
             az += dz * fac
@@ -90,32 +88,13 @@ def direct_accelerations(target_pos, target_soft_type, source_pos, source_mass, 
 
 
 # --- helpers ----------------------------------------------------------------------------
-def _config(run):
-    cfg = getattr(run, "cfg", None)
-    if cfg is None:
-        from pygadget2 import config as cfg
-    return cfg
-
-
-def _second(run):
-    return run.extra.get("second", time.perf_counter)
-
-
-def hypercube_order(rank: int, size: int):
-    """The ranks whose partial sums GADGET adds for a target of `rank`, in its order."""
-    ptask = 0
-    while (1 << ptask) < size:
-        ptask += 1
-    return [rank ^ ngrp for ngrp in range(1, 1 << ptask) if (rank ^ ngrp) < size]
-
-
 def select_targets(run) -> np.ndarray:
     """Indices of the local particles tested this step: active and `RndTable[ID%3000] < FORCETEST`."""
     P = run.P
     active = np.flatnonzero(P.ti_endstep == run.state.ti_current)
     if active.size == 0:
         return active
-    chosen = random_numbers_for(run, P.id[active]) < float(_config(run).FORCETEST)
+    chosen = random_numbers_for(run, P.id[active]) < float(run.cfg.FORCETEST)
     return active[chosen]
 
 
@@ -149,13 +128,13 @@ def _direct_sums(run, targets, unequal_softenings):
     soft = np.asarray(run.state.force_softening, dtype=np.float64)
     comm = run.comm
     sources = _gather_sources(run)
-    second = _second(run)
+    second = run.second
     target_pos = np.ascontiguousarray(P.pos[targets])
     own_type = P.type[targets].astype(np.int32)
     float_dtype = P.grav_accel_direct.dtype
     timetree = 0.0
     total = np.zeros((targets.size, 3), float_dtype)
-    for rank in [comm.rank] + hypercube_order(comm.rank, comm.size):
+    for rank in [comm.rank] + hypercube_partners(comm.rank, comm.size):
         pos, mass, types, first_type = sources[rank]
         if rank == comm.rank or unequal_softenings:
             soft_type = own_type
@@ -232,12 +211,12 @@ def _timings_line(run, ntot, cost_local, timetree):
 # --- driver -----------------------------------------------------------------------------
 def gravity_forcetest(run) -> int:
     """GADGET's `gravity_forcetest()`; returns the total number of tested particles."""
-    cfg = _config(run)
-    if not cfg.FORCETEST or getattr(cfg, "NOGRAVITY", False):
+    cfg = run.cfg
+    if not cfg.FORCETEST or cfg.NOGRAVITY:
         return 0
-    if getattr(cfg, "PMGRID", 0) and run.state.pm_ti_endstep != run.state.ti_current:
+    if cfg.PMGRID and run.state.pm_ti_endstep != run.state.ti_current:
         return 0
-    if getattr(cfg, "PERIODIC", False):
+    if cfg.PERIODIC:
         raise EndRun(1, "pygadget2: FORCETEST with PERIODIC (Ewald-corrected direct sums) is not "
                         "implemented yet.\n")
     if run.params.ComovingIntegrationOn:
@@ -246,9 +225,9 @@ def gravity_forcetest(run) -> int:
         gravtree.set_softenings(run)
     targets = select_targets(run)
     ntot = int(run.comm.allreduce_sum(int(targets.size)))
-    acc, timetree = _direct_sums(run, targets, bool(getattr(cfg, "UNEQUALSOFTENINGS", False)))
+    acc, timetree = _direct_sums(run, targets, bool(cfg.UNEQUALSOFTENINGS))
     run.P.grav_accel_direct[targets] = _add_background_terms(run, targets, acc)
-    _append_in_rank_order(run, format_forcetest_lines(run, targets, bool(getattr(cfg, "PMGRID", 0))))
+    _append_in_rank_order(run, format_forcetest_lines(run, targets, bool(cfg.PMGRID)))
     tot_num_part = int(run.comm.allreduce_sum(int(run.P.n)))
     # each target costs NumPart interactions on every rank it visits: TotNumPart in all
     _timings_line(run, ntot, targets.size * tot_num_part, timetree)

@@ -16,7 +16,7 @@ from .allvars import MAX_NGB, MAXTOPNODES
 from .endrun import EndRun
 from .logs import print_root
 from .parameters import c_atoi
-from .system import make_second
+from .rng import random_numbers_for
 
 
 
@@ -30,8 +30,6 @@ def refuse_unimplemented(run) -> None:
         missing.append("PERIODIC without PMGRID (Ewald-corrected tree)")
     if cfg.MAKEGLASS:
         missing.append("MAKEGLASS")
-    if run.comm.size > 1:
-        missing.append("more than one MPI rank (the domain decomposition's particle exchange)")
     if missing:
         raise EndRun(1, "pygadget2: not implemented yet: %s. No snapshot or log file was written.\n"
                  % ", ".join(missing), collective=True)
@@ -43,7 +41,6 @@ def init(run) -> None:
 
     p = run.params
     st = run.state
-    run.extra.setdefault("second", make_second(bool(run.cfg.WALLCLOCK)))
     st.time = st.time_begin = p.TimeBegin
     st.time_max = p.TimeMax
     st.err_tol_theta = p.ErrTolTheta  # zeroed after the first walk with TypeOfOpeningCriterion 1
@@ -95,25 +92,18 @@ def _reset_particles(run) -> None:
     run.state.pm_ti_begstep = run.state.pm_ti_endstep = 0
     if run.cfg.FLEXSTEPS:
         run.state.present_min_step = 1 << 28
-        table = run.extra["rnd_table"]
-        ids = P.id.astype(np.int64).astype(np.int32)
-        P.flex_step_grp[:] = ((1 << 28) * table[ids % 3000]).astype(np.int32)
+        P.flex_step_grp[:] = ((1 << 28) * random_numbers_for(run, P.id)).astype(np.int32)
 
 
 def _print_allocations(run) -> None:
     """The `allocated ... for ngb search` and `Allocated ... for BH-tree` lines."""
     from . import structs
 
-    st = run.state
-    ntask = run.comm.size
-    max_part = int(run.params.PartAllocFactor * (st.tot_num_part // ntask))
-    max_nodes = int(run.params.TreeAllocFactor * max_part)
+    max_part, max_nodes = run.alloc.max_part, run.alloc.max_nodes
     node_bytes = structs.sizeof("NODE", run.cfg) + structs.sizeof("extNODE", run.cfg)
     total = (max_nodes + 1) * node_bytes + (max_part + MAXTOPNODES) * 4 + max_part * 4
     print_root(run, "allocated %g Mbyte for ngb search.\n" % (MAX_NGB * 4 / (1024.0 * 1024.0)))
     print_root(run, "\nAllocated %g MByte for BH-tree. %d\n\n" % (total / (1024.0 * 1024.0), node_bytes))
-    run.extra["max_part"] = max_part
-    run.extra["max_nodes"] = max_nodes
 
 
 def check_omega(run) -> None:

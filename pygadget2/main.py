@@ -99,9 +99,9 @@ def _start(comm, options_file, args) -> int:
     from .begrun import begrun
     from .system import make_second
 
-    run = Run(params=None, cfg=cfg, comm=comm, restart_flag=restart_flag)
-    run.extra["parameter_file"] = parameter_file
-    run.extra["second"] = second = make_second(bool(cfg.WALLCLOCK))
+    second = make_second(bool(cfg.WALLCLOCK))
+    run = Run(params=None, cfg=cfg, comm=comm, parameter_file=parameter_file,
+              restart_flag=restart_flag, second=second)
     t0 = second()
     begrun(run)
     elapsed = second() - t0
@@ -152,10 +152,16 @@ def _end(comm, stop: EndRun) -> int:
     return stop.exit_status()
 
 
+ABORT_GRACE_S = 0.5  # lets the launcher forward what the other ranks printed before MPI_Abort
+
+
 def _abort(comm, code: int) -> None:
     sys.stdout.flush()
     sys.stderr.flush()
     if comm.size > 1:
+        import time
+
+        time.sleep(ABORT_GRACE_S)
         comm.abort(code)
     os._exit(code & 255)
 

@@ -5,6 +5,9 @@
   rotation/sense tables of `peano.c` (a numba kernel, scalar);
 * :func:`peano_keys` – the keys of all particles on the domain cube (18 bits per dimension),
   cell index `(int)((x - corner) * DomainFac)` with C truncation;
+* :func:`leaf_of_key` / :func:`leaf_of_key_shift` – the top-level leaf that holds a key
+  (the `while(TopNodes[no].Daughter >= 0)` descents of `domain.c` and `forcetree.c`; the
+  shift form divides by powers of two as shifts);
 * :func:`peano_hilbert_order` – the driver of `peano_hilbert_order()`: the gas block
   `[0, N_gas)` and the rest `[N_gas, N)` are sorted separately by key with a *stable* sort
   (glibc's qsort is a merge sort, so particles sharing a cell keep their order), and the
@@ -14,8 +17,7 @@
 import numba
 import numpy as np
 
-BITS_PER_DIMENSION = 18
-PEANOCELLS = 1 << (3 * BITS_PER_DIMENSION)
+from .allvars import BITS_PER_DIMENSION, PEANOCELLS  # noqa: F401 (re-exported)
 
 # quadrants[rotation][bit x][bit y][bit z] (peano.c, spec §11)
 QUADRANTS = np.array([
@@ -134,6 +136,62 @@ def peano_keys(pos, corner, fac):
                                     cell_index(pos[i, 1], corner[1], fac),
                                     cell_index(pos[i, 2], corner[2], fac), BITS_PER_DIMENSION)
     return keys
+
+
+# --- key -> top-level leaf (the lookups of domain.c and forcetree.c) -----------------------
+
+@numba.njit(cache=True, nogil=True)
+def leaf_of_key(key, daughter, size, startkey, leaf):
+    """The top-level leaf (in PH numbering) that holds `key`."""
+    no = 0
+    while daughter[no] >= 0:
+        b = (key - startkey[no]) // (size[no] // 8)
+        if b < 0:
+            b = 0
+        elif b > 7:
+            b = 7
+        no = daughter[no] + b
+    return leaf[no]
+
+
+@numba.njit(cache=True, nogil=True)
+def log2_exact(n):
+    """log2(n) if n is a power of two, else -1."""
+    if n <= 0 or (n & (n - 1)) != 0:
+        return -1
+    s = 0
+    while (np.int64(1) << s) < n:
+        s += 1
+    return s
+
+
+@numba.njit(cache=True)
+def daughter_shifts(size):
+    """Per top-level node, log2 of its daughters' size (-1 if that is not a power of two), so
+    that `(key - startkey) // (size // 8)` can be taken as a shift: Python's floor division by
+    2^s and the arithmetic shift by s agree for every integer."""
+    shift = np.empty(size.shape[0], np.int64)
+    for no in range(size.shape[0]):
+        shift[no] = log2_exact(size[no] // 8)
+    return shift
+
+
+@numba.njit(cache=True, nogil=True)
+def leaf_of_key_shift(key, daughter, shift, size, startkey, leaf):
+    """:func:`leaf_of_key` with the divisions done as shifts (`shift` = daughter_shifts(size))."""
+    no = 0
+    while daughter[no] >= 0:
+        s = shift[no]
+        if s >= 0:
+            b = (key - startkey[no]) >> s
+        else:
+            b = (key - startkey[no]) // (size[no] // 8)
+        if b < 0:
+            b = 0
+        elif b > 7:
+            b = 7
+        no = daughter[no] + b
+    return leaf[no]
 
 
 def peano_order_permutation(keys, n_gas):

@@ -15,46 +15,38 @@ import time
 
 import numpy as np
 
-from . import forcetree, gravtree
+from . import gravtree
 
 
 def compute_potential(run):
-    cfg = gravtree._cfg(run)
+    cfg = run.cfg
     P = run.P
     st = run.state
     fdt = P.potential.dtype
-    if getattr(cfg, "NOGRAVITY", False):
+    if cfg.NOGRAVITY:
         P.potential[:] = 0
         return
     t0 = time.perf_counter()
     root = run.comm.rank == 0
     p = run.params
-    comoving = bool(int(getattr(p, "ComovingIntegrationOn", 0)))
-    if comoving or not np.any(st.softening_table):
+    comoving = bool(p.ComovingIntegrationOn)
+    if comoving:
         gravtree.set_softenings(run)
     if root:
         print("Start computation of potential for all particles...", flush=True)
     gravtree.rebuild_if_flagged(run)
-    gravtree._check_periodic(run, cfg)
-    targets = np.arange(P.n)
-    hsml = run.SphP.hsml if (run.SphP is not None and run.n_gas > 0) else None
-    _acc, pot, _cost, _exp = forcetree.walk(
-        run.tree, P, hsml, run.n_gas, targets, st.force_softening, st.err_tol_theta,
-        float(p.ErrTolForceAcc), True, getattr(cfg, "UNEQUALSOFTENINGS", False),
-        getattr(cfg, "ADAPTIVE_GRAVSOFT_FORGAS", False), periodic=getattr(cfg, "PERIODIC", False),
-        boxsize=float(getattr(p, "BoxSize", 0.0) or 0.0), ntask=run.comm.size,
-        domain_task=run.domain.domain_task if run.domain is not None else None)
+    gravtree.check_periodic(run)
+    phi, _cost = gravtree.walk_with_exports(run, np.arange(P.n), True, gravtree.GravityWalk())
     G = float(run.units.G)
     hubble = float(run.units.Hubble)
-    phi = pot.astype(fdt)
     phi = (phi.astype(np.float64) + P.mass.astype(np.float64) / st.softening_table[P.type]).astype(fdt)
-    if comoving and int(getattr(p, "PeriodicBoundariesOn", 0)):
+    if comoving and int(p.PeriodicBoundariesOn):
         const = math.pow(float(p.Omega0) * 3 * hubble * hubble / (8 * math.pi * G), 1.0 / 3)
         phi = (phi.astype(np.float64)
                - 2.8372975 * np.power(P.mass.astype(np.float64), 2.0 / 3) * const).astype(fdt)
     phi = (phi.astype(np.float64) * G).astype(fdt)
     if comoving:
-        if not getattr(cfg, "PERIODIC", False):
+        if not cfg.PERIODIC:
             fac = -0.5 * float(p.Omega0) * hubble * hubble
             phi = (phi.astype(np.float64) + fac * _r2(P.pos)).astype(fdt)
     else:

@@ -8,34 +8,52 @@ here (only before a domain decomposition and in the POS output), exactly as in G
 """
 
 import math
+from typing import NamedTuple
 
 from numba import njit
 
+from .allvars import gamma_of
 from .timestep import tree_is_kept
 
 
+class DriftConfig(NamedTuple):
+    """The constants of one drift from ti0 to ti1, as one kernel argument."""
+
+    dt_drift: float
+    dt_gravkick: float
+    dt_hydrokick: float
+    ti1: int
+    interval: float
+    min_gas_hsml: float
+    gamma: float
+    use_pm: bool
+
+
 @njit(cache=True)
-def drift_kernel(pos, vel, ptype, grav_accel, grav_pm, use_pm, vel_pred, hydro_accel, density,
-                 hsml, div_vel, entropy, dt_entropy, pressure, ti_begstep, ti_endstep,
-                 dt_drift, dt_gravkick, dt_hydrokick, time1, interval, min_gas_hsml, gamma):
-    n = pos.shape[0]
-    for i in range(n):
-        for d in range(3):
-            pos[i, d] = pos[i, d] + vel[i, d] * dt_drift
-        if ptype[i] == 0:
-            for d in range(3):
-                if use_pm:
-                    vel_pred[i, d] = vel_pred[i, d] + ((grav_accel[i, d] + grav_pm[i, d]) * dt_gravkick
-                                                       + hydro_accel[i, d] * dt_hydrokick)
-                else:
-                    vel_pred[i, d] = vel_pred[i, d] + (grav_accel[i, d] * dt_gravkick
-                                                       + hydro_accel[i, d] * dt_hydrokick)
-            density[i] = density[i] * math.exp(-div_vel[i] * dt_drift)
-            hsml[i] = hsml[i] * math.exp(0.333333333333 * div_vel[i] * dt_drift)
-            if hsml[i] < min_gas_hsml:
-                hsml[i] = min_gas_hsml
-            dt_entr = (time1 - (ti_begstep[i] + ti_endstep[i]) // 2) * interval
-            pressure[i] = (entropy[i] + dt_entropy[i] * dt_entr) * density[i] ** gamma
+def drift_kernel(p, s, d):
+    """Drift the particle bundle `p` (and predict the gas quantities of `s`) by `d`."""
+    for i in range(p.pos.shape[0]):
+        for k in range(3):
+            p.pos[i, k] = p.pos[i, k] + p.vel[i, k] * d.dt_drift
+        if p.type[i] == 0:
+            _predict_gas(i, p, s, d)
+
+
+@njit(cache=True)
+def _predict_gas(i, p, s, d):
+    for k in range(3):
+        if d.use_pm:
+            s.vel_pred[i, k] = s.vel_pred[i, k] + ((p.grav_accel[i, k] + p.grav_pm[i, k]) * d.dt_gravkick
+                                                   + s.hydro_accel[i, k] * d.dt_hydrokick)
+        else:
+            s.vel_pred[i, k] = s.vel_pred[i, k] + (p.grav_accel[i, k] * d.dt_gravkick
+                                                   + s.hydro_accel[i, k] * d.dt_hydrokick)
+    s.density[i] = s.density[i] * math.exp(-s.div_vel[i] * d.dt_drift)
+    s.hsml[i] = s.hsml[i] * math.exp(0.333333333333 * s.div_vel[i] * d.dt_drift)
+    if s.hsml[i] < d.min_gas_hsml:
+        s.hsml[i] = d.min_gas_hsml
+    dt_entr = (d.ti1 - (p.ti_begstep[i] + p.ti_endstep[i]) // 2) * d.interval
+    s.pressure[i] = (s.entropy[i] + s.dt_entropy[i] * dt_entr) * s.density[i] ** d.gamma
 
 
 def drift_factors(run, ti0: int, ti1: int):
@@ -51,24 +69,18 @@ def drift_factors(run, ti0: int, ti1: int):
 
 def move_particles(run, ti0: int, ti1: int) -> None:
     """Drift all local particles (and the kept tree) from ti0 to ti1."""
-    t0 = run.extra["second"]()
+    t0 = run.second()
     P = run.P
     dt_drift, dt_gravkick, dt_hydrokick = drift_factors(run, ti0, ti1)
-    from .timestep import _sph_views
-
-    sph = _sph_views(run)
-    s = run.SphP
-    div_vel = s.div_vel if (s is not None and s.n) else sph["hsml"]
-    gamma = 1.0 if run.cfg.ISOTHERM_EQS else 5.0 / 3
-    drift_kernel(P.pos, P.vel, P.type, P.grav_accel, P.grav_pm, bool(run.cfg.PMGRID), sph["vel_pred"],
-                 sph["hydro_accel"], sph["density"], sph["hsml"], div_vel, sph["entropy"],
-                 sph["dt_entropy"], sph["pressure"], P.ti_begstep, P.ti_endstep,
-                 dt_drift, dt_gravkick, dt_hydrokick, ti1, run.state.timebase_interval,
-                 run.state.min_gas_hsml, gamma)
+    config = DriftConfig(dt_drift, dt_gravkick, dt_hydrokick, int(ti1), float(run.state.timebase_interval),
+                         float(run.state.min_gas_hsml), gamma_of(run.cfg.ISOTHERM_EQS), bool(run.cfg.PMGRID))
+    drift_kernel(P.arrays(), run.sph_arrays(), config)
     if tree_is_kept(run) and run.tree is not None:
         from . import forcetree
 
         forcetree.drift_nodes(run.tree, dt_drift)
-        forcetree.update_len(run.tree, P.pos)
-    run.state.cpu["Predict"] += run.extra["second"]() - t0
-
+        forcetree.update_len_all(run.tree, P.pos, run.comm)
+        cfg = run.cfg
+        forcetree.update_pseudoparticles(run.tree, run.comm, run.state.force_softening,
+                                         cfg.UNEQUALSOFTENINGS, cfg.ADAPTIVE_GRAVSOFT_FORGAS)
+    run.state.cpu["Predict"] += run.second() - t0

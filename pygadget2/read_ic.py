@@ -21,7 +21,7 @@ import sys
 import numpy as np
 
 from . import snapformat as sf
-from .allvars import BOLTZMANN, HYDROGEN_MASSFRAC, PROTONMASS, Particles, SphParticles, gamma_of
+from .allvars import Allocation, BOLTZMANN, HYDROGEN_MASSFRAC, PROTONMASS, Particles, SphParticles, gamma_of
 from .endrun import EndRun
 from .logs import d09
 
@@ -199,10 +199,10 @@ def _first_header(run, reader, header):
     st.tot_num_part = reader.tot_num_part = int(totals.sum())
     reader.mass_table = [float(x) for x in header["mass"]]
     st.mass_table = np.array(reader.mass_table, dtype=np.float64)
-    ntask = run.comm.size
-    factor = float(run.params.PartAllocFactor)
-    reader.max_part = int(factor * (st.tot_num_part // ntask))
-    reader.max_part_sph = int(factor * (st.tot_n_gas // ntask))
+    run.alloc = Allocation.of(float(run.params.PartAllocFactor), float(run.params.TreeAllocFactor),
+                              st.tot_num_part, st.tot_n_gas, run.comm.size)
+    reader.max_part = run.alloc.max_part
+    reader.max_part_sph = run.alloc.max_part_sph
     _print_allocation(run, reader)
     if run.restart_flag == 2:
         st.time = st.time_begin = float(header["time"])
@@ -302,9 +302,7 @@ def _store(run, reader):
     layout = reader.header
     native = np.frombuffer(layout.header_raw, sf.header_dtype(layout.byteorder), 1).astype(sf.HEADER_DTYPE)
     run.header_carry = native.tobytes()[sf.CARRY_OFFSET:]
-    run.extra["flag_entropy_instead_u"] = int(native[0]["flag_entropy_instead_u"])
-    run.extra["max_part"] = reader.max_part
-    run.extra["max_part_sph"] = reader.max_part_sph
+    run.flag_entropy_instead_u = int(native[0]["flag_entropy_instead_u"])
 
 
 def _postprocess(run):

@@ -22,7 +22,6 @@ import numba
 import numpy as np
 
 from .allvars import RNDTABLE
-from .logs import c_int32
 
 _TWO48 = 1 << 48
 _ONE_BIT = 1.0 / 281474976710656.0  # 2^-48
@@ -143,38 +142,43 @@ class Ranlxd1:
 def set_random_numbers(run) -> np.ndarray:
     """GADGET's `set_random_numbers()`: refill the table with RNDTABLE new draws.
 
-    The generator lives in `run.extra["rng"]` (created seeded with 42, as `begrun` does, if
-    absent); the table is stored as a float64 array in `run.extra["rnd_table"]` and returned.
+    The generator is `run.rng` (created seeded with 42, as `begrun` does, if absent); the
+    table is stored as a float64 array in `run.rnd_table` and returned.
     """
-    gen = run.extra.get("rng")
-    if gen is None:
-        gen = run.extra["rng"] = Ranlxd1(42)
-    table = gen.uniform_array(RNDTABLE)
-    run.extra["rnd_table"] = table
-    return table
+    if run.rng is None:
+        run.rng = Ranlxd1(42)
+    run.rnd_table = run.rng.uniform_array(RNDTABLE)
+    return run.rnd_table
 
 
-c_int = c_int32  # an ID converted to a C `int` as GADGET's `get_random_number(int id)` receives it
+@numba.njit(cache=True, nogil=True)
+def rnd_index(pid):
+    """The RndTable index of `get_random_number(pid)`: the value converted to a C `int` (the
+    low 32 bits, as gcc converts an unsigned or a 64-bit ID) modulo RNDTABLE.
+
+    GADGET-2 takes C's remainder, which is negative for IDs in [2^31, 2^32) and reads before
+    the table (undefined behaviour); pygadget2 wraps those into the table instead (Python's
+    `%`, the same index wherever GADGET-2's is defined)."""
+    low = np.int64(pid) & 0xFFFFFFFF
+    if low >= 0x80000000:
+        low -= 0x100000000
+    return low % RNDTABLE
 
 
-def table_index(ids) -> np.ndarray:
-    """`id % RNDTABLE` with C semantics (id as int, truncating remainder) for an id array.
-
-    For ids >= 2^31 the C index is negative (undefined behaviour in GADGET-2); such ids raise.
-    """
-    ids = np.asarray(ids).astype(np.uint64) & np.uint64(0xFFFFFFFF)
-    signed = ids.astype(np.int64)
-    signed = np.where(signed >= (1 << 31), signed - (1 << 32), signed)
-    if np.any(signed < 0):
-        raise ValueError("particle ID >= 2^31: GADGET-2's RndTable[ID % 3000] is undefined for it")
-    return (signed % RNDTABLE).astype(np.int64)
+@numba.njit(cache=True)
+def rnd_indices(ids):
+    """:func:`rnd_index` of each element of `ids`."""
+    out = np.empty(ids.shape[0], np.int64)
+    for k in range(ids.shape[0]):
+        out[k] = rnd_index(ids[k])
+    return out
 
 
 def get_random_number(run, id_) -> float:
     """GADGET's `get_random_number(id)` = `RndTable[id % 3000]` (id as a C int)."""
-    return float(run.extra["rnd_table"][int(table_index(np.array([id_]))[0])])
+    return float(run.rnd_table[rnd_index(int(id_) & 0xFFFFFFFF)])
 
 
 def random_numbers_for(run, ids) -> np.ndarray:
     """Vectorised `get_random_number` for an array of particle IDs."""
-    return run.extra["rnd_table"][table_index(ids)]
+    return run.rnd_table[rnd_indices(np.asarray(ids))]

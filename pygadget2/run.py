@@ -33,7 +33,7 @@ def run(run) -> None:
 
     p = run.params
     st = run.state
-    second = run.extra["second"]
+    second = run.second
     stop_file = p.OutputDir + "stop"
     cont_file = p.OutputDir + "cont"
     if run.comm.rank == 0 and os.path.exists(cont_file):
@@ -56,14 +56,14 @@ def run(run) -> None:
         st.num_current_ti_step += 1
         stopflag = _check_stop(run, stop_file)
         if stopflag:
-            _write_restart(run, "stop file" if stopflag == 1 else "CPU-time limit")
+            written = _write_restart(run, "stop file" if stopflag == 1 else "CPU-time limit")
             if stopflag == 2 and run.comm.rank == 0:
                 open(cont_file, "w").close()
-            if stopflag == 2 and p.ResubmitOn and run.comm.rank == 0:
-                run.logs.close()
-                os.system(p.ResubmitCommand)
+            if stopflag == 2 and p.ResubmitOn:
+                _resubmit(run, written)
             return
-        if run.comm.rank == 0 and st.cpu_this_run - st.time_last_restart_file >= p.CpuTimeBetRestartFile:
+        restart_due = st.cpu_this_run - st.time_last_restart_file >= p.CpuTimeBetRestartFile
+        if run.comm.bcast(restart_due if run.comm.rank == 0 else None):
             st.time_last_restart_file = st.cpu_this_run
             _write_restart(run, "CpuTimeBetRestartFile")
         elapsed = second() - t0
@@ -91,14 +91,29 @@ def _check_stop(run, stop_file: str) -> int:
     return run.comm.bcast(stopflag)
 
 
-def _write_restart(run, reason: str) -> None:
-    """Write restart files where GADGET-2 does; until the restart issue lands, say so instead."""
+def _write_restart(run, reason: str) -> bool:
+    """Write restart files where GADGET-2 does (all ranks together); until the restart issue
+    lands, say so instead.  Returns whether restart files were written."""
     try:
         from .restart import write_restart
     except ImportError:
         print_root(run, "pygadget2: restart files are not implemented yet (%s); none written.\n" % reason)
-        return
+        return False
     write_restart(run)
+    return True
+
+
+def _resubmit(run, restart_written: bool) -> None:
+    """GADGET-2 runs ResubmitCommand after the CPU-time limit (rank 0).  Without restart files
+    a resubmitted job could not continue, so pygadget2 does not run it then and says so."""
+    if run.comm.rank != 0:
+        return
+    if not restart_written:
+        print("pygadget2: ResubmitOn: not running ResubmitCommand '%s', because no restart file "
+              "was written (restart files are not implemented yet)" % run.params.ResubmitCommand, flush=True)
+        return
+    run.logs.close()
+    os.system(run.params.ResubmitCommand)
 
 
 def find_next_sync_point_and_drift(run) -> None:
@@ -109,7 +124,7 @@ def find_next_sync_point_and_drift(run) -> None:
     p = run.params
     st = run.state
     P = run.P
-    second = run.extra["second"]
+    second = run.second
     t0 = second()
     comoving = bool(p.ComovingIntegrationOn)
     timeold = st.time

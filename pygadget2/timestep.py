@@ -18,10 +18,13 @@ import math
 import numpy as np
 from numba import njit
 
-from .allvars import TIMEBASE
-from .driftfac import table_factor
+from typing import NamedTuple
+
+from .allvars import RNDTABLE, TIMEBASE, gamma_of
+from .driftfac import Timeline, gravkick_factor, hydrokick_factor, timeline_of
 from .endrun import EndRun
-from .logs import c_g, print_root
+from .logs import c_g, c_int32, print_root
+from .rng import rnd_index
 
 INT_MIN = -2147483648
 
@@ -189,6 +192,35 @@ def _sequential_sum(values):
 # the step kernel (get_timestep + power-of-two + SYNCHRONIZATION / FLEXSTEPS / PSEUDOSYMMETRIC)
 
 
+class StepConfig(NamedTuple):
+    """The constants of one `advance_and_find_timesteps` step selection, as one kernel argument."""
+
+    softening_table: np.ndarray  # SofteningTable (double, per type)
+    rnd_table: np.ndarray  # RndTable (PSEUDOSYMMETRIC)
+    err_tol_int: float
+    courant_fac: float
+    max_size: float  # MaxSizeTimestep
+    min_size: float  # MinSizeTimestep
+    dt_displacement: float
+    interval: float  # Timebase_interval
+    time: float
+    ti_current: int
+    present_min_step: int  # FLEXSTEPS
+    present_max_step: int
+    fac1: float  # cosmological factors (all 1 for Newtonian runs)
+    fac2: float
+    fac3: float
+    hubble_a: float
+    atime: float
+    comoving: bool
+    use_pm: bool
+    adaptive_gas_soft: bool
+    nostop: bool
+    synchronization: bool
+    flexsteps: bool
+    pseudosymmetric: bool
+
+
 @njit(cache=True)
 def _int_of(value):
     if not (-2147483648.0 <= value < 2147483648.0):
@@ -205,210 +237,185 @@ def _power_of_two_floor(ti_step):
 
 
 @njit(cache=True)
-def _physical_acceleration(p, grav_accel, grav_pm, hydro_accel, ptype, fac1, fac2, use_pm):
-    ax = fac1 * grav_accel[p, 0]
-    ay = fac1 * grav_accel[p, 1]
-    az = fac1 * grav_accel[p, 2]
-    if use_pm:
-        ax += fac1 * grav_pm[p, 0]
-        ay += fac1 * grav_pm[p, 1]
-        az += fac1 * grav_pm[p, 2]
-    if ptype[p] == 0:
-        ax += fac2 * hydro_accel[p, 0]
-        ay += fac2 * hydro_accel[p, 1]
-        az += fac2 * hydro_accel[p, 2]
+def _physical_acceleration(i, p, s, c):
+    ax = c.fac1 * p.grav_accel[i, 0]
+    ay = c.fac1 * p.grav_accel[i, 1]
+    az = c.fac1 * p.grav_accel[i, 2]
+    if c.use_pm:
+        ax += c.fac1 * p.grav_pm[i, 0]
+        ay += c.fac1 * p.grav_pm[i, 1]
+        az += c.fac1 * p.grav_pm[i, 2]
+    if p.type[i] == 0:
+        ax += c.fac2 * s.hydro_accel[i, 0]
+        ay += c.fac2 * s.hydro_accel[i, 1]
+        az += c.fac2 * s.hydro_accel[i, 2]
     return math.sqrt(ax * ax + ay * ay + az * az)
 
 
 @njit(cache=True)
-def _get_timestep(p, ac, ptype, softening_table, hsml, pressure, density, max_signal_vel,
-                  gamma, err_tol_int, atime, hubble_a, fac3, comoving, time, courant_fac,
-                  max_size, dt_displacement, min_size, interval, adaptive_gas_soft, nostop,
-                  diag):
-    """Return (ti_step, status); diag receives (dt, dt_courant*hubble_a, ac, dt0) for messages."""
+def _get_timestep(i, ac, p, s, c, diag):
+    """GADGET's `get_timestep(i, &aphys, 0)`: (ti_step, status); diag receives (dt,
+    dt_courant*hubble_a, ac, dt0, ti_step) for the error messages."""
     if ac == 0:
         ac = 1.0e-30
-    if adaptive_gas_soft and ptype[p] == 0:
-        dt = math.sqrt(2 * err_tol_int * atime * hsml[p] / 2.8 / ac)
+    ptype = p.type[i]
+    if c.adaptive_gas_soft and ptype == 0:
+        dt = math.sqrt(2 * c.err_tol_int * c.atime * s.hsml[i] / 2.8 / ac)
     else:
-        dt = math.sqrt(2 * err_tol_int * atime * softening_table[ptype[p]] / ac)
+        dt = math.sqrt(2 * c.err_tol_int * c.atime * c.softening_table[ptype] / ac)
     dt_courant = 0.0
-    if ptype[p] == 0:
-        if comoving:
-            dt_courant = 2 * courant_fac * time * hsml[p] / (fac3 * max_signal_vel[p])
+    if ptype == 0:
+        if c.comoving:
+            dt_courant = 2 * c.courant_fac * c.time * s.hsml[i] / (c.fac3 * s.max_signal_vel[i])
         else:
-            dt_courant = 2 * courant_fac * hsml[p] / max_signal_vel[p]
+            dt_courant = 2 * c.courant_fac * s.hsml[i] / s.max_signal_vel[i]
         if dt_courant < dt:
             dt = dt_courant
-    dt *= hubble_a
-    if dt >= max_size:
-        dt = max_size
-    if dt >= dt_displacement:
-        dt = dt_displacement
+    dt *= c.hubble_a
+    if dt >= c.max_size:
+        dt = c.max_size
+    if dt >= c.dt_displacement:
+        dt = c.dt_displacement
     diag[0] = dt
-    diag[1] = dt_courant * hubble_a
+    diag[1] = dt_courant * c.hubble_a
     diag[2] = ac
-    diag[3] = math.sqrt(2 * err_tol_int * atime * softening_table[ptype[p]] / ac) * hubble_a
-    if dt < min_size:
-        if not nostop:
-            return 0, 1
-        dt = min_size
-    ti_step = _int_of(dt / interval)
+    diag[3] = math.sqrt(2 * c.err_tol_int * c.atime * c.softening_table[ptype] / ac) * c.hubble_a
+    if dt < c.min_size:
+        if not c.nostop:
+            return 0, _BELOW_MIN
+        dt = c.min_size
+    ti_step = _int_of(dt / c.interval)
     diag[0] = dt
     if not (ti_step > 0 and ti_step < (1 << 28)):
         diag[4] = ti_step
-        return ti_step, 2
-    return ti_step, 0
+        return ti_step, _ZERO_STEP
+    return ti_step, _OK
 
 
 @njit(cache=True)
-def _aphys_for_step(flag_step, ptype_p, softening_table, err_tol_int, atime, hubble_a, interval):
+def _aphys_for_step(flag_step, ptype, c):
     """get_timestep(p, &aphys, flag>0): the acceleration that would give step `flag_step`."""
-    dt = flag_step * interval
-    dt /= hubble_a
-    return 2 * err_tol_int * atime * softening_table[ptype_p] / (dt * dt)
+    dt = flag_step * c.interval
+    dt /= c.hubble_a
+    return 2 * c.err_tol_int * c.atime * c.softening_table[ptype] / (dt * dt)
 
 
 @njit(cache=True)
-def assign_new_steps(active, ti_endstep, ti_begstep, ptype, ids, grav_accel, grav_pm,
-                     hydro_accel, hsml, pressure, density, max_signal_vel, aphys_old,
-                     flex_step_grp, rnd_table, softening_table, gamma, err_tol_int,
-                     fac1, fac2, fac3, hubble_a, atime, comoving, time, courant_fac,
-                     max_size, dt_displacement, min_size, interval, ti_current,
-                     present_min_step, present_max_step,
-                     use_pm, adaptive_gas_soft, nostop, synchronization, flexsteps,
-                     pseudosymmetric, out_steps, diag):
-    """New integer steps of the active particles (in particle order, as GADGET's loop).
+def assign_new_steps(active, p, s, c, out_steps, diag):
+    """New integer steps of the `active` particles (in particle order, as GADGET's loop), for
+    the particle bundle `p`, the SPH bundle `s` and the step constants `c` (StepConfig).
 
     Returns (status, index of the failing particle).  out_steps[k] is the step of active[k].
     """
     for k in range(active.shape[0]):
         i = active[k]
-        aphys = _physical_acceleration(i, grav_accel, grav_pm, hydro_accel, ptype, fac1, fac2, use_pm)
-        ti_step, status = _get_timestep(i, aphys, ptype, softening_table, hsml, pressure, density,
-                                        max_signal_vel, gamma, err_tol_int, atime, hubble_a, fac3,
-                                        comoving, time, courant_fac, max_size, dt_displacement,
-                                        min_size, interval, adaptive_gas_soft, nostop, diag)
-        if status != 0:
+        aphys = _physical_acceleration(i, p, s, c)
+        ti_step, status = _get_timestep(i, aphys, p, s, c, diag)
+        if status != _OK:
             return status, i
         ti_step = _power_of_two_floor(ti_step)
-        old_step = ti_endstep[i] - ti_begstep[i]
-        if flexsteps:
-            ti_grp = flex_step_grp[i] % present_max_step
-            ti_grp = (ti_grp // present_min_step) * present_min_step
-            ti_step = ((ti_endstep[i] + ti_grp + ti_step) // ti_step) * ti_step - (ti_endstep[i] + ti_grp)
+        old_step = p.ti_endstep[i] - p.ti_begstep[i]
+        if c.flexsteps:
+            ti_grp = p.flex_step_grp[i] % c.present_max_step
+            ti_grp = (ti_grp // c.present_min_step) * c.present_min_step
+            ti_step = (((p.ti_endstep[i] + ti_grp + ti_step) // ti_step) * ti_step
+                       - (p.ti_endstep[i] + ti_grp))
         else:
-            if pseudosymmetric and ptype[i] != 0:
-                if ti_endstep[i] > ti_begstep[i]:
-                    ti_step = _pseudosymmetric_step(i, ti_step, aphys, old_step, ptype, ids, aphys_old,
-                                                    rnd_table, softening_table, err_tol_int, atime,
-                                                    hubble_a, fac3, comoving, time, courant_fac,
-                                                    max_size, dt_displacement, min_size, interval,
-                                                    hsml, pressure, density, max_signal_vel, gamma,
-                                                    adaptive_gas_soft, nostop, diag)
-                aphys_old[i] = aphys
-            if synchronization:
-                if ti_step > old_step and ((1 << 28) - ti_endstep[i]) % ti_step > 0:
+            if c.pseudosymmetric and p.type[i] != 0:
+                if p.ti_endstep[i] > p.ti_begstep[i]:
+                    ti_step = _pseudosymmetric_step(i, ti_step, aphys, old_step, p, s, c, diag)
+                p.aphys_old[i] = aphys
+            if c.synchronization:
+                if ti_step > old_step and ((1 << 28) - p.ti_endstep[i]) % ti_step > 0:
                     ti_step = old_step
-        if ti_current == (1 << 28):
+        if c.ti_current == (1 << 28):
             ti_step = 0
-        if (1 << 28) - ti_current < ti_step:
-            ti_step = (1 << 28) - ti_current
+        if (1 << 28) - c.ti_current < ti_step:
+            ti_step = (1 << 28) - c.ti_current
         out_steps[k] = ti_step
-    return 0, -1
+    return _OK, -1
 
 
 @njit(cache=True)
-def _pseudosymmetric_step(i, ti_step, aphys, old_step, ptype, ids, aphys_old, rnd_table,
-                          softening_table, err_tol_int, atime, hubble_a, fac3, comoving, time,
-                          courant_fac, max_size, dt_displacement, min_size, interval, hsml,
-                          pressure, density, max_signal_vel, gamma, adaptive_gas_soft, nostop, diag):
-    apred = aphys + ((aphys - aphys_old[i]) / old_step) * ti_step
+def _pseudosymmetric_step(i, ti_step, aphys, old_step, p, s, c, diag):
+    apred = aphys + ((aphys - p.aphys_old[i]) / old_step) * ti_step
     if abs(apred - aphys) < 0.5 * aphys:
-        ti_step2, _ = _get_timestep(i, apred, ptype, softening_table, hsml, pressure, density,
-                                    max_signal_vel, gamma, err_tol_int, atime, hubble_a, fac3,
-                                    comoving, time, courant_fac, max_size, dt_displacement,
-                                    min_size, interval, adaptive_gas_soft, nostop, diag)
+        ti_step2, _ = _get_timestep(i, apred, p, s, c, diag)
         ti_step2 = _power_of_two_floor(ti_step2)
         if ti_step2 < ti_step:
-            apred = _aphys_for_step(ti_step, ptype[i], softening_table, err_tol_int, atime, hubble_a, interval)
-            prob = ((apred - aphys) / (aphys - aphys_old[i]) * old_step) / ti_step
-            if prob < rnd_table[np.int32(ids[i]) % 3000]:
+            apred = _aphys_for_step(ti_step, p.type[i], c)
+            prob = ((apred - aphys) / (aphys - p.aphys_old[i]) * old_step) / ti_step
+            if prob < c.rnd_table[rnd_index(p.id[i])]:
                 ti_step //= 2
         elif ti_step2 > ti_step:
-            apred = _aphys_for_step(2 * ti_step, ptype[i], softening_table, err_tol_int, atime, hubble_a, interval)
-            prob = ((apred - aphys) / (aphys - aphys_old[i]) * old_step) / ti_step
-            if prob < rnd_table[(np.int32(ids[i]) + 1) % 3000]:
+            apred = _aphys_for_step(2 * ti_step, p.type[i], c)
+            prob = ((apred - aphys) / (aphys - p.aphys_old[i]) * old_step) / ti_step
+            if prob < c.rnd_table[rnd_index(p.id[i] + 1)]:
                 ti_step *= 2
     return ti_step
 
 
-@njit(cache=True)
-def _kick_factor(comoving, table, log_tb, log_tm, interval, ti0, ti1):
-    """Kick/drift factor from ti0 to ti1: a table lookup (comoving) or (ti1-ti0)*interval."""
-    if comoving:
-        return table_factor(table, log_tb, log_tm, interval, ti0, ti1)
-    return (ti1 - ti0) * interval
+class KickConfig(NamedTuple):
+    """The constants of the kick of `advance_and_find_timesteps`, as one kernel argument."""
+
+    timeline: Timeline
+    dt_gravkick_b: float  # PMGRID: the PM half-kick of the predicted gas velocity
+    min_egy_spec: float
+    gamma_minus1: float
+    a3inv: float
+    use_pm: bool
 
 
 @njit(cache=True)
-def kick_particles(active, steps, ti_endstep, ti_begstep, ptype, vel, grav_accel,
-                   comoving, gravkick_table, hydrokick_table, log_tb, log_tm,
-                   hydro_accel, vel_pred, grav_pm, dt_gravkick_b, use_pm,
-                   entropy, dt_entropy, density, min_egy_spec, gamma_minus1, a3inv, interval,
-                   dv_out):
-    """Apply the new steps and GADGET's kick to the active particles.
+def kick_particles(active, steps, p, s, k, dv_out):
+    """Apply the new steps and GADGET's kick to the active particles (`k`: KickConfig).
 
     The kick runs from the old step's midpoint to the new step's midpoint (C integer
-    divisions); dv_out[k] receives the FLOAT velocity change used for the dynamic tree update.
+    divisions); dv_out[q] (FLOAT) receives the velocity change used for the dynamic tree
+    update, and the FLOAT `dv` is what is added to the FLOAT velocity, as in GADGET-2.
     """
-    for k in range(active.shape[0]):
-        i = active[k]
-        ti_step = steps[k]
-        tstart = (ti_begstep[i] + ti_endstep[i]) // 2
-        tend = ti_endstep[i] + ti_step // 2
-        dt_gravkick = _kick_factor(comoving, gravkick_table, log_tb, log_tm, interval, tstart, tend)
-        ti_begstep[i] = ti_endstep[i]
-        ti_endstep[i] = ti_begstep[i] + ti_step
+    tl = k.timeline
+    for q in range(active.shape[0]):
+        i = active[q]
+        ti_step = steps[q]
+        tstart = (p.ti_begstep[i] + p.ti_endstep[i]) // 2
+        tend = p.ti_endstep[i] + ti_step // 2
+        dt_gravkick = gravkick_factor(tl, tstart, tend)
+        p.ti_begstep[i] = p.ti_endstep[i]
+        p.ti_endstep[i] = p.ti_begstep[i] + ti_step
         for d in range(3):
-            dv = np.float32(grav_accel[i, d] * dt_gravkick)
-            dv_out[k, d] = dv
-            vel[i, d] = vel[i, d] + dv
-        if ptype[i] == 0:
-            dt_hydrokick = _kick_factor(comoving, hydrokick_table, log_tb, log_tm, interval, tstart, tend)
-            dt_gravkick2 = _kick_factor(comoving, gravkick_table, log_tb, log_tm, interval, ti_begstep[i], tend)
-            dt_hydrokick2 = _kick_factor(comoving, hydrokick_table, log_tb, log_tm, interval, ti_begstep[i], tend)
-            for d in range(3):
-                dv_out[k, d] = dv_out[k, d] + hydro_accel[i, d] * dt_hydrokick
-                vel[i, d] = vel[i, d] + hydro_accel[i, d] * dt_hydrokick
-                vel_pred[i, d] = vel[i, d] - dt_gravkick2 * grav_accel[i, d] - dt_hydrokick2 * hydro_accel[i, d]
-                if use_pm:
-                    vel_pred[i, d] = vel_pred[i, d] + grav_pm[i, d] * dt_gravkick_b
-            dt_entr = (tend - tstart) * interval
-            if dt_entropy[i] * dt_entr > -0.5 * entropy[i]:
-                entropy[i] = entropy[i] + dt_entropy[i] * dt_entr
-            else:
-                entropy[i] = entropy[i] * 0.5
-            if min_egy_spec != 0:
-                minentropy = min_egy_spec * gamma_minus1 / (density[i] * a3inv) ** gamma_minus1
-                if entropy[i] < minentropy:
-                    entropy[i] = minentropy
-                    dt_entropy[i] = 0
-            dt_entr = (ti_step // 2) * interval
-            if entropy[i] + dt_entropy[i] * dt_entr < 0.5 * entropy[i]:
-                dt_entropy[i] = -0.5 * entropy[i] / dt_entr
+            dv_out[q, d] = p.grav_accel[i, d] * dt_gravkick
+            p.vel[i, d] = p.vel[i, d] + dv_out[q, d]
+        if p.type[i] == 0:
+            _kick_gas(i, q, tstart, tend, ti_step, p, s, k, dv_out)
 
 
-def kick_tables(run, comoving):
-    """(gravkick table, hydrokick table, log TimeBegin, log TimeMax) for the kick kernels;
-    empty tables for Newtonian runs."""
-    if not comoving:
-        empty = np.zeros(1)
-        return empty, empty, 0.0, 1.0
-    from . import driftfac
-
-    drift, gravkick, hydrokick, log_tb, log_tm, _ = driftfac.kernel_arguments(run)
-    return gravkick, hydrokick, log_tb, log_tm
+@njit(cache=True)
+def _kick_gas(i, q, tstart, tend, ti_step, p, s, k, dv_out):
+    tl = k.timeline
+    dt_hydrokick = hydrokick_factor(tl, tstart, tend)
+    dt_gravkick2 = gravkick_factor(tl, p.ti_begstep[i], tend)
+    dt_hydrokick2 = hydrokick_factor(tl, p.ti_begstep[i], tend)
+    for d in range(3):
+        dv_out[q, d] = dv_out[q, d] + s.hydro_accel[i, d] * dt_hydrokick
+        p.vel[i, d] = p.vel[i, d] + s.hydro_accel[i, d] * dt_hydrokick
+        s.vel_pred[i, d] = (p.vel[i, d] - dt_gravkick2 * p.grav_accel[i, d]
+                            - dt_hydrokick2 * s.hydro_accel[i, d])
+        if k.use_pm:
+            s.vel_pred[i, d] = s.vel_pred[i, d] + p.grav_pm[i, d] * k.dt_gravkick_b
+    dt_entr = (tend - tstart) * tl.interval
+    if s.dt_entropy[i] * dt_entr > -0.5 * s.entropy[i]:
+        s.entropy[i] = s.entropy[i] + s.dt_entropy[i] * dt_entr
+    else:
+        s.entropy[i] = s.entropy[i] * 0.5
+    if k.min_egy_spec != 0:
+        minentropy = k.min_egy_spec * k.gamma_minus1 / (s.density[i] * k.a3inv) ** k.gamma_minus1
+        if s.entropy[i] < minentropy:
+            s.entropy[i] = minentropy
+            s.dt_entropy[i] = 0
+    dt_entr = (ti_step // 2) * tl.interval
+    if s.entropy[i] + s.dt_entropy[i] * dt_entr < 0.5 * s.entropy[i]:
+        s.dt_entropy[i] = -0.5 * s.entropy[i] / dt_entr
 
 
 # --------------------------------------------------------------------------------------
@@ -421,10 +428,9 @@ def advance_and_find_timesteps(run) -> None:
     p = run.params
     st = run.state
     P = run.P
-    t0 = run.extra["second"]()
-    gamma = 1.0 if cfg.ISOTHERM_EQS else 5.0 / 3
+    t0 = run.second()
+    gamma = gamma_of(cfg.ISOTHERM_EQS)
     fac1, fac2, fac3, hubble_a, a3inv, atime = cosmo_factors(run, gamma)
-    comoving = bool(p.ComovingIntegrationOn)
     if cfg.NOPMSTEPADJUSTMENT:
         st.dt_displacement = p.MaxSizeTimestep
     elif st.flag_full_step or st.dt_displacement == 0:
@@ -433,71 +439,56 @@ def advance_and_find_timesteps(run) -> None:
         raise EndRun(1, "pygadget2: PMGRID/MAKEGLASS kicks are not implemented yet.\n")
 
     active = np.flatnonzero(P.ti_endstep == st.ti_current).astype(np.int64)
-    sph = _sph_views(run)
-    rnd_table = run.extra.get("rnd_table", np.zeros(3000))
-    cosmo = (fac1, fac2, fac3, hubble_a, atime)
+    config = step_config(run, (fac1, fac2, fac3, hubble_a, atime))
     if cfg.FLEXSTEPS:
-        _update_present_steps(run, active, sph, rnd_table, gamma, cosmo)
-    steps = _new_steps(run, active, sph, rnd_table, gamma, cosmo, plain=False)
-    _kick(run, active, steps, sph, comoving, gamma, a3inv)
-    st.cpu["TimeLine"] += run.extra["second"]() - t0
+        _update_present_steps(run, active, config)
+        config = config._replace(present_min_step=st.present_min_step,
+                                 present_max_step=max(st.present_max_step, 1))
+    steps = _new_steps(run, active, run.P.arrays(), config)
+    _kick(run, active, steps, gamma, a3inv)
+    st.cpu["TimeLine"] += run.second() - t0
 
 
-def _new_steps(run, active, sph, rnd_table, gamma, cosmo, plain):
-    """The new integer steps of the `active` particles (assign_new_steps on the Run); aborts
-    with GADGET's 818/888 messages.  `plain`: only get_timestep and the power-of-two floor, on
-    copies of the particle state (the FLEXSTEPS pre-pass), with the step rules switched off."""
+def step_config(run, cosmo) -> StepConfig:
+    """The :class:`StepConfig` of this step (`cosmo` = fac1, fac2, fac3, hubble_a, atime)."""
     cfg = run.cfg
     p = run.params
     st = run.state
-    P = run.P
     fac1, fac2, fac3, hubble_a, atime = cosmo
-    ti_endstep, ti_begstep, aphys_old = P.ti_endstep, P.ti_begstep, P.aphys_old
-    ti_current, present = st.ti_current, (st.present_min_step, max(st.present_max_step, 1))
-    rules = (bool(cfg.SYNCHRONIZATION), bool(cfg.FLEXSTEPS), bool(cfg.PSEUDOSYMMETRIC))
-    if plain:
-        ti_endstep, ti_begstep, aphys_old = ti_endstep.copy(), ti_begstep.copy(), aphys_old.copy()
-        ti_current, present, rules = -1, (1, 1), (False, False, False)
+    rnd_table = run.rnd_table if run.rnd_table is not None else np.zeros(RNDTABLE)
+    return StepConfig(
+        softening_table=np.asarray(st.softening_table, np.float64), rnd_table=rnd_table,
+        err_tol_int=float(p.ErrTolIntAccuracy), courant_fac=float(p.CourantFac),
+        max_size=float(p.MaxSizeTimestep), min_size=float(p.MinSizeTimestep),
+        dt_displacement=float(st.dt_displacement), interval=float(st.timebase_interval),
+        time=float(st.time), ti_current=int(st.ti_current),
+        present_min_step=int(st.present_min_step), present_max_step=max(int(st.present_max_step), 1),
+        fac1=fac1, fac2=fac2, fac3=fac3, hubble_a=hubble_a, atime=atime,
+        comoving=bool(p.ComovingIntegrationOn), use_pm=bool(cfg.PMGRID),
+        adaptive_gas_soft=bool(cfg.ADAPTIVE_GRAVSOFT_FORGAS),
+        nostop=bool(cfg.NOSTOP_WHEN_BELOW_MINTIMESTEP), synchronization=bool(cfg.SYNCHRONIZATION),
+        flexsteps=bool(cfg.FLEXSTEPS), pseudosymmetric=bool(cfg.PSEUDOSYMMETRIC))
+
+
+def _new_steps(run, active, parts, config):
+    """The new integer steps of the `active` particles (assign_new_steps on the Run); aborts
+    with GADGET's 818/888 messages."""
     steps = np.zeros(active.shape[0], np.int32)
     diag = np.zeros(5)
-    status, failing = assign_new_steps(
-        active, ti_endstep, ti_begstep, P.type, P.id, P.grav_accel, P.grav_pm,
-        sph["hydro_accel"], sph["hsml"], sph["pressure"], sph["density"], sph["max_signal_vel"],
-        aphys_old, P.flex_step_grp, rnd_table, np.asarray(st.softening_table, np.float64), gamma,
-        p.ErrTolIntAccuracy, fac1, fac2, fac3, hubble_a, atime, bool(p.ComovingIntegrationOn),
-        st.time, p.CourantFac, p.MaxSizeTimestep, st.dt_displacement, p.MinSizeTimestep,
-        st.timebase_interval, ti_current, present[0], present[1], bool(cfg.PMGRID),
-        bool(cfg.ADAPTIVE_GRAVSOFT_FORGAS), bool(cfg.NOSTOP_WHEN_BELOW_MINTIMESTEP), *rules, steps, diag)
+    status, failing = assign_new_steps(active, parts, run.sph_arrays(), config, steps, diag)
     if status != _OK:
         raise EndRun(818 if status == _ZERO_STEP else 888, _step_error_message(run, status, failing, diag),
                      collective=False)
     return steps
 
 
-def _sph_views(run):
-    """SPH arrays indexable by particle index (gas first); empty stand-ins without gas."""
-    f = run.cfg.FLOAT_DTYPE
-    if run.SphP is not None and run.SphP.n > 0:
-        s = run.SphP
-        return {"hydro_accel": s.hydro_accel, "hsml": s.hsml, "pressure": s.pressure,
-                "density": s.density, "max_signal_vel": s.max_signal_vel, "vel_pred": s.vel_pred,
-                "entropy": s.entropy, "dt_entropy": s.dt_entropy}
-    empty1 = np.zeros(0, f)
-    empty3 = np.zeros((0, 3), f)
-    return {"hydro_accel": empty3, "hsml": empty1, "pressure": empty1, "density": empty1,
-            "max_signal_vel": empty1, "vel_pred": empty3, "entropy": empty1, "dt_entropy": empty1}
-
-
-def _kick(run, active, steps, sph, comoving, gamma, a3inv):
-    st = run.state
+def _kick(run, active, steps, gamma, a3inv):
     P = run.P
-    gravkick, hydrokick, log_tb, log_tm = kick_tables(run, comoving)
+    kick = KickConfig(timeline=timeline_of(run), dt_gravkick_b=0.0,
+                      min_egy_spec=float(run.units.MinEgySpec), gamma_minus1=gamma - 1,
+                      a3inv=a3inv, use_pm=bool(run.cfg.PMGRID))
     dv = np.zeros((active.shape[0], 3), run.cfg.FLOAT_DTYPE)
-    kick_particles(active, steps, P.ti_endstep, P.ti_begstep, P.type, P.vel, P.grav_accel,
-                   comoving, gravkick, hydrokick, log_tb, log_tm,
-                   sph["hydro_accel"], sph["vel_pred"], P.grav_pm, 0.0, bool(run.cfg.PMGRID),
-                   sph["entropy"], sph["dt_entropy"], sph["density"], run.units.MinEgySpec,
-                   gamma - 1, a3inv, st.timebase_interval, dv)
+    kick_particles(active, steps, P.arrays(), run.sph_arrays(), kick, dv)
     if tree_is_kept(run) and run.tree is not None:
         from . import forcetree
 
@@ -509,13 +500,20 @@ def tree_is_kept(run) -> bool:
     return run.state.num_forces_since_last_domain_decomp < run.state.tot_num_part * run.params.TreeDomainUpdateFrequency
 
 
-def _update_present_steps(run, active, sph, rnd_table, gamma, cosmo):
-    """FLEXSTEPS: PresentMinStep / PresentMaxStep and the `Syn Range` line."""
+def _update_present_steps(run, active, config):
+    """FLEXSTEPS: PresentMinStep / PresentMaxStep and the `Syn Range` line.  The candidate
+    steps are those of get_timestep and the power-of-two floor alone (the step rules off, on
+    copies of the timeline fields)."""
     st = run.state
     p = run.params
     if st.ti_current % (4 * st.present_min_step) == 0 and st.present_min_step < TIMEBASE:
         st.present_min_step *= 2
-    steps = _new_steps(run, active, sph, rnd_table, gamma, cosmo, plain=True)
+    P = run.P
+    parts = P.arrays()._replace(ti_endstep=P.ti_endstep.copy(), ti_begstep=P.ti_begstep.copy(),
+                                aphys_old=P.aphys_old.copy())
+    plain = config._replace(ti_current=-1, present_min_step=1, present_max_step=1,
+                            synchronization=False, flexsteps=False, pseudosymmetric=False)
+    steps = _new_steps(run, active, parts, plain)
     local_min = int(min(st.present_min_step, steps.min())) if steps.size else st.present_min_step
     st.present_min_step = int(run.comm.allreduce_min(local_min))
     if st.dt_displacement < p.MaxSizeTimestep:
@@ -530,7 +528,7 @@ def _update_present_steps(run, active, sph, rnd_table, gamma, cosmo):
 def _step_error_message(run, status, i, diag) -> str:
     P = run.P
     pos = [c_g(x) for x in P.pos[i]]
-    pid = np.int64(P.id[i]).astype(np.int32)
+    pid = c_int32(int(P.id[i]))
     if status == _BELOW_MIN:
         text = "warning: Timestep wants to be below the limit `MinSizeTimestep'\n"
         if P.type[i] == 0:

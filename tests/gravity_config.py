@@ -13,21 +13,14 @@ import types
 
 import numpy as np
 
-from pygadget2.allvars import Particles, Run, TimeState, Units, GRAVITY
+from configs import full_config
+from pygadget2.allvars import Allocation, Particles, Run, TimeState, Units, GRAVITY
 from pygadget2.comm import SerialComm
 
-SWITCHES = ("UNEQUALSOFTENINGS", "PEANOHILBERT", "NOTREERND", "NOGRAVITY", "PERIODIC",
-            "ADAPTIVE_GRAVSOFT_FORGAS", "DOUBLEPRECISION", "COMPUTE_POTENTIAL_ENERGY",
-            "OUTPUTPOTENTIAL", "WALLCLOCK", "SYNCHRONIZATION")
-
-
 def make_cfg(**flags):
-    values = {name: False for name in SWITCHES}
-    values.update(SELECTIVE_NO_GRAVITY=0, PMGRID=0, FORCETEST=0.0, LONG_X=0, LONG_Y=0, LONG_Z=0)
-    values.update(flags)
-    values["FLOAT_DTYPE"] = np.float64 if values["DOUBLEPRECISION"] else np.float32
-    values["ID_DTYPE"] = np.uint32
-    return types.SimpleNamespace(**values)
+    """A complete option set (every flag of the generated config module; those not given are
+    off), without activating it: `NAME=True` for a switch, `NAME=value` for a valued flag."""
+    return full_config(**flags)
 
 
 def shared_dir():
@@ -116,7 +109,7 @@ class ListLogs:
 
 def make_run(pos, vel, ids, mass, ptype, params, cfg):
     n = pos.shape[0]
-    P = Particles.empty(n, cfg.FLOAT_DTYPE, np.uint32)
+    P = Particles.empty(n, cfg.FLOAT_DTYPE, cfg.ID_DTYPE, cfg)
     P.pos[:] = pos
     P.vel[:] = vel
     P.id[:] = ids
@@ -127,7 +120,9 @@ def make_run(pos, vel, ids, mass, ptype, params, cfg):
     state.tot_n_gas = int(np.sum(ptype == 0))
     state.err_tol_theta = float(params.ErrTolTheta)
     run = Run(params=params, cfg=cfg, comm=SerialComm(), units=make_units(params), P=P, SphP=None,
-              state=state, logs=ListLogs())
+              state=state, logs=ListLogs(), rnd_table=np.zeros(3000),
+              alloc=Allocation.of(float(getattr(params, "PartAllocFactor", 1.5)),
+                                  float(getattr(params, "TreeAllocFactor", 0.8)), n, state.tot_n_gas, 1))
     return run
 
 
@@ -155,7 +150,9 @@ def galaxy_run(shared, case="galaxy_np1", **flags):
     opts = dict(UNEQUALSOFTENINGS=True, PEANOHILBERT=True)
     opts.update(flags)
     run = make_run(pos, vel, ids, mass, ptype, params, make_cfg(**opts))
-    run.extra["rnd_table"] = np.zeros(3000)
+    from pygadget2 import gravtree
+
+    gravtree.set_softenings(run)  # as init does
     return run
 
 
@@ -164,3 +161,20 @@ def reference_timings_blocks(path):
     with open(path) as f:
         text = f.read()
     return [block.splitlines() for block in text.split("\n\n") if block.strip()]
+
+
+def tree_walk(run, targets, theta, want_pot=False, errtol=0.005, adaptive=False, periodic=False,
+              boxsize=0.0, mode=0, imported=None):
+    """One `forcetree.walk` of `run.tree` (UNEQUALSOFTENINGS) for the local `targets`, or for
+    `imported` WalkTargets with `mode` 1; returns (acc (m,3) double, pot, cost)."""
+    from pygadget2 import forcetree
+
+    P = run.P
+    view = forcetree.walk_tree(run.tree, P, run.state.force_softening)
+    targets_bundle = imported if imported is not None else forcetree.local_targets(P, targets)
+    params = forcetree.WalkParams(errtol, float(theta), float(boxsize), forcetree.WALK_BLOCK)
+    flags = forcetree.WalkFlags(unequal=True, adaptive=adaptive, periodic=periodic, want_pot=want_pot,
+                                relative=float(theta) == 0.0, mode=mode,
+                                pseudo=forcetree.has_pseudo_particles(run.tree))
+    res = forcetree.walk(view, targets_bundle, params, flags)
+    return res.acc, res.pot, res.cost

@@ -9,8 +9,10 @@ import types
 
 import pytest
 
+from configs import config_of_text, full_config
 from conftest import ref_runs
-from pygadget2 import begrun, options
+from pygadget2 import begrun
+from pygadget2.allvars import BunchSizes, Run
 from pygadget2.comm import SerialComm
 from pygadget2.parameters import read_parameter_file
 
@@ -19,9 +21,7 @@ NOTE = ("Note: This is a massively parallel code, but you are running with 1 pro
 
 
 def _cfg(path):
-    namespace = {}
-    exec(compile(options.module_text(options.read_options(path)), "config.py", "exec"), namespace)
-    return types.SimpleNamespace(**namespace)
+    return config_of_text(open(path).read(), path)
 
 
 @pytest.mark.parametrize("run", ref_runs(), ids=os.path.basename)
@@ -35,7 +35,7 @@ def test_startup_block_as_gadget2(run, tmp_path, monkeypatch, capsys):
     cfg = _cfg(os.path.join(run, "Makefile.options"))
     found = io.StringIO()
     params = read_parameter_file(name, ntask, cfg, out=found, err=io.StringIO())
-    state = types.SimpleNamespace(params=params, cfg=cfg, comm=SerialComm(), extra={})
+    state = Run(params=params, cfg=cfg, comm=SerialComm())
     begrun.allocate_commbuffers(state)
     state.units = begrun.set_units(params, cfg)
     begrun.print_units(state)
@@ -43,23 +43,24 @@ def test_startup_block_as_gadget2(run, tmp_path, monkeypatch, capsys):
                 + capsys.readouterr().out)
     reference = open(os.path.join(run, "stdout.txt")).read()
     assert reference.startswith(expected)
-    assert set(state.extra["bunch_sizes"]) == {"force", "density", "hydro", "domain"}
+    assert state.bunch_sizes == BunchSizes(**begrun.commbuffer_sizes(params.BufferSize, cfg))
+    assert state.bunch_sizes.force > 0
 
 
 def test_units_operation_order():
     params = types.SimpleNamespace(UnitLength_in_cm=3.085678e21, UnitMass_in_g=1.989e43,
                                    UnitVelocity_in_cm_per_s=1e5, GravityConstantInternal=0,
                                    MinGasTemp=100.0)
-    units = begrun.set_units(params, types.SimpleNamespace(ISOTHERM_EQS=False))
+    units = begrun.set_units(params, full_config())
     t = 3.085678e21 / 1e5
     assert units.UnitTime_in_s == t
     assert units.G == 6.672e-8 / 3.085678e21 ** 3 * 1.989e43 * t ** 2
     assert "%g" % units.G == "43007.1" and units.Hubble == 3.2407789e-18 * t
     assert units.MinEgySpec > 0
-    iso = begrun.set_units(params, types.SimpleNamespace(ISOTHERM_EQS=True))
+    iso = begrun.set_units(params, full_config(ISOTHERM_EQS=True))
     assert iso.MinEgySpec == 0.0
     fixed = begrun.set_units(types.SimpleNamespace(**dict(vars(params), GravityConstantInternal=1.0)),
-                             types.SimpleNamespace())
+                             full_config())
     assert fixed.G == 1.0
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gravity_config import galaxy_run, make_cfg, make_run, read_format2_blocks, read_param_file
-from pygadget2 import domain, peano
+from pygadget2 import domain, gravtree, peano
 from pygadget2.endrun import EndRun
 
 
@@ -65,7 +65,7 @@ def test_cube_and_top_tree_properties(galaxy):
     size = d.top_size[leaves][order]
     assert start[0] == 0 and np.all(start[1:] == start[:-1] + size[:-1])
     assert start[-1] + size[-1] == peano.PEANOCELLS
-    keys = run.extra["domain_keys"]
+    keys = d.keys
     assert np.all(np.diff(keys[run.P.type > 0]) >= 0)
 
 
@@ -79,6 +79,7 @@ def test_not_due_when_counter_small(galaxy):
 
 def test_unequal_softenings_refused(shared_dir):
     run = galaxy_run(shared_dir, "galaxy_np1", UNEQUALSOFTENINGS=False)
+    gravtree.set_softenings(run)
     with pytest.raises(EndRun) as err:
         domain.domain_decomposition(run)
     assert err.value.code == 0
@@ -101,7 +102,7 @@ def test_box_wrapping(shared_dir):
 def test_shift_descent_equals_division(galaxy):
     run, _ = galaxy
     d = run.domain
-    shift = domain.daughter_shifts(d.top_size)
+    shift = peano.daughter_shifts(d.top_size)
     internal = d.top_daughter >= 0
     assert np.all((np.int64(1) << shift[internal]) == d.top_size[internal] // 8)
     rng = np.random.default_rng(5)
@@ -109,11 +110,11 @@ def test_shift_descent_equals_division(galaxy):
                            [0, (1 << 54) - 1, 1 << 54, -1]])
     for k in keys:
         k = np.int64(k)
-        assert domain.leaf_of_key_shift(k, d.top_daughter, shift, d.top_size, d.top_startkey,
+        assert peano.leaf_of_key_shift(k, d.top_daughter, shift, d.top_size, d.top_startkey,
                                         d.top_leaf) == \
-            domain.leaf_of_key(k, d.top_daughter, d.top_size, d.top_startkey, d.top_leaf)
+            peano.leaf_of_key(k, d.top_daughter, d.top_size, d.top_startkey, d.top_leaf)
     # sizes that are not powers of two fall back to the division
-    assert domain.daughter_shifts(np.array([24, 64], np.int64)).tolist() == [-1, 3]
+    assert peano.daughter_shifts(np.array([24, 64], np.int64)).tolist() == [-1, 3]
 
 
 def test_topsplit_grows_past_its_first_allocation():

@@ -14,11 +14,11 @@ HUBBLE = 0.1
 
 def make_run(time_begin, time_max, omega0, omega_lambda, isotherm=False):
     params = types.SimpleNamespace(TimeBegin=time_begin, TimeMax=time_max, Omega0=omega0,
-                                   OmegaLambda=omega_lambda)
+                                   OmegaLambda=omega_lambda, ComovingIntegrationOn=1)
     state = types.SimpleNamespace(time_begin=time_begin, time_max=time_max,
                                   timebase_interval=(math.log(time_max) - math.log(time_begin)) / TIMEBASE)
     return types.SimpleNamespace(params=params, state=state, units=types.SimpleNamespace(Hubble=HUBBLE),
-                                 cfg=types.SimpleNamespace(ISOTHERM_EQS=isotherm), extra={})
+                                 cfg=types.SimpleNamespace(ISOTHERM_EQS=isotherm), drift_tables=None)
 
 
 def table_ends(time_begin, time_max):
@@ -42,7 +42,7 @@ def test_einstein_de_sitter_closed_form():
     a0, a1 = 0.02, 1.0
     run = make_run(a0, a1, 1.0, 0.0)
     tables = driftfac.init_drift_table(run)
-    assert run.extra["drift_tables"] is tables
+    assert run.drift_tables is tables
     a = table_ends(a0, a1)
     # H = Hubble a^-3/2: drift ∫a^-3/2, gravkick ∫a^-1/2, hydrokick (γ=5/3) ∫a^-3/2, all / Hubble
     drift = 2 / HUBBLE * (a0**-0.5 - a**-0.5)
@@ -124,14 +124,19 @@ def test_numba_kernel_form_matches_python_lookup():
 
     run = make_run(0.1, 1.0, 0.3, 0.7)
     driftfac.init_drift_table(run)
-    drift, gravkick, hydrokick, lb, lm, interval = driftfac.kernel_arguments(run)
+    timeline = driftfac.timeline_of(run)
 
     @numba.njit
-    def kernel(table, lb, lm, interval, ti0, ti1):
-        return driftfac.table_factor(table, lb, lm, interval, ti0, ti1)
+    def kernel(tl, ti0, ti1):
+        return (driftfac.drift_factor(tl, ti0, ti1), driftfac.gravkick_factor(tl, ti0, ti1),
+                driftfac.hydrokick_factor(tl, ti0, ti1))
 
     for ti0, ti1 in ((0, 1000), (1 << 20, 1 << 27), (TIMEBASE - 5, TIMEBASE)):
-        assert kernel(gravkick, lb, lm, interval, ti0, ti1) == driftfac.get_gravkick_factor(run, ti0, ti1)
+        assert kernel(timeline, ti0, ti1) == (driftfac.get_drift_factor(run, ti0, ti1),
+                                              driftfac.get_gravkick_factor(run, ti0, ti1),
+                                              driftfac.get_hydrokick_factor(run, ti0, ti1))
+    newtonian = driftfac.Timeline(False, 0.5, timeline.drift, timeline.gravkick, timeline.hydrokick, 0.0, 1.0)
+    assert kernel(newtonian, 3, 7) == (2.0, 2.0, 2.0)
 
 
 def test_bad_times_raise():

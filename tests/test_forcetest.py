@@ -5,6 +5,7 @@ The reference check runs the step-0 selection and direct sums on the galaxy ICs 
 with GADGET-2's forcetest.txt of the galaxy_forcetest reference run."""
 
 import os
+import time
 import types
 
 import numpy as np
@@ -12,6 +13,8 @@ import pytest
 
 from pygadget2 import gravtree_forcetest as ft
 from pygadget2 import rng
+from configs import full_config
+from pygadget2.comm import hypercube_partners
 from pygadget2.allvars import GRAVITY, Particles, TimeState
 from pygadget2.comm import SerialComm
 
@@ -32,13 +35,13 @@ def make_run(P, outdir, force_softening, G=1.0, forcetest=1.0, unequal=True, com
              comoving=0, omega0=0.0, omega_lambda=0.0, hubble=0.1):
     params = types.SimpleNamespace(OutputDir=str(outdir) + os.sep, ComovingIntegrationOn=comoving,
                                    Omega0=omega0, OmegaLambda=omega_lambda)
-    cfg = types.SimpleNamespace(FORCETEST=forcetest, UNEQUALSOFTENINGS=unequal, PMGRID=0,
-                                PERIODIC=False, NOGRAVITY=False)
+    cfg = full_config(FORCETEST=forcetest, UNEQUALSOFTENINGS=unequal)
     state = TimeState()
     state.force_softening = np.asarray(force_softening, dtype=np.float64)
     return types.SimpleNamespace(params=params, cfg=cfg, comm=comm or SerialComm(), P=P, state=state,
                                  units=types.SimpleNamespace(G=G, Hubble=hubble), logs=FakeLogs(),
-                                 restart_flag=0, extra={"rnd_table": np.zeros(3000)})
+                                 restart_flag=0, rnd_table=np.zeros(3000), rng=None,
+                                 second=time.perf_counter)
 
 
 def particles(pos, mass, ptype, ids=None):
@@ -80,10 +83,10 @@ def test_driver_selection_g_vacuum_term_and_logs(tmp_path):
     P.ti_endstep[:] = 0
     P.ti_endstep[::5] = 8  # not active
     run = make_run(P, tmp_path, [0, 0.3, 0.1, 0, 0, 0], G=2.0, forcetest=0.5, omega_lambda=0.7)
-    run.extra["rnd_table"] = np.linspace(0, 1, 3000, endpoint=False)
+    run.rnd_table = np.linspace(0, 1, 3000, endpoint=False)
     run.state.time, run.state.time_of_last_tree_construction = 0.25, 0.125
     ntot = ft.gravity_forcetest(run)
-    chosen = np.flatnonzero((P.ti_endstep == 0) & (run.extra["rnd_table"][P.id % 3000] < 0.5))
+    chosen = np.flatnonzero((P.ti_endstep == 0) & (run.rnd_table[P.id % 3000] < 0.5))
     assert ntot == chosen.size > 0
     # reference by brute force in numpy (double), then FLOAT, *G, + ΩΛ H² x
     x = P.pos.astype(np.float64)
@@ -145,10 +148,10 @@ def test_create_file_and_open_error(tmp_path):
 
 
 def test_hypercube_order():
-    assert ft.hypercube_order(0, 1) == []
-    assert ft.hypercube_order(0, 4) == [1, 2, 3]
-    assert ft.hypercube_order(2, 3) == [0, 1]
-    assert sorted(ft.hypercube_order(3, 6) + [3]) == list(range(6))
+    assert hypercube_partners(0, 1) == []
+    assert hypercube_partners(0, 4) == [1, 2, 3]
+    assert hypercube_partners(2, 3) == [0, 1]
+    assert sorted(hypercube_partners(3, 6) + [3]) == list(range(6))
 
 
 class TwoRankView:
@@ -243,7 +246,7 @@ def galaxy_step0(shared_dir, tmp_path_factory):
     run = make_run(P, outdir, softening, G=G, forcetest=forcetest,
                    unequal="-DUNEQUALSOFTENINGS" in options, omega_lambda=float(param["OmegaLambda"]),
                    hubble=3.2407789e-18 * unit_time)
-    run.extra.pop("rnd_table")
+    run.rnd_table = None
     rng.set_random_numbers(run)  # begrun
     rng.set_random_numbers(run)  # every_timestep_stuff of step 0, before the forces
     ntot = ft.gravity_forcetest(run)
@@ -271,7 +274,7 @@ def test_galaxy_step0_direct_forces_match_gadget(galaxy_step0):
     # both are %g prints (6 digits, <= 5e-6 relative rounding per component)
     assert rel.max() < 1e-5
     # and the stored (unprinted) values agree with the print to its precision
-    chosen = np.flatnonzero(run.extra["rnd_table"][run.P.id % 3000] < run.cfg.FORCETEST)
+    chosen = np.flatnonzero(run.rnd_table[run.P.id % 3000] < run.cfg.FORCETEST)
     stored = run.P.grav_accel_direct[chosen].astype(np.float64)
     printed = ours[:, 6:9]
     assert np.all(np.abs(stored - printed) <= 5e-6 * np.abs(stored) + 1e-30)

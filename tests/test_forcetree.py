@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from gravity_config import (galaxy_run, make_cfg, make_run, read_param_file,
+from gravity_config import (tree_walk, galaxy_run, make_cfg, make_run, read_param_file,
                             reference_timings_blocks)
 from pygadget2 import domain, forcetree, gravtree
 from pygadget2.endrun import EndRun
@@ -93,7 +93,7 @@ def small_run(shared_dir, pos, ptype=None, tree_alloc=None, **flags):
     opts.update(flags)
     run = make_run(pos.astype(np.float32), np.zeros((n, 3), np.float32), np.arange(1, n + 1, dtype=np.uint32),
                    mass, ptype, params, make_cfg(**opts))
-    run.extra["rnd_table"] = rng.uniform(0, 1, 3000)
+    run.rnd_table = rng.uniform(0, 1, 3000)
     domain.domain_decomposition(run)
     gravtree.set_softenings(run)
     gravtree.build_tree(run)
@@ -127,8 +127,7 @@ def test_tiny_theta_walk_equals_direct_summation(shared_dir):
     ptype = np.where(rng.uniform(size=400) < 0.5, 1, 2).astype(np.int32)
     run = small_run(shared_dir, pos, ptype)
     targets = np.arange(run.P.n)
-    acc, _pot, cost, _e = forcetree.walk(run.tree, run.P, None, 0, targets, run.state.force_softening,
-                                         1e-6, 0.005, False, True, False)
+    acc, _pot, cost = tree_walk(run, targets, 1e-6)
     ref = direct_forces(run)
     assert np.allclose(acc, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
     assert np.all(cost == run.P.n)  # every particle, the target itself included
@@ -139,8 +138,7 @@ def test_bh_walk_is_accurate_and_cheaper(shared_dir):
     pos = rng.normal(0, 5.0, (2000, 3))
     run = small_run(shared_dir, pos)
     targets = np.arange(run.P.n)
-    acc, _p, cost, _e = forcetree.walk(run.tree, run.P, None, 0, targets, run.state.force_softening,
-                                       0.5, 0.005, False, True, False)
+    acc, _p, cost = tree_walk(run, targets, 0.5)
     ref = direct_forces(run)
     err = np.linalg.norm(acc - ref, axis=1) / np.linalg.norm(ref, axis=1)
     assert np.median(err) < 5e-3 and cost.mean() < 0.5 * run.P.n
@@ -188,10 +186,12 @@ def test_allocation_message_matches_gadget(shared_dir):
     assert msg in text
 
 
-def plain_walk(tree, P, fsoft, i, theta, errtol, want_pot):
+def plain_walk(tree, P, fsoft, i, theta, errtol, want_pot, mode=0):
     """The straightforward walk (GADGET's force_treeevaluate with UNEQUALSOFTENINGS, one
     target, plain Python on the FLOAT tree arrays): the reference the compiled walk must match
-    bit for bit."""
+    bit for bit.  `mode` 1 walks particle i as an imported target: top-level nodes without
+    local particles are skipped, accepted top-level nodes give no interaction (the home rank
+    counted them)."""
     npart = tree.npart
     px, py, pz = (float(v) for v in P.pos[i])
     aold = errtol * float(P.old_acc[i])
@@ -210,6 +210,9 @@ def plain_walk(tree, P, fsoft, i, theta, errtol, want_pot):
         else:
             t = no - npart
             nf, ni = tree.nf[t], tree.ni[t]
+            if mode == 1 and (int(ni[forcetree.BITFLAGS]) & 3) == 1:
+                no = int(ni[forcetree.SIBLING])
+                continue
             dx = float(nf[forcetree.S0]) - px
             dy = float(nf[forcetree.S1]) - py
             dz = float(nf[forcetree.S2]) - pz
@@ -241,6 +244,8 @@ def plain_walk(tree, P, fsoft, i, theta, errtol, want_pot):
                     no = int(ni[forcetree.NEXTNODE])
                     continue
             no = int(ni[forcetree.SIBLING])
+            if mode == 1 and int(ni[forcetree.BITFLAGS]) & 1:
+                continue
         r = np.sqrt(r2)
         if want_pot:
             if r >= h:
@@ -289,8 +294,7 @@ def test_compiled_walk_equals_plain_walk_bit_for_bit(mixed_run, theta, want_pot)
     run = mixed_run
     fsoft = run.state.force_softening
     targets = np.arange(0, run.P.n, 97)
-    acc, pot, cost, _e = forcetree.walk(run.tree, run.P, None, 0, targets, fsoft, theta, 0.005,
-                                        want_pot, True, False)
+    acc, pot, cost = tree_walk(run, targets, theta, want_pot)
     for q, i in enumerate(targets):
         a_ref, p_ref, n_ref = plain_walk(run.tree, run.P, fsoft, int(i), theta, 0.005, want_pot)
         assert cost[q] == n_ref
@@ -311,9 +315,7 @@ def test_walk_independent_of_thread_count_and_restores_chunk_size(mixed_run):
     try:
         for threads in sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)}):
             numba.set_num_threads(threads)
-            acc, _p, cost, _e = forcetree.walk(run.tree, run.P, None, 0, targets,
-                                               run.state.force_softening, 0.0, 0.005, False,
-                                               True, False)
+            acc, _p, cost = tree_walk(run, targets, 0.0)
             results.append((acc.tobytes(), cost.tobytes()))
     finally:
         numba.set_num_threads(saved)
@@ -360,30 +362,51 @@ def test_walk_kernels_are_cacheable_per_option_set():
 def test_pseudo_particle_variant_gives_the_same_forces(mixed_run, monkeypatch):
     run = mixed_run
     targets = np.arange(0, run.P.n, 5)
-    args = (run.tree, run.P, None, 0, targets, run.state.force_softening, 0.0, 0.005, False,
-            True, False)
-    acc, _p, cost, _e = forcetree.walk(*args)
+    acc, _p, cost = tree_walk(run, targets, 0.0)
     monkeypatch.setattr(forcetree, "has_pseudo_particles", lambda tree: True)
-    acc2, _p, cost2, _e = forcetree.walk(*args)
+    acc2, _p, cost2 = tree_walk(run, targets, 0.0)
     assert acc.tobytes() == acc2.tobytes() and cost.tobytes() == cost2.tobytes()
 
 
 def test_other_option_sets_compile_and_run(mixed_run):
-    # ADAPTIVE_GRAVSOFT_FORGAS, PERIODIC and imported targets (mode 1) are compiled on first use
+    # ADAPTIVE_GRAVSOFT_FORGAS and PERIODIC are compiled on first use
     run = mixed_run
-    P, fsoft = run.P, run.state.force_softening
-    targets = np.arange(0, P.n, 50)
-    base, _p, cost0, _e = forcetree.walk(run.tree, P, None, 0, targets, fsoft, 0.0, 0.005, False,
-                                         True, False)
-    for kwargs in (dict(adaptive=True), dict(periodic=True, boxsize=1.0e6), dict(mode=1)):
-        opts = dict(adaptive=False)
-        opts.update(kwargs)
-        adaptive = opts.pop("adaptive")
-        if opts.get("mode") == 1:
-            opts["target_data"] = (P.pos[targets], P.type[targets], np.zeros(targets.size),
-                                   P.old_acc[targets])
-        acc, _p, cost, _e = forcetree.walk(run.tree, P, None, 0, targets, fsoft, 0.0, 0.005,
-                                           False, True, adaptive, **opts)
+    targets = np.arange(0, run.P.n, 50)
+    base, _p, cost0 = tree_walk(run, targets, 0.0)
+    for kwargs in (dict(adaptive=True), dict(periodic=True, boxsize=1.0e6)):
+        acc, _p, cost = tree_walk(run, targets, 0.0, **kwargs)
         assert np.all(np.isfinite(acc)) and np.all(cost > 0), kwargs
         if "periodic" in kwargs:  # a box far larger than the particles: no image is nearer
             assert acc.tobytes() == base.tobytes() and cost.tobytes() == cost0.tobytes()
+
+
+@pytest.mark.parametrize("theta,want_pot", [(0.5, False), (0.0, False), (0.0, True)])
+def test_export_mode_walk_matches_the_plain_imported_walk_bit_for_bit(mixed_run, theta, want_pot):
+    """Imported targets (mode 1, as another rank would send them) walk the tree as GADGET-2's
+    force_treeevaluate(target, 1) does, bit for bit."""
+    run = mixed_run
+    P = run.P
+    fsoft = run.state.force_softening
+    targets = np.arange(0, P.n, 97)
+    imported = forcetree.WalkTargets(P.pos[targets].copy(), P.type[targets].astype(np.int32),
+                                     np.zeros(targets.size), P.old_acc[targets].copy())
+    acc, pot, cost = tree_walk(run, targets, theta, want_pot, mode=1, imported=imported)
+    skipped = 0
+    for q, i in enumerate(targets):
+        a_ref, p_ref, n_ref = plain_walk(run.tree, P, fsoft, int(i), theta, 0.005, want_pot, mode=1)
+        assert cost[q] == n_ref
+        assert (pot[q].tobytes() == np.float64(p_ref).tobytes()) if want_pot else (acc[q].tobytes() == a_ref.tobytes())
+        skipped += plain_walk(run.tree, P, fsoft, int(i), theta, 0.005, want_pot)[2] - n_ref
+    assert skipped > 0  # some top-level nodes were accepted: the modes really differ here
+
+
+def test_export_mode_walk_equals_the_local_walk_when_no_top_node_is_accepted(mixed_run):
+    """With every node opened, the imported walk of a particle is its local walk, bit for bit."""
+    run = mixed_run
+    P = run.P
+    targets = np.arange(0, P.n, 7)
+    acc, _pot, cost = tree_walk(run, targets, 1e-6)
+    imported = forcetree.WalkTargets(P.pos[targets].copy(), P.type[targets].astype(np.int32),
+                                     np.zeros(targets.size), P.old_acc[targets].copy())
+    acc1, _pot1, cost1 = tree_walk(run, targets, 1e-6, mode=1, imported=imported)
+    assert acc1.tobytes() == acc.tobytes() and cost1.tobytes() == cost.tobytes()

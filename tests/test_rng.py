@@ -59,9 +59,9 @@ def test_fresh_state_layout_matches_gsl_seeding():
 
 
 def test_set_random_numbers_creates_and_refills():
-    run = types.SimpleNamespace(extra={})
+    run = types.SimpleNamespace(rng=None, rnd_table=None)
     first = rng.set_random_numbers(run).copy()
-    assert run.extra["rnd_table"].dtype == np.float64 and first.shape == (3000,)
+    assert run.rnd_table.dtype == np.float64 and first.shape == (3000,)
     assert first[0] == float(GSL_RANLXD1_SEED42[0])
     second = rng.set_random_numbers(run)
     reference = rng.Ranlxd1(42).uniform_array(6000)
@@ -70,15 +70,25 @@ def test_set_random_numbers_creates_and_refills():
 
 
 def test_get_random_number_uses_c_int_modulo():
-    run = types.SimpleNamespace(extra={"rnd_table": np.arange(3000, dtype=np.float64)})
+    run = types.SimpleNamespace(rnd_table=np.arange(3000, dtype=np.float64))
     assert rng.get_random_number(run, 3001) == 1.0
     assert rng.get_random_number(run, np.uint32(2**31 - 1)) == (2**31 - 1) % 3000
     ids = np.array([0, 2999, 3000, 123456], np.uint32)
     assert np.array_equal(rng.random_numbers_for(run, ids), ids % 3000)
     # LONGIDS: the id is truncated to a C int
     assert rng.get_random_number(run, np.uint64(2**32 + 5)) == 5.0
-    with pytest.raises(ValueError):
-        rng.get_random_number(run, np.uint32(2**31 + 5))
+    assert np.array_equal(rng.random_numbers_for(run, np.array([2**32 + 5, 2**33 + 3001], np.uint64)), [5, 1])
+
+
+def test_ids_beyond_int_max_wrap_into_the_table():
+    """GADGET-2's C remainder of a negative int would index before RndTable (undefined);
+    pygadget2 wraps such IDs into the table (Python's remainder of the C int)."""
+    run = types.SimpleNamespace(rnd_table=np.arange(3000, dtype=np.float64))
+    for pid in (2**31, 2**31 + 5, 2**32 - 1):
+        c_int = pid - 2**32
+        assert rng.get_random_number(run, np.uint32(pid)) == c_int % 3000
+        assert rng.rnd_index(np.uint32(pid)) == c_int % 3000
+    assert 0 <= rng.rnd_indices(np.arange(2**31 - 10, 2**31 + 10, dtype=np.uint32)).min()
 
 
 def test_refill_is_fast():

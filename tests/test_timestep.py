@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from pygadget2 import timestep
-from pygadget2.allvars import TIMEBASE, Particles, TimeState
+from pygadget2.allvars import TIMEBASE, Particles, SphParticles, TimeState
+from pygadget2.driftfac import Timeline
 from pygadget2.comm import SerialComm
 from pygadget2.endrun import EndRun
 
@@ -21,7 +22,7 @@ def make_run(**params):
         st.timebase_interval = (np.log(p.TimeMax) - np.log(p.TimeBegin)) / TIMEBASE
     else:
         st.timebase_interval = (p.TimeMax - p.TimeBegin) / TIMEBASE
-    return types.SimpleNamespace(params=p, state=st, comm=SerialComm(), extra={})
+    return types.SimpleNamespace(params=p, state=st, comm=SerialComm())
 
 
 def test_regular_outputs_land_on_the_integer_timeline(capsys):
@@ -68,16 +69,18 @@ def test_c_int_overflow_gives_int_min():
 def _run_kernel(P, soft, min_size=0.0, nostop=False, flexsteps=False, present=(1, 1), ti_current=0,
                 max_size=0.01, interval=1.0 / TIMEBASE, sync=False):
     """assign_new_steps on all particles ending at ti_current: (status, failing index, steps, diag)."""
-    f = np.zeros(0, np.float32)
-    f3 = np.zeros((0, 3), np.float32)
     active = np.flatnonzero(P.ti_endstep == ti_current).astype(np.int64)
     steps = np.zeros(active.size, np.int32)
     diag = np.zeros(5)
-    status, failing = timestep.assign_new_steps(
-        active, P.ti_endstep, P.ti_begstep, P.type, P.id, P.grav_accel, P.grav_pm, f3, f, f, f, f,
-        P.aphys_old, P.flex_step_grp, np.zeros(3000), soft, 5.0 / 3, 0.025, 1.0, 1.0, 1.0, 1.0,
-        1.0, False, 0.0, 0.15, max_size, max_size, min_size, interval, ti_current, present[0], present[1],
-        False, False, nostop, sync, flexsteps, False, steps, diag)
+    config = timestep.StepConfig(
+        softening_table=np.asarray(soft, np.float64), rnd_table=np.zeros(3000), err_tol_int=0.025,
+        courant_fac=0.15, max_size=max_size, min_size=min_size, dt_displacement=max_size,
+        interval=interval, time=0.0, ti_current=ti_current, present_min_step=present[0],
+        present_max_step=present[1], fac1=1.0, fac2=1.0, fac3=1.0, hubble_a=1.0, atime=1.0,
+        comoving=False, use_pm=False, adaptive_gas_soft=False, nostop=nostop,
+        synchronization=sync, flexsteps=flexsteps, pseudosymmetric=False)
+    status, failing = timestep.assign_new_steps(active, P.arrays(), SphParticles.empty(0).arrays(),
+                                                config, steps, diag)
     return status, failing, steps, diag
 
 
@@ -127,13 +130,12 @@ def test_kick_rounds_dv_to_float_before_adding():
     active = np.array([0], np.int64)
     steps = np.array([1024], np.int32)
     interval = 1e-3 / 3 / 512  # the kick runs from tick 0 to the new midpoint, tick 512
-    f = np.zeros(0, np.float32)
-    f3 = np.zeros((0, 3), np.float32)
     dv = np.zeros((1, 3), np.float32)
     table = np.zeros(1)
-    timestep.kick_particles(active, steps, P.ti_endstep, P.ti_begstep, P.type, P.vel, P.grav_accel,
-                            False, table, table, 0.0, 1.0, f3, f3, P.grav_pm, 0.0, False, f, f, f,
-                            0.0, 2.0 / 3, 1.0, interval, dv)
+    kick = timestep.KickConfig(timeline=Timeline(False, interval, table, table, table, 0.0, 1.0),
+                               dt_gravkick_b=0.0, min_egy_spec=0.0, gamma_minus1=2.0 / 3, a3inv=1.0,
+                               use_pm=False)
+    timestep.kick_particles(active, steps, P.arrays(), SphParticles.empty(0).arrays(), kick, dv)
     expected_dv = np.float32(np.float64(np.float32(3.3333333)) * (512 * interval))
     assert dv[0, 0] == expected_dv
     assert P.vel[0, 0] == np.float32(np.float32(1.0) + expected_dv)
@@ -166,3 +168,22 @@ def test_flexsteps_puts_each_particle_on_its_group_grid():
         grp = (P.flex_step_grp[k] % max_step) // min_step * min_step
         assert (P.ti_endstep[k] + grp + steps[k]) % wanted == 0  # ends on the group's grid
         assert 0 < steps[k] <= wanted
+
+
+def test_doubleprecision_kick_keeps_the_double_velocity_change():
+    """With DOUBLEPRECISION GADGET's FLOAT is double: dv is not rounded to float32."""
+    P = Particles.empty(1, np.float64)
+    P.type[:] = 1
+    P.vel[:] = 1.0
+    P.grav_accel[:] = 3.3333333333333335
+    interval = 1e-3 / 3 / 512
+    dv = np.zeros((1, 3), np.float64)
+    table = np.zeros(1)
+    kick = timestep.KickConfig(timeline=Timeline(False, interval, table, table, table, 0.0, 1.0),
+                               dt_gravkick_b=0.0, min_egy_spec=0.0, gamma_minus1=2.0 / 3, a3inv=1.0,
+                               use_pm=False)
+    timestep.kick_particles(np.array([0], np.int64), np.array([1024], np.int32), P.arrays(),
+                            SphParticles.empty(0, np.float64).arrays(), kick, dv)
+    expected = 3.3333333333333335 * (512 * interval)
+    assert dv[0, 0] == expected and float(np.float32(expected)) != expected
+    assert P.vel[0, 0] == 1.0 + expected
