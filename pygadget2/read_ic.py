@@ -140,10 +140,8 @@ def _wanted_blocks(run, layout):
     return names
 
 
-def _read_one_file(run, reader, path, master, last, fmt):
-    comm = run.comm
-    rank = comm.rank
-    is_reader = rank == master
+def _scan_ic_file(path, fmt) -> sf.FileLayout:
+    """The structure of IC file `path`, or the EndRun GADGET-2 (then pygadget2) reports for it."""
     if not os.path.isfile(path):
         raise EndRun(123, "can't open file `%s' for reading initial conditions.\n" % path, collective=False)
     try:
@@ -153,6 +151,73 @@ def _read_one_file(run, reader, path, master, last, fmt):
     if layout.format != fmt:
         raise EndRun(890, "incorrect header format\npygadget2: file '%s' is a format-%d file, but ICFormat is %d\n"
                      % (path, layout.format, fmt), collective=False)
+    return layout
+
+
+def check_ic_files(run, fname, fmt, num_files) -> None:
+    """pygadget2 addition, before anything is allocated: rank 0 scans every IC file (structure,
+    block sizes against the header counts) and checks that each header's particle totals are
+    the counts the files hold; unknown blocks and trailing bytes (which GADGET-2 ignores) are
+    named on stderr.  Every rank raises the same EndRun if a check fails."""
+    problem = None
+    if run.comm.rank == 0:
+        names = [ic_file_name(fname, fmt, i if num_files > 1 else None) for i in range(num_files)]
+        try:
+            layouts = [_scan_ic_file(name, fmt) for name in names]
+            _check_totals(layouts)
+        except EndRun as stop:
+            problem = stop
+        else:
+            for layout in layouts:
+                for info in layout.extras():
+                    _warn("%s; ignored, as GADGET-2 ignores what follows the blocks it reads"
+                          % info.describe(layout.path))
+    problem = run.comm.bcast(problem, root=0)
+    if problem is not None:
+        raise problem
+
+
+def _warn(text):
+    sys.stdout.flush()
+    sys.stderr.write("pygadget2: warning: %s\n" % text)
+    sys.stderr.flush()
+
+
+_HDF5_COUNT_NAMES = {"npart": "NumPart_ThisFile", "npartTotal": "NumPart_Total",
+                     "npartTotalHighWord": "NumPart_Total_HighWord"}
+
+
+def _check_totals(layouts) -> None:
+    """Each header's totals as GADGET-2 computes them (npartTotal, or npart for a single file,
+    plus npartTotalHighWord << 32) must equal the particles the files hold, type by type."""
+    held = [sum(layout.npart[t] for layout in layouts) for t in range(sf.NTYPES)]
+    nfiles = len(layouts)
+    for layout in layouts:
+        h = layout.header
+        names = _HDF5_COUNT_NAMES if layout.format == 3 else {k: k for k in _HDF5_COUNT_NAMES}
+        low = "npart" if int(h["num_files"]) <= 1 else "npartTotal"
+        for t in range(sf.NTYPES):
+            high = int(h["npartTotalHighWord"][t])
+            total = int(h[low][t]) + (high << 32)
+            if total == held[t]:
+                continue
+            fields = "%s[%d] = %d" % (names[low], t, int(h[low][t]))
+            if high:
+                fields += " + %s[%d] = %d times 2^32" % (names["npartTotalHighWord"], t, high)
+            raise EndRun(1, "pygadget2: file '%s': the header gives %d type-%d particles in total (%s), "
+                            "but %s %d (%s[%d]%s); GADGET-2 would allocate memory and distribute the "
+                            "particles for the wrong total.\n"
+                         % (layout.path, total, t, fields,
+                            "the file holds" if nfiles == 1 else "the %d files hold" % nfiles, held[t],
+                            names["npart"], t, "" if nfiles == 1 else " summed over the files"),
+                         collective=True)
+
+
+def _read_one_file(run, reader, path, master, last, fmt):
+    comm = run.comm
+    rank = comm.rank
+    is_reader = rank == master
+    layout = _scan_ic_file(path, fmt)
     header = layout.header
     npart = [int(x) for x in header["npart"]]
     if is_reader and fmt == 2:
@@ -182,11 +247,51 @@ def _read_one_file(run, reader, path, master, last, fmt):
         for t in range(sf.NTYPES):
             start, count = shares[t]
             if info.counts[t] and count:
-                chunk[t][name] = sf.read_block(layout, name, t, start, count)
+                chunk[t][name] = _read_chunk(layout, name, t, start, count)
     reader.gas.append(_assemble(run, [0], shares, chunk))
     reader.others.insert(0, _assemble(run, range(1, sf.NTYPES), shares, chunk))
     reader.num_part += n_new
     reader.header = layout
+
+
+FINITE_BLOCKS = ("POS", "VEL", "MASS", "U")
+
+
+def _read_chunk(layout, name, ptype, start, count):
+    """Particles start..start+count of type `ptype` of block `name`; non-finite values of the
+    blocks a run integrates (NaN, inf: GADGET-2 runs on with them) end the run, naming them."""
+    try:
+        data = sf.read_block(layout, name, ptype, start, count)
+    except sf.SnapshotFormatError as err:
+        raise gadget_error(err)
+    if name in FINITE_BLOCKS:
+        bad = ~np.isfinite(data) if data.ndim == 1 else ~np.all(np.isfinite(data), axis=1)
+        if bad.any():
+            first = int(np.argmax(bad))
+            raise EndRun(1, "pygadget2: file '%s', block %s: %d of the type-%d particles have non-finite "
+                            "values (NaN or inf), the first of them particle %d of type %d in the file: %s\n"
+                         % (layout.path, name, int(bad.sum()), ptype, start + first, ptype, data[first]),
+                         collective=False)
+    return data
+
+
+def check_particles(run, fname) -> None:
+    """pygadget2 addition: ICs GADGET-2 would integrate into nonsense or divide by zero on end
+    the run here, at read time: all masses zero, all particles at one point (zero extent)."""
+    P, comm = run.P, run.comm
+    total_mass = comm.allreduce_sum(float(np.sum(P.mass, dtype=np.float64)))
+    total = run.state.tot_num_part
+    if total_mass == 0:
+        raise EndRun(1, "pygadget2: initial conditions '%s': all %d particle masses are zero (mass table %s "
+                        "and MASS block): there is nothing to gravitate.\n"
+                     % (fname, total, " ".join(_g(m) for m in run.state.mass_table)), collective=True)
+    pos = P.pos.astype(np.float64)
+    low = comm.allreduce_min(pos.min(axis=0) if P.n else np.full(3, np.inf))
+    high = comm.allreduce_max(pos.max(axis=0) if P.n else np.full(3, -np.inf))
+    if np.all(np.asarray(high) - np.asarray(low) == 0):
+        raise EndRun(1, "pygadget2: initial conditions '%s': all %d particles are at one point (%s) (POS "
+                        "block): the particle distribution has zero extent, and the domain decomposition "
+                        "divides by it.\n" % (fname, total, ", ".join(_g(x) for x in low)), collective=True)
 
 
 def _first_header(run, reader, header):
@@ -271,11 +376,13 @@ def read_ic(run, fname) -> None:
     if fmt == 3 and not getattr(cfg, "HAVE_HDF5", False):
         raise EndRun(0, "Code wasn't compiled with HDF5 support enabled!\n")
     num_files = find_files(run, fname, fmt)
+    check_ic_files(run, fname, fmt, num_files)
     reader = _Reader(run)
     for path, master, last in file_jobs(num_files, fname, fmt, comm.rank, comm.size):
         _read_one_file(run, reader, path, master, last, fmt)
     _store(run, reader)
     _postprocess(run)
+    check_particles(run, fname)
     comm.barrier()
     if comm.rank == 0:
         _print("reading done.\n")

@@ -22,6 +22,7 @@ and the byte offset, and carrying GADGET-2's own message and endrun code where i
 
 import os
 import re
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -176,17 +177,37 @@ def _fread_error(path, block, offset, detail):
 # --- one file's structure ----------------------------------------------------------------
 @dataclass
 class BlockInfo:
-    """Where one block of one file lives and what it holds."""
+    """Where one block of one file lives and what it holds.
 
-    name: str  # block name (POS, ...) or the raw label of an unknown format-2 block
+    `kind`: "block" (one of :data:`BLOCKS`), "unknown" (a well-formed record that is none of
+    them: a format-2 block with another label, or a format-1 record after the standard ones
+    that fits no block) or "trailing" (bytes after the last record that are not a record;
+    `offset` is where they start, `nbytes` how many, `note` why they are not a record).
+    GADGET-2 ignores both kinds after the blocks it reads.
+    """
+
+    name: str  # block name (POS, ...), the label of an unknown format-2 block, "?" or "TRAILING"
     label: bytes
     offset: int  # byte offset of the payload (binary) ; -1 for HDF5
     nbytes: int
     dtype: np.dtype  # element dtype in the file (incl. byte order)
     ncomp: int
     counts: list  # particles of each type in this block (0 for types not in it)
-    known: bool = True
+    kind: str = "block"
     nextblock: int = 0  # format 2: the size stored in the label record
+    note: str = ""
+
+    @property
+    def known(self):
+        return self.kind == "block"
+
+    def describe(self, path) -> str:
+        """One sentence naming an unknown block or trailing bytes (file, byte offset, size)."""
+        if self.kind == "trailing":
+            return ("file '%s': %d bytes at byte offset %d after the last block are not a block (%s)"
+                    % (path, self.nbytes, self.offset, self.note))
+        what = "unknown block" + (" '%s'" % _label_text(self.label) if self.label else "")
+        return "file '%s': %s at byte offset %d (%d bytes)" % (path, what, self.offset, self.nbytes)
 
 
 @dataclass
@@ -209,9 +230,13 @@ class FileLayout:
 
     def block(self, name) -> Optional[BlockInfo]:
         for info in self.blocks:
-            if info.name == name:
+            if info.name == name and info.known:
                 return info
         return None
+
+    def extras(self) -> list:
+        """The unknown blocks and trailing bytes of the file (BlockInfo, in file order)."""
+        return [info for info in self.blocks if not info.known]
 
 
 def _read_int(fh, byteorder):
@@ -316,58 +341,90 @@ def _label_text(label: bytes) -> str:
 
 
 def _scan_blocks(fh, layout: FileLayout, block_names):
-    path, order, size, fmt = layout.path, layout.byteorder, layout.size, layout.format
+    """Append the blocks of the file to `layout.blocks`.
+
+    A problem before all required blocks are found is an error; after them it is not (GADGET-2
+    stops reading there): the rest of the file is recorded as one "trailing" entry.
+    """
     npart = layout.npart
     mass = [float(x) for x in layout.header["mass"]]
-    expected = [b for b in BLOCKS if b.required and b.count(npart, mass) > 0]
-    optional = [b for b in BLOCKS if not b.required and b.count(npart, mass) > 0]
-    forced = list(block_names) if block_names is not None else None
-    blocknr = 0
-    while fh.tell() < size:
-        label = None
-        label_offset = fh.tell()
-        nextblock = 0
-        if fmt == 2:
-            label, nextblock, label_offset = _read_label_record(fh, path, order, size, "?")
-        offset = fh.tell()
-        m1 = _read_int(fh, order)
-        if m1 is None:
-            raise _fread_error(path, _label_text(label) if label else "#%d" % blocknr, offset,
-                               "file ends inside a block-size marker")
-        spec = _identify(layout, label, m1, expected, optional, forced, blocknr, label_offset, offset)
-        name = spec.name if spec else _label_text(label)
-        payload = offset + 4
-        if spec is None:
-            dtype, ncomp, counts = np.dtype("V1"), 1, [0] * NTYPES
-        else:
-            dtype, ncomp, counts = _block_dtype(layout, spec, m1, offset)
-            if spec in expected:
-                expected.remove(spec)
-            if spec in optional:
-                optional = optional[optional.index(spec) + 1:]
-        if payload + m1 + 4 > size:
-            raise _fread_error(path, name, payload, "block of %d bytes (marker) runs past the end "
-                               "of the file (%d bytes): the file is truncated" % (m1, size))
-        fh.seek(payload + m1)
-        m2 = _read_int(fh, order)
-        if m2 != m1:
-            raise SnapshotFormatError(
-                path, "block markers disagree: leading %d, trailing %d (at byte %d)" % (m1, m2, payload + m1),
-                name, offset,
-                gadget_message="incorrect block-sizes detected!\nTask=0   blocknr=%d  blksize1=%d  blksize2=%d\n"
-                % (BLOCK_INDEX.get(name, blocknr), m1, m2),
-                gadget_code=1889,
-            )
-        layout.blocks.append(BlockInfo(name, label or (spec.label if spec else b"????"), payload, m1,
-                                       dtype, ncomp, counts, known=spec is not None, nextblock=nextblock))
-        blocknr += 1
-    if expected:
-        missing = expected[0]
+    scan = _BlockScan(
+        expected=[b for b in BLOCKS if b.required and b.count(npart, mass) > 0],
+        optional=[b for b in BLOCKS if not b.required and b.count(npart, mass) > 0],
+        forced=list(block_names) if block_names is not None else None,
+    )
+    while fh.tell() < layout.size:
+        start = fh.tell()
+        try:
+            layout.blocks.append(_scan_record(fh, layout, scan))
+        except SnapshotFormatError as err:
+            if scan.expected:
+                raise
+            layout.blocks.append(BlockInfo("TRAILING", b"", start, layout.size - start, np.dtype("V1"), 1,
+                                           [0] * NTYPES, kind="trailing", note=err.detail))
+            break
+        scan.blocknr += 1
+    if scan.expected:
+        missing = scan.expected[0]
         raise SnapshotFormatError(
-            path, "required block %s is missing (the header announces %d particles for it)"
-            % (missing.name, missing.count(npart, mass)), missing.name, size,
+            layout.path, "required block %s is missing (the header announces %d particles for it)"
+            % (missing.name, missing.count(npart, mass)), missing.name, layout.size,
             gadget_message="I/O error (fread) on task=0 has occured: Success\n", gadget_code=778,
         )
+
+
+@dataclass
+class _BlockScan:
+    """What `_scan_blocks` still expects: required blocks, optional ones, forced names."""
+
+    expected: list
+    optional: list
+    forced: Optional[list]
+    blocknr: int = 0
+
+
+def _scan_record(fh, layout: FileLayout, scan: _BlockScan) -> BlockInfo:
+    """The next record of the file (its label record first in format 2); the file position
+    ends after it.  SnapshotFormatError if it is not a well-formed record."""
+    path, order, size = layout.path, layout.byteorder, layout.size
+    label, nextblock, label_offset = None, 0, fh.tell()
+    if layout.format == 2:
+        label, nextblock, label_offset = _read_label_record(fh, path, order, size, "?")
+    offset = fh.tell()
+    where = _label_text(label) if label else "#%d" % scan.blocknr
+    m1 = _read_int(fh, order)
+    if m1 is None:
+        raise _fread_error(path, where, offset, "file ends inside a block-size marker")
+    if m1 < 0:
+        raise _fread_error(path, where, offset, "negative block size %d in the leading marker" % m1)
+    spec = _identify(layout, label, m1, scan.expected, scan.optional, scan.forced, scan.blocknr,
+                     label_offset, offset)
+    name = spec.name if spec else (_label_text(label) if label else "?")
+    payload = offset + 4
+    if payload + m1 + 4 > size:
+        raise _fread_error(path, spec.name if spec else where, payload, "block of %d bytes (marker) runs "
+                           "past the end of the file (%d bytes)%s"
+                           % (m1, size, ": the file is truncated" if scan.expected else ""))
+    if spec is None:
+        dtype, ncomp, counts = np.dtype("V1"), 1, [0] * NTYPES
+    else:
+        dtype, ncomp, counts = _block_dtype(layout, spec, m1, offset)
+        if spec in scan.expected:
+            scan.expected.remove(spec)
+        if spec in scan.optional:
+            scan.optional = scan.optional[scan.optional.index(spec) + 1:]
+    fh.seek(payload + m1)
+    m2 = _read_int(fh, order)
+    if m2 != m1:
+        raise SnapshotFormatError(
+            path, "block markers disagree: leading %d, trailing %d (at byte %d)" % (m1, m2, payload + m1),
+            name, offset,
+            gadget_message="incorrect block-sizes detected!\nTask=0   blocknr=%d  blksize1=%d  blksize2=%d\n"
+            % (BLOCK_INDEX.get(name, scan.blocknr), m1, m2),
+            gadget_code=1889,
+        )
+    return BlockInfo(name, label or (spec.label if spec else b""), payload, m1, dtype, ncomp, counts,
+                     kind="block" if spec else "unknown", nextblock=nextblock)
 
 
 def _identify(layout, label, marker, expected, optional, forced, blocknr, label_offset, offset):
@@ -435,10 +492,27 @@ def _block_dtype(layout, spec, marker, offset):
     return np.dtype(layout.byteorder + code), spec.ncomp, counts
 
 
-def _scan_hdf5(path) -> FileLayout:
+@contextmanager
+def open_hdf5(path):
+    """`h5py.File(path, "r")`; a file HDF5 cannot open or read (truncated, damaged) raises
+    SnapshotFormatError naming it, with HDF5's own reason."""
     import h5py
 
-    with h5py.File(path, "r") as h5:
+    try:
+        h5 = h5py.File(path, "r")
+    except OSError as err:
+        raise SnapshotFormatError(path, "HDF5 cannot open the file: %s" % err, None, None) from None
+    with h5:
+        try:
+            yield h5
+        except SnapshotFormatError:
+            raise
+        except (OSError, KeyError, ValueError, TypeError) as err:
+            raise SnapshotFormatError(path, "damaged HDF5 file: %s" % err, None, None) from None
+
+
+def _scan_hdf5(path) -> FileLayout:
+    with open_hdf5(path) as h5:
         if "Header" not in h5:
             raise SnapshotFormatError(path, "HDF5 file without the group /Header", "HEAD", None)
         attrs = h5["Header"].attrs
@@ -495,9 +569,7 @@ def read_block(layout: FileLayout, name: str, ptype: int, start: int = 0, count:
     n_t = info.counts[ptype]
     count = n_t - start if count is None else count
     if layout.format == 3:
-        import h5py
-
-        with h5py.File(layout.path, "r") as h5:
+        with open_hdf5(layout.path) as h5:
             return h5["PartType%d" % ptype][BLOCK_BY_NAME[name].hdf5][start:start + count]
     before = sum(info.counts[:ptype])
     elem = info.dtype.itemsize * info.ncomp
@@ -518,7 +590,8 @@ class Snapshot:
     `header_raw` its 256 bytes; `data[name][t]` the array of block `name` for type t
     (concatenated over the files in file order; dtype as in the file, maybe big-endian);
     `file_npart` the per-file counts (so a multi-file set can be written back as it was);
-    `extra` unknown format-2 blocks as {label: [raw bytes per file]}.
+    `extra` the unknown blocks and trailing bytes of every file (:class:`ExtraData`, in file
+    order).
     """
 
     header: np.void
@@ -529,7 +602,7 @@ class Snapshot:
     paths: list = field(default_factory=list)
     file_npart: list = field(default_factory=list)
     file_headers: list = field(default_factory=list)
-    extra: dict = field(default_factory=dict)
+    extra: list = field(default_factory=list)
     block_order: list = field(default_factory=list)
 
     @property
@@ -601,9 +674,7 @@ def snapshot_files(path, fmt_hint=None):
 def _num_files(path):
     fmt, order = detect_format(path)
     if fmt == 3:
-        import h5py
-
-        with h5py.File(path, "r") as h5:
+        with open_hdf5(path) as h5:
             if "Header" not in h5:
                 raise SnapshotFormatError(path, "HDF5 file without the group /Header", "HEAD", None)
             return int(np.asarray(h5["Header"].attrs.get("NumFilesPerSnapshot", 1)))
@@ -623,12 +694,13 @@ def read_snapshot(path, block_names=None) -> Snapshot:
     layouts = [scan_file(p, block_names) for p in paths]
     first = layouts[0]
     data = {}
-    extra = {}
-    for layout in layouts:
+    extra = []
+    for filenr, layout in enumerate(layouts):
         _check_same_kind(first, layout)
         for info in layout.blocks:
             if not info.known:
-                extra.setdefault(info.label, []).append(_read_raw(layout, info))
+                raw = _read_raw(layout, info) if info.kind == "unknown" else None
+                extra.append(ExtraData(filenr, layout.path, info, raw))
                 continue
             for t in range(NTYPES):
                 if info.counts[t]:
@@ -643,6 +715,19 @@ def read_snapshot(path, block_names=None) -> Snapshot:
         file_headers=[l.header_raw for l in layouts], extra=extra,
         block_order=[i.name for i in first.blocks],
     )
+
+
+@dataclass
+class ExtraData:
+    """An unknown block (`raw`: its payload) or trailing bytes (`raw` None) of file `filenr`."""
+
+    filenr: int
+    path: str
+    info: BlockInfo
+    raw: Optional[bytes]
+
+    def describe(self) -> str:
+        return self.info.describe(self.path)
 
 
 def _check_same_kind(first, layout):
@@ -718,13 +803,16 @@ def make_header(template_raw: bytes, npart_file, npart_total, byteorder="<", num
     return np.array(header, dtype=HEADER_DTYPE).astype(header_dtype(byteorder)).tobytes()
 
 
-def write_snapshot(snap: Snapshot, path, fmt=None, nfiles=None, byteorder=None, file_npart=None):
+def write_snapshot(snap: Snapshot, path, fmt=None, nfiles=None, byteorder=None, file_npart=None, warn=None):
     """Write `snap` as format `fmt` (default: its own) into `nfiles` files named like GADGET-2
     (`path`, `path.N`, `.hdf5` appended for format 3); returns the list of names written.
 
     Headers keep every field of `snap.header` (including bytes 192–255) except the counts and
     num_files.  Byte order: `byteorder` ("<", ">"), default the snapshot's (HDF5: native).
-    Files are written under temporary names and renamed when complete.
+    Files are written under temporary names and renamed when complete.  Unknown blocks are
+    written back (after the known ones) only into formats 1/2 with the same files and counts
+    (a format-1 unknown block has no label, so only into format 1); they and trailing bytes are
+    otherwise left out, each announced by `warn(text)` if given.
     """
     fmt = snap.format if fmt is None else int(fmt)
     if fmt not in (1, 2, 3):
@@ -738,6 +826,7 @@ def write_snapshot(snap: Snapshot, path, fmt=None, nfiles=None, byteorder=None, 
     order = snap.byteorder if byteorder is None else byteorder
     names = snapshot_names(path, nfiles, fmt)
     same_layout = [list(c) for c in file_npart] == [list(c) for c in snap.file_npart]
+    kept = _extras_kept(snap, fmt, same_layout, warn)
     starts = [0] * NTYPES
     for f, name in enumerate(names):
         counts = file_npart[f]
@@ -748,7 +837,7 @@ def write_snapshot(snap: Snapshot, path, fmt=None, nfiles=None, byteorder=None, 
         else:
             header_le = make_header(template.tobytes(), counts, snap.npart, "<", nfiles)
         pieces = _file_pieces(snap, counts, starts)
-        extra = {label: parts[f] for label, parts in snap.extra.items() if f < len(parts)} if same_layout else {}
+        extra = [(item.info.label, item.raw) for item in kept if item.filenr == f]
         with AtomicFile(name) as tmp:
             if fmt == 3:
                 write_hdf5_file(tmp, header_le, pieces)
@@ -756,6 +845,24 @@ def write_snapshot(snap: Snapshot, path, fmt=None, nfiles=None, byteorder=None, 
                 write_binary_file(tmp, fmt, order, header_le, pieces, extra)
         starts = [starts[t] + counts[t] for t in range(NTYPES)]
     return names
+
+
+def _extras_kept(snap, fmt, same_layout, warn):
+    """The unknown blocks of `snap` that the output keeps; `warn` about the others."""
+    kept = []
+    for item in snap.extra:
+        if item.raw is None:
+            reason = "trailing bytes are not data of a block"
+        elif fmt == 3 or not same_layout:
+            reason = "unknown blocks are kept only in formats 1/2 with the same files and counts"
+        elif fmt == 2 and not item.info.label:
+            reason = "a format-1 unknown block has no label for format 2"
+        else:
+            kept.append(item)
+            continue
+        if warn is not None:
+            warn("%s: not written to the output (%s)" % (item.describe(), reason))
+    return kept
 
 
 def _file_pieces(snap, counts, starts):
@@ -807,7 +914,8 @@ def _label_record(fh, order, label, nextblock):
 
 
 def write_binary_file(path, fmt, order, header_le: bytes, pieces, extra=None):
-    """One format-1/2 file: header then the blocks of `pieces` in GADGET-2's order."""
+    """One format-1/2 file: header, the blocks of `pieces` in GADGET-2's order, then the
+    `extra` (label, payload) records."""
     header = np.frombuffer(header_le, HEADER_DTYPE, 1).astype(header_dtype(order)).tobytes()
     with open(path, "wb") as fh:
         if fmt == 2:
@@ -822,7 +930,7 @@ def write_binary_file(path, fmt, order, header_le: bytes, pieces, extra=None):
             if fmt == 2:
                 _label_record(fh, order, spec.label, nbytes + 8)
             _write_record(fh, order, parts, nbytes)
-        for label, raw in (extra or {}).items():
+        for label, raw in extra or ():
             if fmt == 2:
                 _label_record(fh, order, label, len(raw) + 8)
             _write_record(fh, order, [raw], len(raw))

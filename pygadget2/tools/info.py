@@ -3,7 +3,8 @@
 
 For every file of each snapshot given (a member of a multi-file set or its base name shows the
 whole set): format, byte order, the header fields, and one line per block with its label,
-dtype, byte offset of the payload, payload bytes and the particles of each type in it.
+dtype, byte offset of the payload, payload bytes and the particles of each type in it; unknown
+blocks and trailing bytes after the last block are listed as such, with their byte offset and size.
 """
 
 import argparse
@@ -27,16 +28,22 @@ def describe_file(layout: sf.FileLayout) -> str:
         value = h[name]
         text = " ".join(_fmt(v) for v in np.atleast_1d(value)) if count > 1 else _fmt(value)
         lines.append("  %-24s %s" % (name, text))
-    lines.append("  %-6s %-6s %-8s %12s %12s  %s" % ("block", "label", "dtype", "offset", "bytes",
+    lines.append("  %-8s %-6s %-8s %12s %12s  %s" % ("block", "label", "dtype", "offset", "bytes",
                                                       "particles per type 0..5"))
     for info in layout.blocks:
-        dtype = "%s%s" % (info.dtype.str, "x3" if info.ncomp == 3 else "")
+        dtype = "%s%s" % (info.dtype.str, "x3" if info.ncomp == 3 else "") if info.known else "-"
         offset = "-" if info.offset < 0 else str(info.offset)
         nbytes = "-" if layout.format == 3 else str(info.nbytes)
-        lines.append("  %-6s %-6r %-8s %12s %12s  %s" % (
-            info.name, info.label.decode("latin-1"), dtype, offset, nbytes,
-            " ".join("%d" % c for c in info.counts)))
+        label = repr(info.label.decode("latin-1")) if info.label else "-"
+        lines.append("  %-8s %-6s %-8s %12s %12s  %s" % (
+            info.name, label, dtype, offset, nbytes,
+            " ".join("%d" % c for c in info.counts) if info.known else _KIND_TEXT[info.kind]))
+    for info in layout.extras():
+        lines.append("  note: %s; GADGET-2 ignores it" % info.describe(layout.path))
     return "\n".join(lines)
+
+
+_KIND_TEXT = {"unknown": "unknown block", "trailing": "not a block (trailing bytes)"}
 
 
 def _fmt(value):
