@@ -882,7 +882,7 @@ def walk(tree, P, hsml, n_gas, targets, fsoft, theta, errtolforceacc, want_pot, 
 # dynamic updates (§3.5)
 # --------------------------------------------------------------------------------------------
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")  # C semantics: x/0 gives inf/NaN, as GADGET-2
 def kick_nodes_kernel(npart, nf, ni, vs, father_p, idx, dv, mass):
     """For each kicked particle `idx[q]`, every ancestor node gets `vs += dv·m/M_node`."""
     for q in range(idx.shape[0]):
