@@ -5,7 +5,10 @@ Snapshots: particles are matched by ID (so particle order does not matter); for 
 present in both (POS VEL MASS U RHO HSML POT ACCE ENDT TSTP; MASS from the MASS block or the
 mass table) the report gives max / median of |Δ| and of |Δ|/|a| (vectors: Euclidean norms) and
 the number of particles above the tolerance |Δ| > atol + rtol·|a|.  Header fields are compared
-too (counts, mass table, time, redshift, box, cosmology, flags, bytes 192–255).
+too, every field of every file (counts and totals with their high words, num_files, mass table,
+time, redshift, box, cosmology, flags, bytes 192–255).  An ID that occurs several times is
+matched in file order and reported; NaN equals NaN at the same place.  Unknown blocks are
+compared byte for byte; trailing bytes after the last block are named, not judged.
 
 OutputDirs: every snapshot (set) present in either directory, plus energy.txt, info.txt,
 timings.txt and cpu.txt line by line: numbers (anything that parses as a C float, including
@@ -72,10 +75,17 @@ class SnapshotComparison:
     only_a: int = 0
     only_b: int = 0
     type_mismatch: int = 0
-    duplicate_ids: int = 0
+    duplicates_a: int = 0  # particles whose ID occurred before in A (matched in file order)
+    duplicates_b: int = 0
     header: list = field(default_factory=list)  # (field, value A, value B)
     fields: list = field(default_factory=list)  # FieldDiff
     missing: list = field(default_factory=list)  # (field, "A"|"B") present in only one
+    extra: list = field(default_factory=list)  # unknown blocks that differ (text)
+    notes: list = field(default_factory=list)  # trailing bytes, not judged (text)
+
+    @property
+    def duplicate_ids(self):
+        return self.duplicates_a + self.duplicates_b
 
     def field(self, name) -> Optional[FieldDiff]:
         return next((f for f in self.fields if f.name == name), None)
@@ -83,7 +93,7 @@ class SnapshotComparison:
     @property
     def ok(self):
         return (not self.header and self.only_a == 0 and self.only_b == 0 and self.type_mismatch == 0
-                and not self.missing and all(f.ok for f in self.fields))
+                and not self.missing and not self.extra and all(f.ok for f in self.fields))
 
     def format(self) -> str:
         out = ["snapshot A: %s  (%d particles)" % (self.a, self.n_a),
@@ -94,11 +104,14 @@ class SnapshotComparison:
                 out.append("  %-24s A=%s  B=%s" % (name, va, vb))
         else:
             out.append("header: identical")
-        out.append("particles: %d matched by ID, %d only in A, %d only in B, %d with another type%s"
-                   % (self.n_matched, self.only_a, self.only_b, self.type_mismatch,
-                      ", %d duplicate IDs" % self.duplicate_ids if self.duplicate_ids else ""))
+        out.append("particles: %d matched by ID, %d only in A, %d only in B, %d with another type"
+                   % (self.n_matched, self.only_a, self.only_b, self.type_mismatch))
+        if self.duplicate_ids:
+            out.append("duplicate IDs: %d particle(s) in A and %d in B repeat an earlier ID; "
+                       "repeats are matched in file order" % (self.duplicates_a, self.duplicates_b))
         for name, side in self.missing:
             out.append("block %s only in %s" % (name, side))
+        out += self.extra + ["note: %s (not compared)" % note for note in self.notes]
         if self.fields:
             out.append("%-5s %8s %11s %11s %11s %11s %13s %7s  %s" % (
                 "field", "n", "max|d|", "median|d|", "max rel", "median rel", "rtol/atol", "over", "status"))
@@ -114,48 +127,92 @@ def _as_snapshot(x):
     return x if isinstance(x, sf.Snapshot) else sf.read_snapshot(x)
 
 
-def _ids_and_values(snap, name):
-    """(ids, types, values as float64) of block `name` over all types that have it."""
-    ids, types, vals = [], [], []
-    for t in range(sf.NTYPES):
-        if snap.npart[t] == 0:
-            continue
-        if name == "MASS":
-            v = snap.masses(t)
-        else:
-            v = snap.get(name, t)
-            if v is None:
-                continue
-        ids.append(np.asarray(snap.get("ID", t)).astype(np.uint64))
-        types.append(np.full(snap.npart[t], t, np.int8))
-        vals.append(np.asarray(v, dtype=np.float64))
-    if not ids:
+def _present_types(snap):
+    return [t for t in range(sf.NTYPES) if snap.npart[t] > 0]
+
+
+def _particles(snap):
+    """(ids as uint64, types) of all particles: types in order, file order within a type."""
+    types = _present_types(snap)
+    if not types:
+        return np.zeros(0, np.uint64), np.zeros(0, np.int8)
+    ids = np.concatenate([np.asarray(snap.get("ID", t)).astype(np.uint64) for t in types])
+    return ids, np.concatenate([np.full(snap.npart[t], t, np.int8) for t in types])
+
+
+def _values(snap, name):
+    """(float64 values aligned with :func:`_particles`, mask of the particles that have them),
+    or None when no type has block `name`; MASS comes from the MASS block or the mass table."""
+    ncomp = sf.BLOCK_BY_NAME[name].ncomp
+    values, has = [], []
+    for t in _present_types(snap):
+        v = snap.masses(t) if name == "MASS" else snap.get(name, t)
+        n = snap.npart[t]
+        has.append(np.full(n, v is not None))
+        values.append(np.asarray(v, np.float64) if v is not None
+                      else np.full((n, 3) if ncomp == 3 else n, np.nan))
+    if not any(h.any() for h in has):
         return None
-    return np.concatenate(ids), np.concatenate(types), np.concatenate(vals)
+    return np.concatenate(values), np.concatenate(has)
+
+
+def occurrences(ids):
+    """For each element, how many earlier elements carry the same ID (0 for its first one)."""
+    order = np.argsort(ids, kind="stable")
+    ranked = ids[order]
+    index = np.arange(len(ids))
+    starts = np.ones(len(ids), bool)
+    starts[1:] = ranked[1:] != ranked[:-1]
+    first = np.maximum.accumulate(np.where(starts, index, 0)) if len(ids) else index
+    result = np.empty(len(ids), np.int64)
+    result[order] = index - first
+    return result
+
+
+def match_ids(ids_a, ids_b):
+    """(ia, ib): the k-th particle with a given ID in A paired with the k-th with it in B."""
+    occ_a, occ_b = occurrences(ids_a), occurrences(ids_b)
+    _, dense = np.unique(np.concatenate([ids_a, ids_b]), return_inverse=True)
+    width = int(max(occ_a.max(initial=0), occ_b.max(initial=0))) + 1
+    key = dense.astype(np.int64) * width + np.concatenate([occ_a, occ_b])
+    _, ia, ib = np.intersect1d(key[:len(ids_a)], key[len(ids_a):], assume_unique=True, return_indices=True)
+    return ia, ib
+
+
+def _header_records(snap):
+    return [np.frombuffer(raw, sf.header_dtype(snap.byteorder), 1)[0] for raw in snap.file_headers]
 
 
 def _header_diffs(a, b, rtol):
-    diffs = []
-    ha, hb = a.header, b.header
-    checks = [("npart (all files)", a.npart, b.npart)]
-    for name, _code, _count in sf.HEADER_FIELDS:
-        if name in ("npart", "npartTotal", "npartTotalHighWord", "num_files"):
-            continue
-        va, vb = ha[name], hb[name]
-        if name == "fill":
-            va, vb = bytes(va).hex(), bytes(vb).hex()
-            if a.format == 3 or b.format == 3:  # HDF5 keeps only 20 of the 60 bytes
-                va, vb = va[:40], vb[:40]
-        checks.append((name, va, vb))
-    for name, va, vb in checks:
-        if isinstance(va, str):
-            same = va == vb
-        else:
-            xa, xb = np.asarray(va, np.float64), np.asarray(vb, np.float64)
-            same = bool(np.all((xa == xb) | (np.abs(xa - xb) <= rtol * np.abs(xa))))
-        if not same:
-            diffs.append((name, _show(va), _show(vb)))
-    return diffs
+    """Every header field: file by file when both have as many files, else the first files'
+    headers with the per-file counts replaced by their sums over the files."""
+    ha, hb = _header_records(a), _header_records(b)
+    hdf5 = a.format == 3 or b.format == 3  # HDF5 keeps only 20 of the 60 fill bytes
+    if len(ha) == len(hb):
+        pairs = [(k, x, y) for k, (x, y) in enumerate(zip(ha, hb))]
+        checks = []
+    else:
+        pairs = [(0, ha[0], hb[0])]
+        checks = [("npart (all files)", a.npart, b.npart)]
+    for filenr, xa, xb in pairs:
+        suffix = " (file %d)" % filenr if len(pairs) > 1 else ""
+        for name, _code, _count in sf.HEADER_FIELDS:
+            if name == "npart" and len(ha) != len(hb):
+                continue
+            va, vb = xa[name], xb[name]
+            if name == "fill":
+                va, vb = bytes(va).hex(), bytes(vb).hex()
+                if hdf5:
+                    va, vb = va[:40], vb[:40]
+            checks.append((name + suffix, va, vb))
+    return [(name, _show(va), _show(vb)) for name, va, vb in checks if not _same_value(va, vb, rtol)]
+
+
+def _same_value(va, vb, rtol):
+    if isinstance(va, str):
+        return va == vb
+    xa, xb = np.asarray(va, np.float64), np.asarray(vb, np.float64)
+    return bool(np.all((xa == xb) | (np.isnan(xa) & np.isnan(xb)) | (np.abs(xa - xb) <= rtol * np.abs(xa))))
 
 
 def _show(value):
@@ -166,11 +223,32 @@ def _show(value):
     return repr(value) if isinstance(value, float) else str(value)
 
 
+def _extra_diffs(sa, sb):
+    """(differences of the unknown blocks, notes on trailing bytes) of two snapshots."""
+    blocks_a = [e for e in sa.extra if e.raw is not None]
+    blocks_b = [e for e in sb.extra if e.raw is not None]
+    diffs = []
+    for k in range(max(len(blocks_a), len(blocks_b))):
+        if k >= len(blocks_a) or k >= len(blocks_b):
+            item, side = (blocks_a[k], "A") if k < len(blocks_a) else (blocks_b[k], "B")
+            diffs.append("%s only in %s" % (item.describe(), side))
+            continue
+        x, y = blocks_a[k], blocks_b[k]
+        labels_differ = x.info.label and y.info.label and x.info.label != y.info.label
+        if x.raw != y.raw or labels_differ:
+            diffs.append("unknown blocks differ: A %s, B %s" % (x.describe(), y.describe()))
+    notes = ["%s: %s" % (side, e.describe()) for side, snap in (("A", sa), ("B", sb))
+             for e in snap.extra if e.raw is None]
+    return diffs, notes
+
+
 def compare_snapshots(a, b, rtol=0.0, atol=0.0, tolerances=None, header_rtol=0.0) -> SnapshotComparison:
     """Compare snapshot `a` with `b` (paths or :class:`~pygadget2.snapformat.Snapshot`).
 
     `tolerances` maps a field name to a :class:`Tolerance` (or an (rtol, atol) pair) overriding
     the global `rtol`/`atol`.  Relative differences are |Δ|/|a|, a's value as the reference.
+    Particles are matched by ID; an ID that occurs several times is matched in file order
+    (its k-th particle in A with its k-th in B).  NaN equals NaN at the same place.
     """
     tolerances = dict(tolerances or {})
     sa, sb = _as_snapshot(a), _as_snapshot(b)
@@ -178,58 +256,53 @@ def compare_snapshots(a, b, rtol=0.0, atol=0.0, tolerances=None, header_rtol=0.0
                              str(b if not isinstance(b, sf.Snapshot) else sb.paths[0] if sb.paths else "B"),
                              n_a=sum(sa.npart), n_b=sum(sb.npart))
     rep.header = _header_diffs(sa, sb, header_rtol)
-    base_a, base_b = _ids_and_values(sa, "POS"), _ids_and_values(sb, "POS")
-    if base_a is None or base_b is None:
-        return rep
-    ids_a, ids_b = base_a[0], base_b[0]
-    rep.duplicate_ids = (len(ids_a) - len(np.unique(ids_a))) + (len(ids_b) - len(np.unique(ids_b)))
-    common, ia, ib = np.intersect1d(ids_a, ids_b, assume_unique=False, return_indices=True)
-    rep.n_matched = len(common)
-    rep.only_a = len(ids_a) - len(common)
-    rep.only_b = len(ids_b) - len(common)
-    rep.type_mismatch = int(np.count_nonzero(base_a[1][ia] != base_b[1][ib]))
+    rep.extra, rep.notes = _extra_diffs(sa, sb)
+    (ids_a, types_a), (ids_b, types_b) = _particles(sa), _particles(sb)
+    ia, ib = match_ids(ids_a, ids_b)
+    rep.duplicates_a = int(np.count_nonzero(occurrences(ids_a)))
+    rep.duplicates_b = int(np.count_nonzero(occurrences(ids_b)))
+    rep.n_matched = len(ia)
+    rep.only_a = len(ids_a) - len(ia)
+    rep.only_b = len(ids_b) - len(ib)
+    rep.type_mismatch = int(np.count_nonzero(types_a[ia] != types_b[ib]))
     for name in FIELDS:
-        has_a = name == "MASS" or name in sa.data
-        has_b = name == "MASS" or name in sb.data
-        if has_a != has_b:
-            rep.missing.append((name, "A" if has_a else "B"))
+        va, vb = _values(sa, name), _values(sb, name)
+        if (va is None) != (vb is None):
+            rep.missing.append((name, "A" if va is not None else "B"))
             continue
-        if not has_a:
+        if va is None:
             continue
         tol = tolerances.get(name, Tolerance(rtol, atol))
         if not isinstance(tol, Tolerance):
             tol = Tolerance(*tol)
-        diff = _field_diff(name, _ids_and_values(sa, name), _ids_and_values(sb, name), tol)
-        if diff is not None:
-            rep.fields.append(diff)
+        rep.fields.append(_field_diff(name, va, vb, ia, ib, ids_a, tol))
     return rep
 
 
-def _field_diff(name, va, vb, tol):
-    if va is None or vb is None:
-        return None
-    common, ia, ib = np.intersect1d(va[0], vb[0], return_indices=True)
-    x, y = va[2][ia], vb[2][ib]
+def _field_diff(name, va, vb, ia, ib, ids_a, tol):
+    """Differences of one field over the matched particles that have it on both sides."""
+    valid = va[1][ia] & vb[1][ib]
+    x, y, ids = va[0][ia][valid], vb[0][ib][valid], ids_a[ia][valid]
+    equal = (x == y) | (np.isnan(x) & np.isnan(y))
     if x.ndim == 2:
-        d = np.sqrt(np.sum((y - x) ** 2, axis=1))
+        same = np.all(equal, axis=1)
+        with np.errstate(invalid="ignore"):
+            d = np.sqrt(np.sum((y - x) ** 2, axis=1))
         ref = np.sqrt(np.sum(x ** 2, axis=1))
     else:
-        d = np.abs(y - x)
+        same = equal
+        with np.errstate(invalid="ignore"):
+            d = np.abs(y - x)
         ref = np.abs(x)
-    same = (x == y) if x.ndim == 1 else np.all(x == y, axis=1)  # also NaN == NaN below
-    nan_same = (np.isnan(x) & np.isnan(y)) if x.ndim == 1 else np.all(np.isnan(x) & np.isnan(y), axis=1)
-    d = np.where(same | nan_same, 0.0, d)
+    d = np.where(same, 0.0, np.where(np.isnan(d), np.inf, d))
     with np.errstate(divide="ignore", invalid="ignore"):
         rel = np.where(d == 0, 0.0, d / ref)
-    over = ~(d <= tol.atol + tol.rtol * ref)
+        over = ~same & ~(d <= tol.atol + tol.rtol * ref)
     n = len(d)
-    worst = int(common[np.argmax(np.where(np.isnan(d), np.inf, d))]) if n else None
-    return FieldDiff(
-        name, n,
-        float(np.nanmax(d)) if n else 0.0, float(np.nanmedian(d)) if n else 0.0,
-        float(np.nanmax(rel)) if n else 0.0, float(np.nanmedian(rel)) if n else 0.0,
-        int(np.count_nonzero(over)), tol, worst,
-    )
+    if n == 0:
+        return FieldDiff(name, 0, 0.0, 0.0, 0.0, 0.0, 0, tol, None)
+    return FieldDiff(name, n, float(np.max(d)), float(np.median(d)), float(np.nanmax(rel)),
+                     float(np.nanmedian(rel)), int(np.count_nonzero(over)), tol, int(ids[np.argmax(d)]))
 
 
 # --- logs ----------------------------------------------------------------------------------
