@@ -5,10 +5,14 @@ Each rank computes its own block values exactly as `fill_write_buffer` does (inc
 rounding after every partial sum of the output velocity), hands them to the master rank of its
 file (`distribute_file`), and the masters write their files in rounds of
 NumFilesWrittenInParallel.  The file layout comes from :mod:`pygadget2.snapformat`; every file
-is written under a hidden temporary name and renamed when complete (crash safety).
+is written under a hidden temporary name and renamed when complete (crash safety,
+:mod:`pygadget2.atomicwrite`; stale temporary files of killed earlier runs are removed).  A
+failed write ends the run with GADGET-2's message first, then the file and the OS's reason.
 """
 
 import math
+import os
+import re
 import sys
 import time
 
@@ -16,6 +20,7 @@ import numpy as np
 
 from . import snapformat as sf
 from .allvars import gamma_of
+from .atomicwrite import AtomicFile, WriteError, remove_stale_temps
 from .endrun import EndRun
 from .read_ic import distribute_file
 
@@ -200,6 +205,9 @@ def savepositions(run, num) -> None:
     if comm.rank == 0:
         _print("\nwriting snapshot file... \n")
     check_output_options(run)
+    if comm.rank == 0:  # temporary files of this run's snapshots left by a killed earlier run
+        head, base = os.path.split(p.OutputDir + p.SnapshotFileBase)
+        remove_stale_temps(head, re.escape(base) + r"_\d{3,}(?:\.\d+)?(?:\.hdf5)?")
     fmt = int(p.SnapFormat)
     nfiles = int(p.NumFilesPerSnapshot)
     n_type = np.bincount(run.P.type, minlength=sf.NTYPES).astype(np.int64)
@@ -232,11 +240,22 @@ def _write_file(run, name, fmt, contributions, totals):
     header = _header(run, counts, totals, fmt)
     path = name + (".hdf5" if fmt == 3 else "")
     try:
-        with sf.AtomicFile(path) as tmp:
+        with AtomicFile(path) as tmp:
             if fmt == 3:
                 sf.write_hdf5_file(tmp, header, pieces)
             else:
                 sf.write_binary_file(tmp, fmt, "<" if sys.byteorder == "little" else ">", header, pieces)
-    except OSError as err:
-        raise EndRun(123, "can't open file `%s' for writing snapshot.\npygadget2: %s\n" % (path, err),
-                     collective=False)
+    except WriteError as err:
+        raise write_error(err, run.comm.rank, fmt)
+
+
+def write_error(err: WriteError, task, fmt) -> EndRun:
+    """GADGET-2's message for a failed snapshot write (formats 1/2: fopen fails -> "can't open
+    file", fwrite fails -> "I/O error (fwrite)" with strerror; HDF5: none), then ours."""
+    ours = "pygadget2: %s\n" % err
+    if fmt == 3:
+        return EndRun(777 if err.stage != "open" else 123, ours, collective=False)
+    if err.stage == "open":
+        return EndRun(123, "can't open file `%s' for writing snapshot.\n%s" % (err.path, ours), collective=False)
+    return EndRun(777, "I/O error (fwrite) on task=%d has occured: %s\n%s" % (task, err.reason, ours),
+                  collective=False)

@@ -29,6 +29,7 @@ import sys
 from typing import Dict, List
 
 from .allvars import MAXLEN_FILENAME, MAXLEN_OUTPUTLIST
+from .atomicwrite import os_reason
 from .endrun import EndRun
 from .logs import c_g
 
@@ -201,32 +202,45 @@ def read_parameter_file(path, ntask: int = 1, cfg=None, out=None, err=None) -> P
 
 
 def _parse(data: bytes, params: Parameters, report: _Report, used_path: str):
-    """The tag loop; returns the dict of accepted tags (None if the usedvalues file failed)."""
+    """The tag loop; returns the dict of accepted tags (None if the usedvalues file failed).
+    A write error after the open (a full disk) is noted with the OS's reason; GADGET-2 does not
+    check its fprintf calls and goes on, and so does this."""
     try:
         used = open(used_path, "wb")
     except OSError as exc:
         report.gadget("error opening file '%s' \n" % used_path)
         report.note(used_path, "cannot write: %s (GADGET-2 then reads no tag at all)" % exc.strerror)
         return None
+    lines: List[bytes] = []
+    seen = _parse_tags(data, params, report, lines)
+    try:
+        with used:
+            used.write(b"".join(lines))
+    except OSError as exc:
+        report.note(used_path, "cannot write: %s" % os_reason(exc))
+    return seen
+
+
+def _parse_tags(data: bytes, params: Parameters, report: _Report, lines: List[bytes]):
+    """Store every accepted tag, appending its usedvalues line to `lines`; returns them by line."""
     seen: Dict[str, int] = {}
-    with used:
-        for lineno, chunk, continued in _split_fgets(data):
-            tokens = chunk.split()
-            if len(tokens) < 2 or tokens[0][:1] == b"%":
-                continue
-            where = "%s:%d" % (params.parameter_file, lineno)
-            if continued:
-                report.note(where, "line longer than 199 characters: GADGET-2 reads the rest "
-                                   "as a new line")
-            tag = tokens[0].decode("latin-1")
-            if tag not in TAG_TYPES or tag in seen:
-                report.gadget("Error in file %s:   Tag '%s' not allowed or multiple defined.\n"
-                              % (params.parameter_file, tag))
-                report.note(where, _unknown_reason(tag, seen, params.parameter_file))
-                continue
-            seen[tag] = lineno
-            params.tag_lines[tag] = lineno
-            used.write(_store(params, tag, tokens[1], where, report))
+    for lineno, chunk, continued in _split_fgets(data):
+        tokens = chunk.split()
+        if len(tokens) < 2 or tokens[0][:1] == b"%":
+            continue
+        where = "%s:%d" % (params.parameter_file, lineno)
+        if continued:
+            report.note(where, "line longer than 199 characters: GADGET-2 reads the rest "
+                               "as a new line")
+        tag = tokens[0].decode("latin-1")
+        if tag not in TAG_TYPES or tag in seen:
+            report.gadget("Error in file %s:   Tag '%s' not allowed or multiple defined.\n"
+                          % (params.parameter_file, tag))
+            report.note(where, _unknown_reason(tag, seen, params.parameter_file))
+            continue
+        seen[tag] = lineno
+        params.tag_lines[tag] = lineno
+        lines.append(_store(params, tag, tokens[1], where, report))
     return seen
 
 
@@ -281,7 +295,7 @@ def _copy_usedvalues(used_path: str, params: Parameters, report: _Report):
     except OSError as exc:
         report.note(params.where("OutputDir"), "cannot write '%s': %s (GADGET-2's cp fails the "
                                                "same way; the run will stop when the log files "
-                                               "are opened)" % (target, exc.strerror))
+                                               "are opened)" % (target, os_reason(exc)))
 
 
 def _read_outputlist(params: Parameters, report: _Report, out):

@@ -15,6 +15,7 @@ converted to the compiled ID/FLOAT types.  Bad files end the run with GADGET-2's
 and endrun code first, followed by a line `pygadget2: ...` naming file, block and byte offset.
 """
 
+import math
 import os
 import sys
 
@@ -165,6 +166,7 @@ def check_ic_files(run, fname, fmt, num_files) -> None:
         try:
             layouts = [_scan_ic_file(name, fmt) for name in names]
             _check_totals(layouts)
+            check_time_span(run, layouts[0])
         except EndRun as stop:
             problem = stop
         else:
@@ -175,6 +177,31 @@ def check_ic_files(run, fname, fmt, num_files) -> None:
     problem = run.comm.bcast(problem, root=0)
     if problem is not None:
         raise problem
+
+
+def check_time_span(run, layout) -> None:
+    """The run starts at TimeBegin (RestartFlag 0) or at the snapshot's time (RestartFlag 2) and
+    must end later, at a finite TimeMax; a comoving start is a scale factor > 0.  (GADGET-2 runs
+    on with such values -- also with TimeMax `abc`, which atof reads as 0 -- and stops at its
+    first step with error 818, or integrates nonsense.)"""
+    p = run.params
+    if run.restart_flag == 2:
+        begin = float(layout.header["time"])
+        start = "the time %s of the snapshot '%s' (header field time) RestartFlag 2 starts from" % (
+            _g(begin), layout.path)
+    else:
+        begin = float(p.TimeBegin)
+        start = "TimeBegin (%s) = %s" % (p.where("TimeBegin"), _g(begin))
+    tmax = float(p.TimeMax)
+    problem = None
+    if p.ComovingIntegrationOn and not begin > 0:
+        problem = "with ComovingIntegrationOn the start is a scale factor and must be larger than 0, " \
+                  "but it is %s" % start
+    elif not (math.isfinite(begin) and math.isfinite(tmax) and tmax > begin):
+        problem = "TimeMax (%s) = %s must be a finite time later than %s: there is no time span to " \
+                  "integrate (GADGET-2 runs on and ends at its first step with error 818)" % (p.where("TimeMax"), _g(tmax), start)
+    if problem:
+        raise EndRun(1, "pygadget2: %s.\n" % problem, collective=True)
 
 
 def _warn(text):

@@ -12,7 +12,8 @@ types, presence rule).  On top of it:
   (header fields, raw header bytes, blocks by name and particle type, format / byte order / ID
   width / float width detected);
 * :func:`write_snapshot` – a :class:`Snapshot` to format 1, 2 or 3, one file or several,
-  either byte order, each file written under a hidden temporary name and renamed when complete.
+  either byte order, each file written under a hidden temporary name and renamed when complete
+  (:mod:`pygadget2.atomicwrite`; an OS error is a `WriteError` naming the file and the reason).
 
 Extensions over GADGET-2 (which reads native byte order only, fixed float/ID widths): the byte
 order is detected from the first record marker, 8-byte IDs and 8-byte float blocks are detected
@@ -27,6 +28,8 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
+
+from .atomicwrite import AtomicFile
 
 NTYPES = 6
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
@@ -755,34 +758,6 @@ def snapshot_names(base, nfiles, fmt):
     return [base + suffix]
 
 
-def temp_name(path):
-    """The hidden temporary name a file is written under before being renamed to `path`."""
-    head, tail = os.path.split(str(path))
-    return os.path.join(head, ".%s.tmp%d" % (tail, os.getpid()))
-
-
-class AtomicFile:
-    """Context manager: a path to write to (hidden temp name) that is renamed to `path` on
-    success and removed on error, so the real name never holds a torn file."""
-
-    def __init__(self, path):
-        self.path = str(path)
-        self.tmp = temp_name(self.path)
-
-    def __enter__(self):
-        return self.tmp
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            os.replace(self.tmp, self.path)
-        else:
-            try:
-                os.remove(self.tmp)
-            except OSError:
-                pass
-        return False
-
-
 def split_counts(npart, nfiles):
     """Per-file counts for spreading `npart` over `nfiles` (type by type, the first files one more)."""
     return [[npart[t] // nfiles + (1 if f < npart[t] % nfiles else 0) for t in range(NTYPES)]
@@ -903,7 +878,7 @@ def _write_array(fh, array, order):
         for i in range(0, len(flat), step):
             fh.write(np.ascontiguousarray(flat[i:i + step], dtype=target).tobytes())
     else:
-        array.tofile(fh) if hasattr(fh, "fileno") else fh.write(array.tobytes())
+        fh.write(array.data)  # not tofile: its short-write error has no errno ("No space left")
 
 
 def _label_record(fh, order, label, nextblock):

@@ -10,6 +10,7 @@ from pygadget2 import read_ic, snapformat as sf
 from pygadget2.allvars import Run
 from pygadget2.comm import SerialComm
 from pygadget2.endrun import EndRun
+from pygadget2.parameters import Parameters
 
 
 class FakeComm(SerialComm):
@@ -26,9 +27,12 @@ class FakeComm(SerialComm):
         return self.tape.pop(0)
 
 
-def make_run(ic_format=1, alloc=1.5, init_temp=0.0, restart_flag=0, comm=None, **cfg_flags):
-    params = SimpleNamespace(ICFormat=ic_format, PartAllocFactor=alloc, InitGasTemp=init_temp,
-                             NumFilesWrittenInParallel=1)
+def make_run(ic_format=1, alloc=1.5, init_temp=0.0, restart_flag=0, comm=None, time_begin=0.0, time_max=10.0,
+             comoving=0, **cfg_flags):
+    params = Parameters("test.param")
+    params.__dict__.update(ICFormat=ic_format, PartAllocFactor=alloc, InitGasTemp=init_temp,
+                           NumFilesWrittenInParallel=1, TimeBegin=time_begin, TimeMax=time_max,
+                           ComovingIntegrationOn=comoving)
     cfg = SimpleNamespace(FLOAT_DTYPE=np.float32, ID_DTYPE=np.uint32, HAVE_HDF5=True, **cfg_flags)
     units = SimpleNamespace(MinEgySpec=0.0, UnitMass_in_g=1.989e43, UnitEnergy_in_cgs=1.989e53)
     return Run(params=params, cfg=cfg, comm=comm or SerialComm(), units=units, restart_flag=restart_flag)

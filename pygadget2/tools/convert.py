@@ -6,6 +6,9 @@ under a hidden temporary name and renamed when complete: bad input never overwri
 OUT is a base name in GADGET-2's sense: `OUT` or `OUT.N` (multi-file), `.hdf5` appended for
 format 3.  The header (including the carried-over bytes 192–255) is kept; converting between
 formats 1 and 2 gives exactly the file GADGET-2 would have written in the other format.
+Unknown blocks are kept where the output format can hold them (see
+:func:`pygadget2.snapformat.write_snapshot`); what is left out is named on stderr.  A failed
+write names the file and the OS's reason ("No space left on device").
 """
 
 import argparse
@@ -16,13 +19,18 @@ from .. import snapformat as sf
 BYTEORDERS = {"little": "<", "big": ">", "native": "=", "keep": None}
 
 
-def convert(src, dst, fmt=None, byteorder=None, nfiles=None):
-    """Convert snapshot `src` to `dst`; returns the names written."""
+def convert(src, dst, fmt=None, byteorder=None, nfiles=None, warn=None):
+    """Convert snapshot `src` to `dst`; returns the names written.  `warn(text)` is told about
+    unknown blocks and trailing bytes of `src` that the output leaves out."""
     snap = sf.read_snapshot(src)
     order = byteorder
     if order == "=":
         order = "<" if sys.byteorder == "little" else ">"
-    return sf.write_snapshot(snap, dst, fmt=fmt, nfiles=nfiles, byteorder=order)
+    return sf.write_snapshot(snap, dst, fmt=fmt, nfiles=nfiles, byteorder=order, warn=warn)
+
+
+def _warn(text):
+    print("pygadget2-convert: warning: %s" % text, file=sys.stderr)
 
 
 def main(argv=None) -> int:
@@ -39,7 +47,7 @@ def main(argv=None) -> int:
     if args.nfiles is not None and args.nfiles < 1:
         parser.error("--nfiles must be >= 1")
     try:
-        names = convert(args.input, args.output, args.format, BYTEORDERS[args.byteorder], args.nfiles)
+        names = convert(args.input, args.output, args.format, BYTEORDERS[args.byteorder], args.nfiles, _warn)
     except (sf.SnapshotFormatError, OSError) as err:
         print("pygadget2-convert: %s" % err, file=sys.stderr)
         return 2
