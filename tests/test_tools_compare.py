@@ -4,6 +4,7 @@ import os
 import shutil
 
 import numpy as np
+import pytest
 
 from pygadget2 import snapformat as sf
 from pygadget2.tools import compare
@@ -88,3 +89,73 @@ def test_log_tokens():
     text, numbers = compare.split_tokens("Step= 3  t= 0.00585938  dt= -nan PE0=1e-05")
     assert text == "Step= # t= # dt= # PE#=#"
     assert numbers[:2] == [3.0, 0.00585938] and np.isnan(numbers[2]) and numbers[3:] == [0.0, 1e-05]
+
+
+def _small_with_duplicates_and_nan(tmp_path):
+    from small_ics import small_snapshot
+
+    snap = small_snapshot(n=20)
+    ids, pos, vel = snap.data["ID"][1], snap.data["POS"][1], snap.data["VEL"][1]
+    ids[[4, 9, 15]] = 7  # ID 7 four times (particles 6, 4, 9, 15 in file order)
+    pos[3, 1] = np.nan
+    vel[11] = np.nan
+    (path,) = sf.write_snapshot(snap, tmp_path / "dup")
+    return snap, path
+
+
+def test_file_with_duplicate_ids_and_nan_equals_itself(tmp_path, capsys):
+    snap, path = _small_with_duplicates_and_nan(tmp_path)
+    rep = compare.compare_snapshots(path, path)
+    assert rep.ok and rep.n_matched == 20 and rep.only_a == rep.only_b == 0
+    assert (rep.duplicates_a, rep.duplicates_b) == (3, 3)
+    assert all(f.n_over == 0 and f.max_abs == 0 for f in rep.fields)
+    assert compare.main([path, path]) == 0
+    out = capsys.readouterr().out
+    assert "duplicate IDs: 3 particle(s) in A and 3 in B repeat an earlier ID" in out and "RESULT: OK" in out
+    # the same particles in another file order: duplicates match in file order, NaN stays NaN
+    order = np.r_[np.arange(20)[::-1]]
+    for name in ("POS", "VEL", "ID"):
+        snap.data[name][1] = snap.data[name][1][order]
+    (other,) = sf.write_snapshot(snap, tmp_path / "reversed", fmt=3)
+    rep = compare.compare_snapshots(path, other)
+    assert rep.n_matched == 20  # the NaN of the unique IDs 4 and 12 compare equal, but the four
+    assert rep.field("POS").n_over == rep.field("VEL").n_over == 4  # ID 7s pair in reverse
+
+
+def test_nan_on_one_side_only_is_a_difference(tmp_path):
+    snap, path = _small_with_duplicates_and_nan(tmp_path)
+    snap.data["POS"][1][3, 1] = 0.5
+    (other,) = sf.write_snapshot(snap, tmp_path / "other")
+    rep = compare.compare_snapshots(path, other)
+    pos = rep.field("POS")
+    assert not rep.ok and pos.n_over == 1 and pos.max_abs == np.inf and pos.worst_id == int(snap.data["ID"][1][3])
+
+
+@pytest.mark.parametrize("field_name,value", [("npartTotal", [0, 0, 0, 0, 0, 0]),
+                                              ("npartTotalHighWord", [0, 1, 0, 0, 0, 0]),
+                                              ("num_files", 2)])
+def test_every_header_field_is_compared(tmp_path, field_name, value):
+    from small_ics import small_snapshot
+
+    snap = small_snapshot(n=20)
+    (path,) = sf.write_snapshot(snap, tmp_path / "a")
+    snap.header[field_name] = value
+    snap.header_raw = snap.file_headers[0] = snap.header.tobytes()
+    (other,) = sf.write_snapshot(snap, tmp_path / "b")
+    rep = compare.compare_snapshots(path, other)
+    assert [h[0] for h in rep.header] == [field_name] and not rep.ok
+
+
+def test_multi_file_headers_compared_file_by_file(shared_dir, tmp_path):
+    src = os.path.join(shared_dir, "reference/ICs/lcdm_gas_littleendian.dat")
+    snap = sf.read_snapshot(src)
+    sf.write_snapshot(snap, tmp_path / "two", nfiles=2)
+    names = sf.write_snapshot(snap, tmp_path / "changed", nfiles=2)
+    assert compare.compare_snapshots(tmp_path / "two", tmp_path / "changed").ok
+    data = bytearray(open(names[1], "rb").read())
+    data[4 + 96:4 + 100] = np.array([1], "<u4").tobytes()  # npartTotal[0] of file 1
+    open(names[1], "wb").write(bytes(data))
+    rep = compare.compare_snapshots(tmp_path / "two.0", names[1])  # a member names the whole set
+    assert ["npartTotal (file 1)"] == [h[0] for h in rep.header]
+    # against the single file: the sums of the counts and the first header's fields
+    assert [h[0] for h in compare.compare_snapshots(src, tmp_path / "two").header] == ["num_files"]
