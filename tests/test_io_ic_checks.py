@@ -71,6 +71,17 @@ def test_all_masses_zero(tmp_path):
     read_ic.read_ic(make_run(), str(path))
 
 
+def test_a_node_of_massless_particles_gives_nan_as_in_c():
+    """GADGET-2 runs partly massless ICs: the kick of a node of zero mass divides 0 by 0 (NaN in C,
+    harmless there); the numba kernel follows C instead of raising ZeroDivisionError."""
+    from pygadget2 import forcetree
+
+    vs = np.zeros((1, 3), np.float32)
+    forcetree.kick_nodes_kernel(1, np.zeros((1, 8), np.float32), np.full((1, 4), -1, np.int32), vs,
+                                np.array([1], np.int32), np.array([0]), np.ones((1, 3)), np.zeros(1, np.float32))
+    assert np.isnan(vs).all()
+
+
 @pytest.mark.parametrize("n", [1, 12])
 def test_all_particles_at_one_point(tmp_path, n):
     snap = small_snapshot(n=n)

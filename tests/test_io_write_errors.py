@@ -116,22 +116,24 @@ def test_stale_temporary_files_removed_live_ones_kept(tmp_path, capsys):
         live_child.wait()
 
 
-def test_a_killed_writer_leaves_a_temporary_file_the_next_writer_removes(tmp_path):
+def test_a_killed_writer_leaves_a_temporary_file_the_next_writer_removes(tmp_path, capsys):
+    (src,) = write_small_ic(tmp_path / "ic")
     target = tmp_path / "out"
-    code = ("import sys, time\nfrom pygadget2.atomicwrite import AtomicFile\n"
-            "with AtomicFile(sys.argv[1]) as tmp:\n    open(tmp, 'wb').write(b'partial')\n"
-            "    print('writing', flush=True)\n    time.sleep(60)\n")
-    child = subprocess.Popen([sys.executable, "-c", code, str(target)], stdout=subprocess.PIPE, text=True)
+    code = ("import sys, time\nfrom pygadget2 import snapformat as sf\n"
+            "def stuck(path, *args, **kwargs):\n    open(path, 'wb').write(b'partial')\n"
+            "    print('writing', flush=True)\n    time.sleep(60)\n"
+            "sf.write_binary_file = stuck\nsf.write_snapshot(sf.read_snapshot(sys.argv[1]), sys.argv[2])\n")
+    child = subprocess.Popen([sys.executable, "-c", code, src, str(target)], stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout.readline() == "writing\n"
     finally:
         child.kill()
         child.wait()
-    left = atomicwrite.temp_name(target, child.pid)
-    assert os.listdir(tmp_path) == [os.path.basename(left)]
-    with atomicwrite.AtomicFile(target) as tmp:
-        open(tmp, "wb").write(b"complete")
-    assert os.listdir(tmp_path) == ["out"] and target.read_bytes() == b"complete"
+    (left,) = [name for name in os.listdir(tmp_path) if name.startswith(".out.tmp")]
+    assert str(child.pid) in left
+    assert convert.main([src, str(target)]) == 0
+    assert sorted(os.listdir(tmp_path)) == ["ic", "out"]
+    assert "removed the stale temporary file '%s'" % (tmp_path / left) in capsys.readouterr().err
 
 
 def test_the_run_removes_stale_temporary_files_of_its_snapshots(shared_dir, tmp_path):
@@ -144,17 +146,16 @@ def test_the_run_removes_stale_temporary_files_of_its_snapshots(shared_dir, tmp_
     assert sorted(os.listdir(tmp_path)) == sorted([os.path.basename(foreign), "snapshot_000"])
 
 
-def test_failed_rename_removes_the_temporary_file(tmp_path, monkeypatch):
+def test_failed_rename_removes_the_temporary_file(tmp_path, monkeypatch, capsys):
+    (src,) = write_small_ic(tmp_path / "ic")
     target = tmp_path / "out"
     target.write_bytes(b"old")
 
     def refuse(src, dst):
         raise OSError(errno.EACCES, os.strerror(errno.EACCES))
 
-    monkeypatch.setattr(atomicwrite.os, "replace", refuse)
-    with pytest.raises(atomicwrite.WriteError) as err:
-        with atomicwrite.AtomicFile(target) as tmp:
-            open(tmp, "wb").write(b"new")
-    assert err.value.stage == "rename" and str(err.value).endswith(": Permission denied")
-    assert str(target) in str(err.value)
-    assert os.listdir(tmp_path) == ["out"] and target.read_bytes() == b"old"
+    monkeypatch.setattr(os, "replace", refuse)
+    assert convert.main([src, str(target)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot rename the complete temporary file" in err and "to '%s': Permission denied" % target in err
+    assert sorted(os.listdir(tmp_path)) == ["ic", "out"] and target.read_bytes() == b"old"
