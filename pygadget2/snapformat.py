@@ -785,9 +785,8 @@ def write_snapshot(snap: Snapshot, path, fmt=None, nfiles=None, byteorder=None, 
     Headers keep every field of `snap.header` (including bytes 192–255) except the counts and
     num_files.  Byte order: `byteorder` ("<", ">"), default the snapshot's (HDF5: native).
     Files are written under temporary names and renamed when complete.  Unknown blocks are
-    written back (after the known ones) only into formats 1/2 with the same files and counts
-    (a format-1 unknown block has no label, so only into format 1); they and trailing bytes are
-    otherwise left out, each announced by `warn(text)` if given.
+    written back (after the known ones) only in the snapshot's own format with the same files
+    and counts; they and trailing bytes are otherwise left out, each announced by `warn(text)`.
     """
     fmt = snap.format if fmt is None else int(fmt)
     if fmt not in (1, 2, 3):
@@ -828,10 +827,10 @@ def _extras_kept(snap, fmt, same_layout, warn):
     for item in snap.extra:
         if item.raw is None:
             reason = "trailing bytes are not data of a block"
-        elif fmt == 3 or not same_layout:
-            reason = "unknown blocks are kept only in formats 1/2 with the same files and counts"
-        elif fmt == 2 and not item.info.label:
-            reason = "a format-1 unknown block has no label for format 2"
+        elif fmt != snap.format or not same_layout:
+            reason = ("unknown blocks are kept only in their own format with the same files and counts: "
+                      "format 3 has no place for them, format 2 needs a label, and in format 1 a reader "
+                      "would take the block for whichever block its size fits")
         else:
             kept.append(item)
             continue

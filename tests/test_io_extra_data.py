@@ -91,6 +91,14 @@ def test_format2_unknown_block_and_trailing_bytes(tmp_path, capsys):
     snap = sf.read_snapshot(path)
     assert [(e.info.label, e.raw) for e in snap.extra] == [(b"AGE ", b"y" * 12), (b"", None)]
     assert compare.compare_snapshots(path, path).ok
+    # format 2 keeps the labelled block (the trailing bytes go, with a warning); format 1 would
+    # lose the label, so it leaves the block out and says so
+    assert convert.main([path, str(tmp_path / "f2")]) == 0
+    assert (tmp_path / "f2").read_bytes() == open(path, "rb").read()[:-2]
+    assert "2 bytes at byte offset %d after the last block" % (size + 36) in capsys.readouterr().err
+    assert convert.main([path, str(tmp_path / "f1"), "--format", "1"]) == 0
+    assert "unknown block 'AGE ' at byte offset %d (12 bytes): not written" % (size + 20) in capsys.readouterr().err
+    assert not sf.scan_file(tmp_path / "f1").extras()
 
 
 def test_the_run_reads_such_an_ic_and_warns(tmp_path, capsys):
