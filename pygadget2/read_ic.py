@@ -13,6 +13,11 @@ Extension over GADGET-2 (documented): the byte order is detected from the header
 big-endian ICs read on a little-endian machine (and vice versa); 8-byte IDs or float blocks are
 converted to the compiled ID/FLOAT types.  Bad files end the run with GADGET-2's own message
 and endrun code first, followed by a line `pygadget2: ...` naming file, block and byte offset.
+Before anything is allocated, every file is scanned and its header totals checked against the
+particles the files hold (:func:`check_ic_files`), and the time span checked
+(:func:`check_time_span`); after reading, ICs GADGET-2 would integrate into nonsense are refused
+(:func:`check_particles`, non-finite values in `_read_chunk`).  Unknown blocks and trailing
+bytes, which GADGET-2 ignores, are named in a warning on stderr.
 """
 
 import math
