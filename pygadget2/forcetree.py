@@ -938,7 +938,7 @@ def walk(view: WalkTree, targets: WalkTargets, params: WalkParams, flags: WalkFl
 # dynamic updates (§3.5)
 # --------------------------------------------------------------------------------------------
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")  # C semantics: x/0 gives inf/NaN, as GADGET-2
 def kick_nodes_kernel(npart, nf, ni, vs, father_p, idx, dv, mass):
     """For each kicked particle `idx[q]`, every ancestor node gets `vs += dv·m/M_node`, in the
     FLOAT arithmetic of `advance_and_find_timesteps` (dv, m and M_node are FLOAT there)."""
