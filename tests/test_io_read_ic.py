@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from pygadget2 import read_ic, snapformat as sf
+from configs import full_config
 from pygadget2.allvars import Run
 from pygadget2.comm import SerialComm
 from pygadget2.endrun import EndRun
@@ -32,8 +33,8 @@ def make_run(ic_format=1, alloc=1.5, init_temp=0.0, restart_flag=0, comm=None, t
     params = Parameters("test.param")
     params.__dict__.update(ICFormat=ic_format, PartAllocFactor=alloc, InitGasTemp=init_temp,
                            NumFilesWrittenInParallel=1, TimeBegin=time_begin, TimeMax=time_max,
-                           ComovingIntegrationOn=comoving)
-    cfg = SimpleNamespace(FLOAT_DTYPE=np.float32, ID_DTYPE=np.uint32, HAVE_HDF5=True, **cfg_flags)
+                           ComovingIntegrationOn=comoving, TreeAllocFactor=0.8)
+    cfg = full_config(HAVE_HDF5=True, **cfg_flags)
     units = SimpleNamespace(MinEgySpec=0.0, UnitMass_in_g=1.989e43, UnitEnergy_in_cgs=1.989e53)
     return Run(params=params, cfg=cfg, comm=comm or SerialComm(), units=units, restart_flag=restart_flag)
 
@@ -59,7 +60,7 @@ def test_gassphere_stdout_and_arrays(shared_dir, capsys, monkeypatch):
     np.testing.assert_array_equal(run.P.mass, snap.get("MASS", 0))
     np.testing.assert_array_equal(run.SphP.entropy, snap.get("U", 0))
     assert run.P.pos.dtype == np.float32 and run.P.id.dtype == np.uint32
-    assert run.header_carry == snap.header_raw[192:] and run.extra["flag_entropy_instead_u"] == 0
+    assert run.header_carry == snap.header_raw[192:] and run.flag_entropy_instead_u == 0
 
 
 def test_big_endian_ic_gives_the_same_run(shared_dir, capsys):
