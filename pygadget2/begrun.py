@@ -195,25 +195,52 @@ def _optional_hook(module_name: str, function: str):
     return getattr(module, function, None)
 
 
+def check_output_dir(run) -> None:
+    """The OutputDir must exist and be writable: GADGET-2 finds out when `open_outputfiles()`
+    fails (`error in opening file '<OutputDir>cpu.txt'`, endrun(1)); pygadget2 checks it first,
+    with the same message, before anything is read or written."""
+    out = run.params.OutputDir
+    directory = out if out else "."
+    if not (os.path.isdir(directory) and os.access(directory, os.W_OK | os.X_OK)):
+        if run.comm.rank == 0:
+            reason = "does not exist" if not os.path.exists(directory) else "is not a writable directory"
+            sys.stderr.write("pygadget2: OutputDir '%s' %s\n" % (out, reason))
+        raise EndRun(1, "error in opening file '%s%s'\n" % (out, run.params.CpuFile), collective=True)
+
+
+def open_run_files(run) -> None:
+    """What begrun writes into OutputDir, once everything has been checked and the ICs (or the
+    restart files) have been read: `parameters-usedvalues`, `pygadget2-config.txt` and the log
+    files.  (GADGET-2 writes them before reading the ICs, so a run that then fails has already
+    truncated the logs of the previous run; pygadget2 leaves them alone.)"""
+    from .parameters import copy_usedvalues
+
+    if run.comm.rank == 0:
+        copy_usedvalues(run.parameter_file, run.params)
+    write_config_record(run)
+    open_outputfiles(run)
+
+
 def begrun(run) -> None:
-    """GADGET-2's `begrun()` on the run object (algorithms.md §12.1)."""
+    """GADGET-2's `begrun()` on the run object (algorithms.md §12.1), with every check before
+    the first file in OutputDir is opened for writing (:func:`open_run_files`)."""
     cfg = run.cfg
     print_root(run, banner(run.comm.size))
     if run.params is None:
         read_parameters(run)
-    write_config_record(run)
     allocate_commbuffers(run)
     run.units = set_units(run.params, cfg)
     print_units(run)
-    if run.restart_flag in (0, 2):
-        from .init import refuse_unimplemented
+    check_output_dir(run)
+    if run.restart_flag not in (0, 2):
+        _resume_from_restart(run)
+    from .init import refuse_unimplemented
 
-        refuse_unimplemented(run)  # before any output file is opened (and truncated)
+    refuse_unimplemented(run)
     if cfg.PERIODIC and (not cfg.PMGRID or cfg.FORCETEST):
         from .forcetree import ewald_init
 
         ewald_init(run)
-    open_outputfiles(run)
     from . import rng
 
     if run.rng is None:
@@ -223,13 +250,10 @@ def begrun(run) -> None:
         if hook is not None:
             hook(run)
     run.state.time_last_restart_file = run.state.cpu_this_run
-    if run.restart_flag in (0, 2):
-        rng.set_random_numbers(run)
-        from .init import init
+    rng.set_random_numbers(run)
+    from .init import init
 
-        init(run)
-    else:
-        _resume_from_restart(run)
+    init(run)
     if cfg.PMGRID:
         hook = _optional_hook("longrange", "long_range_init_regionsize")
         if hook is not None:
@@ -243,3 +267,4 @@ def begrun(run) -> None:
     ti = run.state.ti_current + (1 if run.restart_flag == 2 else 0)
     run.state.ti_nextoutput = find_next_outputtime(run, ti)
     run.state.time_last_restart_file = run.state.cpu_this_run
+    open_run_files(run)

@@ -169,9 +169,12 @@ class _Report:
 def read_parameter_file(path, ntask: int = 1, cfg=None, out=None, err=None) -> Parameters:
     """Parse GADGET-2 parameter file `path` for a run on `ntask` MPI tasks (rank 0's job).
 
-    Writes `<path>-usedvalues` and `<OutputDir>parameters-usedvalues`, reads the output list if
-    `OutputListOn`, then applies GADGET-2's start-up checks against `ntask` and the active
-    options `cfg` (default: `pygadget2.config`).  Raises ``EndRun(0, gadget_text)`` on error.
+    Writes `<path>-usedvalues` (as GADGET-2 does, also when errors are found), reads the output
+    list if `OutputListOn`, then applies GADGET-2's start-up checks against `ntask` and the
+    active options `cfg` (default: `pygadget2.config`).  Raises ``EndRun(0, gadget_text)`` on
+    error.  The copy to `<OutputDir>parameters-usedvalues` is left to :func:`copy_usedvalues`,
+    which begrun calls once the whole start-up has been checked (GADGET-2 copies at once, so a
+    failing run overwrites the copy of the previous good run; pygadget2 does not).
     """
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
@@ -186,8 +189,8 @@ def read_parameter_file(path, ntask: int = 1, cfg=None, out=None, err=None) -> P
         raise EndRun(0, "\nParameter file %s not found.\n\n" % path)
     used_path = path + "-usedvalues"
     seen = _parse(data, params, report, used_path)
-    if seen is not None:
-        _copy_usedvalues(used_path, params, report)
+    if params.OutputDir and not params.OutputDir.endswith("/"):
+        params.OutputDir += "/"
     missing = [tag for tag, _ in TAGS if tag not in (seen or {})]
     for tag in missing:
         report.gadget("Error. I miss a value for tag '%s' in parameter file '%s'.\n" % (tag, path))
@@ -282,10 +285,13 @@ def _store(params, tag, value: bytes, where, report) -> bytes:
     return ("%-35s%d\n" % (tag, number)).encode()
 
 
+def copy_usedvalues(path: str, params: Parameters, err=None) -> None:
+    """GADGET-2's `cp <file>-usedvalues <OutputDir>parameters-usedvalues` (rank 0)."""
+    _copy_usedvalues(os.fspath(path) + "-usedvalues", params, _Report(sys.stderr if err is None else err))
+
+
 def _copy_usedvalues(used_path: str, params: Parameters, report: _Report):
-    """Append `/` to OutputDir, then `cp <file>-usedvalues <OutputDir>parameters-usedvalues`."""
-    if params.OutputDir and not params.OutputDir.endswith("/"):
-        params.OutputDir += "/"
+    """`cp <file>-usedvalues <OutputDir>parameters-usedvalues`."""
     target = params.OutputDir + "parameters-usedvalues"
     try:
         with open(used_path, "rb") as src:

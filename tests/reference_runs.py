@@ -41,10 +41,15 @@ class CaseRun:
         return [line for line in self.stdout.splitlines() if not line.startswith("pygadget2:")]
 
 
-def run_case(case: str, tmp_root: Path, extra_env=None, timeout=1200, prepare=None) -> CaseRun:
+def run_case(case: str, tmp_root: Path, extra_env=None, timeout=1200, prepare=None, ranks=1) -> CaseRun:
     """Copy the case's inputs to tmp_root/runs/<case>/ and run pygadget2 there (`prepare(workdir)`,
-    if given, is called just before the start)."""
+    if given, is called just before the start); `ranks` > 1 runs it under the mpich `mpiexec`
+    next to the interpreter, with one numba thread per rank."""
     source = REFERENCE_RUNS / case
+    if not source.is_dir():
+        from conftest import missing_reference
+
+        missing_reference("GADGET-2 reference case %s" % source)
     workdir = tmp_root / "runs" / case
     workdir.mkdir(parents=True)
     (workdir / "output").mkdir()
@@ -61,6 +66,9 @@ def run_case(case: str, tmp_root: Path, extra_env=None, timeout=1200, prepare=No
     env.setdefault("PYGADGET2_CACHE_DIR", str(REPO / ".pygadget2-cache"))
     if extra_env:
         env.update(extra_env)
-    proc = subprocess.run([sys.executable, "-m", "pygadget2", "--options", "Makefile.options", case + ".param"],
-                          cwd=workdir, env=env, capture_output=True, text=True, timeout=timeout)
+    command = [sys.executable, "-m", "pygadget2", "--options", "Makefile.options", case + ".param"]
+    if ranks > 1:
+        command = [str(Path(sys.executable).parent / "mpiexec"), "-n", str(ranks)] + command
+        env.setdefault("NUMBA_NUM_THREADS", "1")
+    proc = subprocess.run(command, cwd=workdir, env=env, capture_output=True, text=True, timeout=timeout)
     return CaseRun(case, workdir, proc.returncode, proc.stdout, proc.stderr)

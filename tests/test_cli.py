@@ -90,8 +90,9 @@ def test_non_numeric_value_then_endrun_exit_status(tmp_path, config_cache):
     assert "run.param:22: value 'abc' of TimeMax is not a plain number" in result.stderr
     assert gadget_lines(result.stdout).endswith(
         "Restart file 'out/restart.0' not found.\ntask 0: endrun called with an error level of 7870\n\n\n")
-    assert (tmp_path / "out" / "pygadget2-config.txt").read_text().count("-D") == 4
-    assert (tmp_path / "out" / "cpu.txt").exists()  # log files are opened before the restart
+    # GADGET-2 opens (truncates) the logs before it looks for the restart file; pygadget2
+    # writes nothing into OutputDir for a run that stops at start-up
+    assert sorted(os.listdir(tmp_path / "out")) == []
 
 
 def test_startup_output_matches_gadget2(tmp_path, shared_dir, config_cache):
@@ -105,8 +106,33 @@ def test_startup_output_matches_gadget2(tmp_path, shared_dir, config_cache):
     ours = ours[:ours.index("Restart file 'output/restart.0' not found.")]
     reference = open(os.path.join(GALAXY, "stdout.txt")).read()
     assert len(ours) > 500 and reference.startswith(ours)
-    assert (tmp_path / "output" / "parameters-usedvalues").read_bytes() == \
-        open(os.path.join(GALAXY, "output", "parameters-usedvalues"), "rb").read()
+    assert (tmp_path / "galaxy_np1.param-usedvalues").read_bytes() == \
+        open(os.path.join(GALAXY, "galaxy_np1.param-usedvalues"), "rb").read()
+    assert not (tmp_path / "output" / "parameters-usedvalues").exists()  # the run failed at start-up
+
+
+def test_a_failing_rerun_leaves_the_previous_outputs_alone(tmp_path, config_cache):
+    """A rerun into an OutputDir with a bad IC, a refused option or a missing restart file stops
+    before any file in OutputDir is opened for writing: the old logs, usedvalues and config
+    record survive byte for byte."""
+    name = _param_file(tmp_path, InitCondFile="ics.dat")
+    out = tmp_path / "out"
+    old = {"cpu.txt": "old cpu\n", "info.txt": "old info\n", "energy.txt": "old energy\n",
+           "timings.txt": "old timings\n", "parameters-usedvalues": "old usedvalues\n",
+           "pygadget2-config.txt": "old config\n", "snapshot_000": "old snapshot\n"}
+    for file_name, text in old.items():
+        (out / file_name).write_text(text)
+    (tmp_path / "ics.dat").write_bytes(b"not a GADGET file" * 20)
+    bad_ic = pygadget2([name], tmp_path)
+    (tmp_path / "refused.options").write_text("OPT += -DPMGRID=16\nOPT += -DPERIODIC\n")
+    refused = pygadget2(["--options", "refused.options", name], tmp_path)
+    restart = pygadget2([name, "1"], tmp_path)
+    assert "can't" in bad_ic.stdout.lower() or "not a gadget" in (bad_ic.stdout + bad_ic.stderr).lower()
+    assert "You must set `PeriodicBoundariesOn=1'" in refused.stdout and refused.returncode == 0
+    assert restart.returncode == 7870 & 255
+    for file_name, text in old.items():
+        assert (out / file_name).read_text() == text, file_name
+    assert sorted(os.listdir(out)) == sorted(old)
 
 
 def test_missing_and_bad_options_file(tmp_path, config_cache):

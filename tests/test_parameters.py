@@ -13,7 +13,7 @@ import pytest
 from conftest import ref_runs
 from pygadget2 import options
 from pygadget2.endrun import EndRun
-from pygadget2.parameters import TAGS, c_atof, c_atoi, read_parameter_file
+from pygadget2.parameters import copy_usedvalues, TAGS, c_atof, c_atoi, read_parameter_file
 
 
 def cfg_of(option_set):
@@ -44,6 +44,8 @@ def test_usedvalues_identical_to_gadget2(run, tmp_path, monkeypatch):
     params = read_parameter_file(name, ntask, cfg, out=out, err=err)
     assert (tmp_path / (name + "-usedvalues")).read_bytes() == \
         open(os.path.join(run, name + "-usedvalues"), "rb").read()
+    assert not (tmp_path / "output" / "parameters-usedvalues").exists()  # begrun copies it later
+    copy_usedvalues(name, params)
     assert (tmp_path / "output" / "parameters-usedvalues").read_bytes() == \
         open(os.path.join(run, "output", "parameters-usedvalues"), "rb").read()
     assert params.OutputDir.endswith("/")
@@ -81,12 +83,14 @@ def _parse(tmp_path, text, ntask=1, cfg=NO_OPTIONS, name="run.param"):
         os.chdir(cwd)
 
 
-def test_good_file(tmp_path):
+def test_good_file(tmp_path, monkeypatch):
     params, stop, out, err = _parse(tmp_path, _good_param_text(TimeMax="3.5"))
     assert stop is None and out == "" and err == ""
     assert params.TimeMax == 3.5 and params.OutputDir == "out/" and params.BufferSize == 1
     used = (tmp_path / "run.param-usedvalues").read_text().splitlines()
     assert len(used) == 65 and used[0] == "InitCondFile" + " " * 23 + "x"
+    monkeypatch.chdir(tmp_path)
+    copy_usedvalues("run.param", params)
     assert (tmp_path / "out" / "parameters-usedvalues").read_bytes() == \
         (tmp_path / "run.param-usedvalues").read_bytes()
 
@@ -98,8 +102,10 @@ def test_missing_tag(tmp_path):
         "Error. I miss a value for tag 'BoxSize' in parameter file 'run.param'.\n"
         "Error. I miss a value for tag 'TimeMax' in parameter file 'run.param'.\n")
     assert "run.param: 2 of the 65 required tags missing: BoxSize TimeMax" in err
-    # GADGET-2 copies the usedvalues file even when errors were found
-    assert (tmp_path / "out" / "parameters-usedvalues").exists()
+    # GADGET-2 copies the usedvalues file into OutputDir even when errors were found (and so
+    # overwrites the copy of the last good run); pygadget2 writes only the one beside the file
+    assert (tmp_path / "run.param-usedvalues").exists()
+    assert not (tmp_path / "out" / "parameters-usedvalues").exists()
 
 
 def test_duplicated_tag(tmp_path):

@@ -13,8 +13,7 @@ import pytest
 
 from reference_runs import REFERENCE_RUNS, run_case
 
-pytestmark = pytest.mark.skipif(not REFERENCE_RUNS.is_dir(),
-                                reason="GADGET-2 reference runs not found at %s" % REFERENCE_RUNS)
+pytestmark = pytest.mark.usefixtures("reference_runs_present")
 
 
 @pytest.fixture(scope="module")
@@ -40,18 +39,6 @@ def test_galaxy_fmt1_stdout_and_info_match_gadget(cases):
     assert (run.output / "info.txt").read_bytes() == (run.reference / "output" / "info.txt").read_bytes()
 
 
-def test_galaxy_fmt1_energy_first_line_exact_then_1e4(cases):
-    from pygadget2.tools.compare import compare_logs
-
-    run = cases("galaxy_fmt1")
-    ours = (run.output / "energy.txt").read_text().splitlines()
-    ref = (run.reference / "output" / "energy.txt").read_text().splitlines()
-    assert len(ours) == len(ref)
-    assert ours[0] == ref[0]
-    rep = compare_logs(run.output / "energy.txt", run.reference / "output" / "energy.txt", rtol=1e-4)
-    assert rep.ok, rep.format()
-
-
 def test_galaxy_fmt1_timings_and_cpu_have_gadget_shape(cases):
     from pygadget2.tools.compare import compare_logs
 
@@ -66,16 +53,6 @@ def test_galaxy_fmt1_timings_and_cpu_have_gadget_shape(cases):
     assert ours == ref
 
 
-def test_galaxy_fmt1_snapshots_within_gadget_rounding(cases):
-    from pygadget2.tools.compare import compare_dirs
-
-    run = cases("galaxy_fmt1")
-    rep = compare_dirs(run.output, run.reference / "output", rtol=1e-5, atol=1e-6)
-    assert [name for name, _ in rep.snapshots] == ["snapshot_000", "snapshot_001", "snapshot_002", "snapshot_003"]
-    for name, snap in rep.snapshots:
-        assert snap.ok, snap.format()
-
-
 def test_galaxy_fmt1_snapshots_are_bit_identical_to_gadget(cases):
     """The README's claim: same algorithm in the same order gives GADGET-2's bits."""
     run = cases("galaxy_fmt1")
@@ -85,29 +62,55 @@ def test_galaxy_fmt1_snapshots_are_bit_identical_to_gadget(cases):
     assert (run.output / "energy.txt").read_bytes() == (run.reference / "output" / "energy.txt").read_bytes()
 
 
-@pytest.mark.parametrize("case", ["galaxy_fmt2", "galaxy_fmt3"])
-def test_galaxy_other_formats_match_gadget(cases, case):
-    from pygadget2.tools.compare import compare_dirs
+def _same_bytes(run, names):
+    for name in names:
+        assert (run.output / name).read_bytes() == (run.reference / "output" / name).read_bytes(), name
 
+
+def _snapshot_names(run, count):
+    return ["snapshot_%03d" % k for k in range(count)]
+
+
+@pytest.mark.parametrize("case", ["galaxy_fmt2", "galaxy_extra_fmt2"])
+def test_galaxy_format2_files_are_byte_identical_to_gadget(cases, case):
+    """Format 2 (with POT, ACCE, TSTP in galaxy_extra_fmt2): every snapshot, energy.txt and
+    info.txt equal GADGET-2's byte for byte."""
     run = cases(case)
     assert run.returncode == 0, run.stdout[-2000:]
-    rep = compare_dirs(run.output, run.reference / "output", rtol=1e-5, atol=1e-6)
-    assert len(rep.snapshots) == 4 and not rep.missing, rep.format()
-    assert rep.ok, rep.format()
+    _same_bytes(run, _snapshot_names(run, 4) + ["energy.txt", "info.txt"])
 
 
-def test_galaxy_extra_blocks_pot_acce_tstp_within_1e5(cases):
-    from pygadget2.tools.compare import compare_snapshots
+def test_galaxy_extra_blocks_are_present(cases):
+    from pygadget2 import snapformat
 
     run = cases("galaxy_extra_fmt2")
+    snap = snapformat.read_snapshot(str(run.output / "snapshot_001"))
+    assert {"POT", "ACCE", "TSTP"} <= set(snap.blocks())
+
+
+def test_galaxy_fmt3_hdf5_datasets_equal_gadget(cases):
+    """Format 3: HDF5 files are not byte-comparable (library versions lay them out differently);
+    every dataset (dtype, shape, values) and every header attribute equals GADGET-2's."""
+    import h5py
+
+    run = cases("galaxy_fmt3")
     assert run.returncode == 0, run.stdout[-2000:]
-    for k in range(4):
-        name = "snapshot_%03d" % k
-        rep = compare_snapshots(run.output / name, run.reference / "output" / name)
-        for block in ("POT", "ACCE", "TSTP"):
-            diff = rep.field(block)
-            assert diff is not None, "%s missing in %s" % (block, name)
-            assert diff.max_rel <= 1e-5, rep.format()
+    for name in _snapshot_names(run, 4):
+        with h5py.File(run.output / (name + ".hdf5"), "r") as ours, \
+                h5py.File(run.reference / "output" / (name + ".hdf5"), "r") as ref:
+            assert sorted(ours.keys()) == sorted(ref.keys())
+            assert dict(ours["Header"].attrs).keys() == dict(ref["Header"].attrs).keys()
+            for key, value in ref["Header"].attrs.items():
+                assert np.array_equal(ours["Header"].attrs[key], value), (name, key)
+            for group in ref.keys():
+                if group == "Header":
+                    continue
+                assert sorted(ours[group].keys()) == sorted(ref[group].keys())
+                for dataset in ref[group].keys():
+                    a, b = ours[group][dataset], ref[group][dataset]
+                    assert a.dtype == b.dtype and a.shape == b.shape, (name, group, dataset)
+                    assert a[()].tobytes() == b[()].tobytes(), (name, group, dataset)
+    _same_bytes(run, ["energy.txt", "info.txt"])
 
 
 def test_galaxy_error818_message_and_exit_status(cases):
@@ -169,25 +172,16 @@ def _rel(a, b):
 
 
 @pytest.mark.slow
-def test_galaxy_np1_full_run_against_gadget_spread(cases):
-    """t = 0 -> 1 (513 steps): info.txt identical for >= 100 steps, snapshot differences no larger
-    than GADGET-2's own np 1 vs np 2 differences, energy drift within 1.5x GADGET-2's."""
-    from pygadget2.tools.compare import compare_snapshots
-
+def test_galaxy_np1_full_run_is_byte_identical_to_gadget(cases):
+    """t = 0 -> 1 (513 steps): info.txt, energy.txt and all six snapshots byte for byte, and the
+    total-energy drift (a direct sum on the first and last snapshot) therefore GADGET-2's."""
     run = cases("galaxy_np1")
     assert run.returncode == 0, run.stdout[-2000:]
-    ours = (run.output / "info.txt").read_text().split("\n\n")
-    ref = (run.reference / "output" / "info.txt").read_text().split("\n\n")
-    assert ours[:101] == ref[:101]
-    np2 = REFERENCE_RUNS / "galaxy_np2" / "output"
-    for k in range(6):
-        name = "snapshot_%03d" % k
-        ours_vs_gadget = compare_snapshots(run.output / name, run.reference / "output" / name).field("POS")
-        gadget_spread = compare_snapshots(np2 / name, run.reference / "output" / name).field("POS")
-        assert ours_vs_gadget.max_abs <= max(gadget_spread.max_abs, 1e-6), (name, ours_vs_gadget, gadget_spread)
+    _same_bytes(run, ["info.txt", "energy.txt"] + _snapshot_names(run, 6))
+    assert run.gadget_lines()[-40:] == reference_stdout("galaxy_np1")[-40:]
     drift_ours = _energy_drift(run.output, softening={1: 1.0, 2: 0.4})
     drift_ref = _energy_drift(run.reference / "output", softening={1: 1.0, 2: 0.4})
-    assert drift_ours <= 1.5 * drift_ref + 1e-12
+    assert drift_ours == drift_ref
 
 
 def _energy_drift(output_dir, softening):
