@@ -2,9 +2,8 @@
 snapshot / IC file) set on a parabolic or elliptic Kepler orbit with chosen spin orientations,
 as CombineGalaxies does for GADGET-2's `galaxy` example (two disk galaxies about to collide).
 
-Each galaxy is first moved to rest at the origin (its mass-weighted mean velocity is removed; its
-position is kept relative to its model centre, or shifted by its centre of mass with
---recentre), then rotated so that its spin axis (the file's +z) points along the polar angles
+Each galaxy is first moved so that its centre of mass is at rest at the origin (--keep-centre:
+only its mean velocity is removed, positions stay relative to the file's origin), then rotated so that its spin axis (the file's +z) points along the polar angles
 (theta, phi) in degrees: R = Rz(phi) Ry(theta).  The two are then placed as point masses
 M1, M2 (their total masses) on the orbit of eccentricity e (1: parabolic) and pericentre
 distance r_p, at separation --separation before pericentre, in the x-y plane, the orbital
@@ -63,7 +62,7 @@ def orbit_elements(rel_pos, rel_vel, total_mass, G):
     return h * h / (mu * (1.0 + e)), e, energy
 
 
-def prepare_galaxy(components, theta, phi, recentre=False):
+def prepare_galaxy(components, theta, phi, recentre=True):
     """The galaxy at rest, rotated; returns (components, total mass)."""
     mass = np.concatenate([c.mass for c in components])
     total = mass.sum()
@@ -76,7 +75,7 @@ def prepare_galaxy(components, theta, phi, recentre=False):
 
 
 def combine(galaxy1, galaxy2, G, pericentre, separation, eccentricity=1.0, spin1=(0.0, 0.0), spin2=(0.0, 0.0),
-            recentre=False):
+            recentre=True):
     """Components of both galaxies on the orbit (galaxy 1's components first)."""
     g1, m1 = prepare_galaxy(galaxy1, *spin1, recentre=recentre)
     g2, m2 = prepare_galaxy(galaxy2, *spin2, recentre=recentre)
@@ -103,7 +102,8 @@ def build_parser():
     parser.add_argument("--phi1", type=float, default=0.0, help="spin azimuth of galaxy 1 in degrees")
     parser.add_argument("--theta2", type=float, default=0.0)
     parser.add_argument("--phi2", type=float, default=0.0)
-    parser.add_argument("--recentre", action="store_true", help="shift each galaxy by its centre of mass first")
+    parser.add_argument("--keep-centre", action="store_true",
+                        help="do not move each galaxy's centre of mass to the origin first (its velocity still is)")
     common.add_unit_arguments(parser)
     return parser
 
@@ -117,7 +117,7 @@ def main(argv=None):
         g1, _ = common.read_components(args.galaxy1)
         g2, _ = common.read_components(args.galaxy2)
         parts = combine(g1, g2, common.units_from_args(args).G, args.pericentre, args.separation,
-                        args.eccentricity, (args.theta1, args.phi1), (args.theta2, args.phi2), args.recentre)
+                        args.eccentricity, (args.theta1, args.phi1), (args.theta2, args.phi2), not args.keep_centre)
         common.write_from_args(args, parts)
 
     return common.run_main(body, parser, argv)

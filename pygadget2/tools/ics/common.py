@@ -133,7 +133,7 @@ def _by_type(components):
     return by_type
 
 
-def build_snapshot(components, header=HeaderInfo(), mass_block=False, fmt=1, byteorder="<"):
+def build_snapshot(components, header=HeaderInfo(), mass_block=False, fmt=1):
     """A :class:`pygadget2.snapformat.Snapshot` of the components (IDs 1..N in type order)."""
     by_type = _by_type(components)
     npart = [sum(c.n for c in by_type.get(t, [])) for t in range(sf.NTYPES)]
@@ -159,7 +159,7 @@ def build_snapshot(components, header=HeaderInfo(), mass_block=False, fmt=1, byt
                          redshift=header.redshift, BoxSize=header.box_size, Omega0=header.omega0,
                          OmegaLambda=header.omega_lambda, HubbleParam=header.hubble_param)
     return sf.Snapshot(header=np.frombuffer(raw, sf.HEADER_DTYPE, 1)[0], header_raw=raw, data=data,
-                       format=fmt, byteorder=byteorder, file_npart=[npart], file_headers=[raw])
+                       format=fmt, byteorder="<", file_npart=[npart], file_headers=[raw])
 
 
 def write_ics(path, components, header=HeaderInfo(), fmt=1, byteorder="<", mass_block=False, force=False):
@@ -172,8 +172,8 @@ def write_ics(path, components, header=HeaderInfo(), fmt=1, byteorder="<", mass_
     if existing and not force:
         raise FileExistsError("%s exists; not overwritten (use --force)" % existing[0])
     os.makedirs(os.path.dirname(os.path.abspath(names[0])), exist_ok=True)
-    snap = build_snapshot(components, header, mass_block, fmt, byteorder)
-    return sf.write_snapshot(snap, path, fmt=fmt)
+    snap = build_snapshot(components, header, mass_block, fmt)
+    return sf.write_snapshot(snap, path, fmt=fmt, byteorder=byteorder)
 
 
 def read_components(path):

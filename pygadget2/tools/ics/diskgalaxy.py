@@ -6,7 +6,7 @@ Components (GADGET types): dark halo 1, stellar disk 2, bulge 3 (optional), gas 
 * Halo: Hernquist sphere of mass M200 (1 - md - mb) with the inner density of an NFW halo of
   concentration c: a = r_s sqrt(2 [ln(1+c) - c/(1+c)]), r_s = r200 / c, where
   r200 = V200 / (10 H0) and M200 = V200^3 / (10 G H0).
-* Disk: exponential in R, sech^2 in z: rho = Sigma(R) / (2 z0) sech^2(z / z0),
+* Disk: exponential in R, sech^2 in z (its force from the Hankel integral of the thick disk): rho = Sigma(R) / (2 z0) sech^2(z / z0),
   Sigma = Md / (2 pi Rd^2) exp(-R/Rd), Md = md M200, z0 = --disk-height x Rd; a fraction
   --gas-fraction of Md is a gas disk of the same shape at --gas-temperature.  Rd is given or, as
   in MakeDiskGalaxy, from the spin parameter (Mo, Mao & White 1998):
@@ -20,7 +20,8 @@ the isothermal sheet, pi G Sigma z0, plus the vertical pull of halo and bulge); 
 the Toomre parameter, sigma_R = Q 3.36 G Sigma_stars / kappa (or sigma_R^2 = f sigma_z^2 with
 --radial-dispersion-factor, MakeDiskGalaxy's choice); sigma_phi^2 = sigma_R^2 kappa^2/(4 Omega^2);
 mean rotation from the asymmetric drift,
-v_phi^2 = v_c^2 + sigma_R^2 (1 - kappa^2/(4 Omega^2) + dln(Sigma sigma_R^2)/dlnR).
+v_phi^2 = v_c^2(R, z) + sigma_R^2 (1 - kappa^2/(4 Omega^2) + dln(Sigma sigma_R^2)/dlnR), with
+v_c^2(R, z) = R F_R at the particle's height (kappa, Omega from the mid-plane rotation curve).
 Gas rotates with v_c^2 - c_s^2 R/Rd (c_s^2 = (gamma-1) u) and has no dispersion.
 
 Units: GADGET-2's defaults (kpc/h, 1e10 Msun/h, km/s; H0 = 0.1).  The galaxy is centred, at rest,
@@ -87,6 +88,7 @@ class DiskGalaxy:
         self.z0 = params.disk_height * self.rd
         self.a_bulge = params.bulge_size * self.rd
         self.r_grid = np.geomspace(1e-4 * self.rd, 1e3 * self.r200, 6000)
+        self._disk_force_table()
         self._disk_grid()
 
     def _check(self):
@@ -122,11 +124,34 @@ class DiskGalaxy:
         """Total mass within radius r, the disk counted as if spherical (for the Jeans equation)."""
         return self.halo_bulge_mass(r) + prof.exponential_disk_mass(r, self.m_disk_total, self.rd)
 
-    def circular_velocity2(self, R, rd=None):
-        """v_c^2 in the disk plane: spheres + the thin exponential disk (stars and gas)."""
+    def thin_circular_velocity2(self, R, rd=None):
+        """v_c^2 in the plane with a razor-thin disk (Mo, Mao & White's rotation curve for the spin)."""
         R = np.maximum(np.asarray(R, np.float64), 1e-12)
         disk = prof.exponential_disk_vc2(R, self.m_disk_total, rd or self.rd, self.G) if self.m_disk_total > 0 else 0.0
         return self.G * self.halo_bulge_mass(R) / R + disk
+
+    def _disk_force_table(self):
+        """R F_R of the thick disk (stars + gas) on a (log R, z / z0) grid."""
+        self._table_lnR = np.linspace(np.log(1e-3 * self.rd), np.log(20.0 * self.rd), 100)
+        self._table_zeta = np.linspace(0.0, 8.0, 17)
+        if self.m_disk_total > 0:
+            self._table_disk = prof.thick_exponential_disk_vc2(np.exp(self._table_lnR), self._table_zeta * self.z0,
+                                                               self.m_disk_total, self.rd, self.z0, self.G)
+        else:
+            self._table_disk = np.zeros((len(self._table_lnR), len(self._table_zeta)))
+
+    def circular_velocity2(self, R, z=0.0):
+        """R times the radial force at (R, z): spheres + the thick exponential disk (stars and gas);
+        z = 0 (default): the rotation curve in the plane."""
+        R = np.maximum(np.asarray(R, np.float64), 1e-12)
+        z = np.abs(np.broadcast_to(np.asarray(z, np.float64), R.shape))
+        r = np.sqrt(R * R + z * z)
+        spheres = self.G * self.halo_bulge_mass(r) * R * R / r ** 3
+        lnR = np.clip(np.log(R), self._table_lnR[0], self._table_lnR[-1])
+        disk = _bilinear(self._table_disk, self._table_lnR, self._table_zeta, lnR,
+                         np.clip(z / self.z0, 0.0, self._table_zeta[-1]))
+        thin = prof.exponential_disk_vc2(R, self.m_disk_total, self.rd, self.G) if self.m_disk_total > 0 else 0.0
+        return spheres + np.where(np.log(R) > self._table_lnR[-1], thin, disk)
 
     def scale_length_from_spin(self):
         p = self.p
@@ -137,7 +162,8 @@ class DiskGalaxy:
         u = np.linspace(1e-4, 30.0, 3000)
         rd = base
         for _ in range(100):
-            vc = np.sqrt(self.circular_velocity2(u * rd, rd))
+            self.a_bulge = p.bulge_size * rd  # the bulge scales with the disk
+            vc = np.sqrt(self.thin_circular_velocity2(u * rd, rd))
             f_r = 2.0 / np.trapezoid(np.exp(-u) * u * u * vc / p.v200, u)
             new = base * f_r
             if abs(new - rd) < 1e-10 * rd:
@@ -158,8 +184,8 @@ class DiskGalaxy:
         sigma_sq = self.surface_density(R, self.m_stars) * self._sigma_r2
         with np.errstate(divide="ignore", invalid="ignore"):
             dln = np.gradient(np.log(np.maximum(sigma_sq, 1e-300)), np.log(R))
-        drift = self._sigma_r2 * (1.0 - self._kappa2 / (4.0 * self._omega2) + dln)
-        self._vphi2 = np.maximum(vc2 + drift, 0.0)
+        self._drift = self._sigma_r2 * (1.0 - self._kappa2 / (4.0 * self._omega2) + dln)
+        self._vphi2 = np.maximum(vc2 + self._drift, 0.0)
 
     def surface_density(self, R, mass):
         return mass / (2.0 * np.pi * self.rd ** 2) * np.exp(-np.asarray(R) / self.rd)
@@ -195,8 +221,10 @@ class DiskGalaxy:
         return sheet + _bilinear(table, lnR, zeta, np.log(np.clip(R, self._R[0], self._R[-1])),
                                  np.clip(z / self.z0, 0.0, zeta[-1]))
 
-    def mean_rotation(self, R):
-        return np.sqrt(np.interp(np.log(R), np.log(self._R), self._vphi2))
+    def mean_rotation(self, R, z=0.0):
+        """Mean azimuthal velocity of the stars at (R, z): v_c^2(R, z) plus the asymmetric drift."""
+        drift = np.interp(np.log(R), np.log(self._R), self._drift)
+        return np.sqrt(np.maximum(self.circular_velocity2(R, z) + drift, 0.0))
 
     def radial_dispersion(self, R):
         return np.sqrt(np.interp(np.log(R), np.log(self._R), self._sigma_r2))
@@ -231,7 +259,7 @@ class DiskGalaxy:
         ratio = self.kappa2(R) / (4.0 * self.omega2(R))
         sigma_phi = sigma_r * np.sqrt(np.maximum(ratio, 0.0))
         v_r = rng.standard_normal(n) * sigma_r
-        v_phi = self.mean_rotation(R) + rng.standard_normal(n) * sigma_phi
+        v_phi = self.mean_rotation(R, z) + rng.standard_normal(n) * sigma_phi
         v_z = rng.standard_normal(n) * sigma_z
         return common.equal_mass_component(2, *_cylindrical_to_cartesian(R, phi, z, v_r, v_phi, v_z), self.m_stars)
 
@@ -240,8 +268,7 @@ class DiskGalaxy:
         R, phi, z = self._disk_positions(n, rng)
         u = float(common.u_from_temperature(self.p.gas_temperature, self.units))
         cs2 = (common.GAMMA - 1.0) * u
-        vc2 = np.interp(np.log(R), np.log(self._R), self._vc2)
-        v_phi = np.sqrt(np.maximum(vc2 - cs2 * R / self.rd, 0.0))
+        v_phi = np.sqrt(np.maximum(self.circular_velocity2(R, z) - cs2 * R / self.rd, 0.0))
         zero = np.zeros(n)
         pos, vel = _cylindrical_to_cartesian(R, phi, z, zero, v_phi, zero)
         return common.equal_mass_component(0, pos, vel, self.m_gas, np.full(n, u))

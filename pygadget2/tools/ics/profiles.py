@@ -106,6 +106,55 @@ def exponential_disk_vc2(R, mass, scale_length, G):
     return 2.0 * G * mass / scale_length * y * y * bessel
 
 
+def bessel_j1(x):
+    """J1(x), x >= 0 (rational approximation below 8, asymptotic form with polynomial corrections above)."""
+    x = np.asarray(x, dtype=np.float64)
+    small = x < 8.0
+    xs, xl = np.where(small, x, 1.0), np.where(small, 8.0, x)
+    y = xs * xs
+    num = xs * (72362614232.0 + y * (-7895059235.0 + y * (242396853.1 + y * (-2972611.439 + y * (15704.48260
+                                                                                               + y * (-30.16036606))))))
+    den = 144725228442.0 + y * (2300535178.0 + y * (18583304.74 + y * (99447.43394 + y * (376.9991397 + y))))
+    z = 8.0 / xl
+    y = z * z
+    shifted = xl - 2.356194491
+    p1 = 1.0 + y * (0.183105e-2 + y * (-0.3516396496e-4 + y * (0.2457520174e-5 + y * (-0.240337019e-6))))
+    p2 = 0.04687499995 + y * (-0.2002690873e-3 + y * (0.8449199096e-5 + y * (-0.88228987e-6 + y * 0.105787412e-6)))
+    large = np.sqrt(0.636619772 / xl) * (np.cos(shifted) * p1 - z * np.sin(shifted) * p2)
+    return np.where(small, num / den, large)
+
+
+def _sech2_layer_factor(q, zeta):
+    """I(q, zeta) = int sech^2(u) exp(-q |zeta - u|) du / 2 for q = k z0, zeta = z / z0: the
+    vertical factor of a sech^2 layer in the Hankel integral at height z."""
+    u = np.linspace(-30.0, 30.0, 6001)
+    w = 0.5 / np.cosh(u) ** 2
+    q = np.asarray(q)[:, None]
+    return np.stack([np.trapezoid(w * np.exp(-q * np.abs(z - u)), u, axis=1) for z in np.atleast_1d(zeta)], axis=1)
+
+
+def thick_exponential_disk_vc2(R, z, mass, scale_length, z0, G):
+    """R times the radial force, at (R, z) for each pair of the grids R x z, of an exponential
+    disk with sech^2(z/z0) layers (Hankel integral):
+    v_c^2 = 2 pi G Sigma0 Rd^2 R int_0^inf k J1(kR) I(k z0, z/z0) (1 + k^2 Rd^2)^(-3/2) dk, I = 1 for
+    a razor-thin disk at z = 0 (Freeman's formula).  The thin formula overestimates the rotation
+    of a disk of thickness z0, most in its inner part."""
+    R = np.atleast_1d(np.asarray(R, np.float64))
+    zeta = np.atleast_1d(np.abs(np.asarray(z, np.float64))) / z0
+    q_table = np.concatenate([[0.0], np.geomspace(1e-4, 1e4, 300)])
+    i_table = _sech2_layer_factor(q_table, zeta)
+    sigma0 = mass / (2.0 * np.pi * scale_length ** 2)
+    k_max = 200.0 / scale_length
+    out = np.empty((len(R), len(zeta)))
+    for n, r in enumerate(R):
+        dk = min(0.05 / max(r, 1e-6), 0.02 / scale_length)
+        k = np.arange(0.0, k_max + dk, dk)
+        base = k * bessel_j1(k * r) / (1.0 + (k * scale_length) ** 2) ** 1.5
+        layers = np.stack([np.interp(k * z0, q_table, i_table[:, j]) for j in range(len(zeta))])
+        out[n] = 2.0 * np.pi * G * sigma0 * scale_length ** 2 * r * np.trapezoid(base[None, :] * layers, k, axis=1)
+    return out
+
+
 def exponential_disk_mass(R, mass, scale_length):
     x = np.asarray(R, np.float64) / scale_length
     return mass * (1.0 - (1.0 + x) * np.exp(-x))
