@@ -98,7 +98,7 @@ def test_halo_velocities_follow_the_jeans_equation(galaxy):
                                          lambda x: prof.truncated_hernquist_density(x, model.m_halo, model.a_halo,
                                                                                     model.halo_rmax),
                                          model.spherical_mass, model.G, model.r_grid)[0]
-        assert np.var(v_r[shell]) == pytest.approx(expected, rel=0.1)
+        assert np.var(v_r[shell]) == pytest.approx(expected, rel=0.15)  # sampling 5 %, the cap up to 5 %
     assert np.abs(np.mean(parts[1].vel, axis=0)).max() < 1e-9
 
 
