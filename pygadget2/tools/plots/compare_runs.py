@@ -29,7 +29,7 @@ def snapshot_differences(dir_a, dir_b):
     for name in common_sets:
         a, b = os.path.join(dir_a, name), os.path.join(dir_b, name)
         snap_b = sf.read_snapshot(b)
-        report = compare_tool.compare_snapshots(a, snap_b)
+        report = compare_tool.compare_snapshots(snap_b, a)  # relative to the reference
         for f in report.fields:
             rows.setdefault(f.name, []).append((snap_b.time, f.median_rel, f.max_rel))
     return {name: tuple(np.array(column) for column in zip(*sorted(values))) for name, values in rows.items()}
