@@ -83,8 +83,8 @@ def lagrangian_radii(pos, mass, centre, fractions):
 def test_disk_galaxy_lagrangian_radii_steady_over_one_rotation(tmp_path):
     """20000 particles (14000 halo, 6000 disk) for one rotation period at the disk's half-mass
     radius: the halo's and the disk's 25/50/75 % radii change by less than 5 % (measured: halo
-    2.3/1.3/<1 %, disk 4.1/0.3/0.3 %; the halo's 10 % radius, in the Hernquist cusp where Gaussian
-    velocities from the Jeans equation are only approximate, grew by 5.7 %)."""
+    -2.4/-1.3/+0.5 %, disk +4.0/-0.3/+0.6 %; the halo's 10 % radius, in the Hernquist cusp where
+    Gaussian velocities from the Jeans equation are only approximate, shrank by 5.6 %)."""
     galaxy = small_disk(7, 14000, 6000)
     period = galaxy.rotation_period(1.678347 * galaxy.rd)
     common.write_ics(tmp_path / "disk.dat", galaxy.components())

@@ -201,18 +201,6 @@ def isotropic(lengths, rng):
     return lengths[:, None] * np.stack([sin_theta * np.cos(phi), sin_theta * np.sin(phi), cos_theta], axis=1)
 
 
-def centre(components):
-    """Move the components (in place) so the centre of mass is at rest at the origin."""
-    mass = np.concatenate([c.mass for c in components])
-    total = mass.sum()
-    com = sum((c.mass[:, None] * c.pos).sum(0) for c in components) / total
-    cov = sum((c.mass[:, None] * c.vel).sum(0) for c in components) / total
-    for c in components:
-        c.pos = c.pos - com
-        c.vel = c.vel - cov
-    return components
-
-
 # --- command line --------------------------------------------------------------------------
 FORMAT_HELP = "SnapFormat of the file: 1 (default), 2 (labelled blocks) or 3 (HDF5)"
 

@@ -14,7 +14,7 @@ field read off the mesh by cloud-in-cell interpolation):
 
 With --gas every point carries a gas particle (type 0) and a dark-matter particle (type 1) of
 masses OmegaBaryon/Omega0 and 1 - OmegaBaryon/Omega0 of the point's mass, shifted apart by half
-a grid cell along the diagonal about their common centre of mass, the gas with u from
+a grid cell on each axis about their common centre of mass, the gas with u from
 --gas-temperature (GADGET-2's InitGasTemp convention).  Without it all matter is type 1.
 Masses go into the header mass table; the header gets time = a, redshift, BoxSize, Omega0,
 OmegaLambda, HubbleParam.  Lengths in kpc/h by default (so H0 = 0.1 km/s per kpc/h).
