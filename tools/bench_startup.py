@@ -11,7 +11,7 @@ DOUBLEPRECISION -- this measures, each in a fresh kernel cache where the case ne
 * second options file: the first run of one set after a run of another set on the same
   installation, without `make` (only what the other set did not compile is compiled);
 * after make: `make OPTIONS=<set>` on an empty cache, then the first run (./Gadget2);
-* warm: a run when the cache already holds everything.
+* warm: a run when the cache already holds everything (the best of 3).
 
 For each it prints the seconds from process start to the `Begin Step 0` line and to the end
 of the run, and the ratios to warm.  Not a test: it measures, it does not judge.  Run it when
@@ -27,6 +27,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 from bench_run import run_to_end  # tools/ is on sys.path when this script runs
@@ -34,6 +35,7 @@ from bench_run import run_to_end  # tools/ is on sys.path when this script runs
 REPO = Path(__file__).resolve().parents[1]
 SETS = {"A": (), "U": ("LONGIDS", "OUTPUTPOTENTIAL", "COMPUTE_POTENTIAL_ENERGY"),
         "D": ("LONGIDS", "OUTPUTPOTENTIAL", "COMPUTE_POTENTIAL_ENERGY", "DOUBLEPRECISION")}
+WARM_REPEATS = 3  # warm: the best of 3 runs (the others are single first runs)
 # (cache, [(set, kind), ...]) in the order run; "second options file" follows another set
 SEQUENCES = (
     ("cache-1", [("A", "cold"), ("A", "warm"), ("U", "second options file, after A"), ("U", "warm")]),
@@ -91,9 +93,10 @@ def measure(work: Path) -> dict:
     results = {name: {} for name in SETS}
     for cache, steps in SEQUENCES:
         for name, kind in steps:
-            times = run_set(work, work / cache, name)
+            repeats = WARM_REPEATS if kind == "warm" else 1
+            runs = [run_set(work, work / cache, name) for _ in range(repeats)]
             if kind is not None:
-                results[name][kind] = times
+                results[name][kind] = (min(r[0] for r in runs), min(r[1] for r in runs))
     for name in ("A", "D"):
         results[name]["make"] = make(work, work / "cache-make", name)
         results[name]["after make"] = timed_run(work, work / "cache-make",
@@ -115,7 +118,8 @@ def report(results, args) -> None:
             print("  %-32s %12.2f s %7.2fx %10.2f s %7.2fx"
                   % (kind, start, start / warm_start, total, total / warm_total))
         if "make" in rows:
-            print("  make OPTIONS=%s.options on an empty cache: %.1f s" % (name, rows["make"]))
+            print("  make OPTIONS=%s.options (%s): %.1f s" % (
+                name, "on an empty cache" if name == "A" else "after A's make", rows["make"]))
     print("\nload average after: %s" % (os.getloadavg(),))
 
 
