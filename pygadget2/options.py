@@ -310,20 +310,25 @@ PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
 KERNEL_TOOLCHAIN = ("numba", "llvmlite", "numpy")
 
 
+def source_files(package_dir: str = PACKAGE_DIR):
+    """(relative path with `/`, path) of every ``.py`` file under `package_dir`, in path order."""
+    for root, dirs, files in os.walk(package_dir):
+        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+        for name in sorted(f for f in files if f.endswith(".py")):
+            path = os.path.join(root, name)
+            yield os.path.relpath(path, package_dir).replace(os.sep, "/"), path
+
+
 @functools.lru_cache(maxsize=None)
 def source_digest(package_dir: str = PACKAGE_DIR) -> str:
     """sha256 of every ``.py`` file under `package_dir` (relative path and content, in path
     order): the source state the kernels are compiled from."""
     digest = hashlib.sha256()
-    for root, dirs, files in os.walk(package_dir):
-        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
-        for name in sorted(f for f in files if f.endswith(".py")):
-            path = os.path.join(root, name)
-            with open(path, "rb") as handle:
-                content = handle.read()
-            relative = os.path.relpath(path, package_dir).replace(os.sep, "/")
-            digest.update(b"%s\0%d\0" % (relative.encode(), len(content)))
-            digest.update(content)
+    for relative, path in source_files(package_dir):
+        with open(path, "rb") as handle:
+            content = handle.read()
+        digest.update(b"%s\0%d\0" % (relative.encode(), len(content)))
+        digest.update(content)
     return digest.hexdigest()
 
 

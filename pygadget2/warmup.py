@@ -15,10 +15,13 @@ depend on the number of ranks beyond that); the potential, FORCETEST
 and the snapshot blocks follow from the options themselves (each case writes snapshots and
 energy statistics).  A run the solver refuses (PMGRID, PERIODIC without PMGRID, a start-up
 check of GADGET-2) is reported and skipped: what runs is compiled.  New physics adds its case
-to :data:`CASES` (its particles and parameters) and nothing else.
+to :data:`CASES` (its particles and parameters) and nothing else.  A finished warm-up is
+recorded in the kernel cache (``warmed/<config hash>``, with the :func:`fingerprint` of the
+sources), so a repeated ``make`` of an unchanged installation compiles nothing and says so.
 """
 
 import os
+import platform
 import shutil
 import subprocess
 import sys
@@ -219,6 +222,11 @@ def warm(options_file: str, out=sys.stdout, err=sys.stderr) -> int:
     except options.OptionsError as exc:
         err.write("".join(problem + "\n" for problem in exc.problems))
         return 1
+    marker = os.path.join(options.kernel_cache_dir(), "warmed", cfg.CONFIG_HASH)
+    if _read(marker) == fingerprint():
+        out.write("kernels already compiled for these options (delete %s to compile again)\n"
+                  % marker)
+        return 0
     refusals = set()
     for case in (c for c in CASES if c.applies(cfg)):
         out.write("compiling kernels: %s ... " % case.name)
@@ -236,7 +244,37 @@ def warm(options_file: str, out=sys.stdout, err=sys.stderr) -> int:
             refusals.add(outcome.refusal)
         else:
             out.write("%.1f s\n" % outcome.seconds)
+    _write(marker, fingerprint())
     return 0
+
+
+def fingerprint(package_dir: Optional[str] = None) -> str:
+    """What must not change for a finished warm-up to stand: the interpreter, the host (numba
+    compiles for its CPU) and the modification time and size of every source file (numba's
+    own test of a cached kernel; their content is in the kernel cache's name already)."""
+    from . import options
+
+    lines = ["python %s" % sys.executable, "host %s" % platform.node()]
+    for relative, path in options.source_files(package_dir or options.PACKAGE_DIR):
+        stat = os.stat(path)
+        lines.append("%s %d %d" % (relative, stat.st_mtime_ns, stat.st_size))
+    return "\n".join(lines) + "\n"
+
+
+def _read(path) -> Optional[str]:
+    try:
+        with open(path) as handle:
+            return handle.read()
+    except OSError:
+        return None
+
+
+def _write(path, text) -> None:
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    tmp = "%s.%d.tmp" % (path, os.getpid())
+    with open(tmp, "w") as handle:
+        handle.write(text)
+    os.replace(tmp, path)
 
 
 def main(argv=None) -> int:

@@ -99,6 +99,36 @@ def test_refused_option_set_is_skipped_not_failed(tmp_path, config_cache):
         name.endswith(".nbi") for _r, _d, files in os.walk(config_cache / "kernels") for name in files)
 
 
+def test_repeated_warmup_compiles_nothing_until_a_source_changes(tmp_path, config_cache):
+    options_file = tmp_path / "treepm.options"
+    options_file.write_text("OPT += -DPERIODIC\nOPT += -DPMGRID=16\n")
+    command = [sys.executable, "-m", "pygadget2.warmup", str(options_file)]
+    first = subprocess.run(command, capture_output=True, text=True, cwd=REPO_ROOT)
+    again = subprocess.run(command, capture_output=True, text=True, cwd=REPO_ROOT)
+    assert first.returncode == again.returncode == 0
+    assert first.stdout.count("compiling kernels: ") == len(warmup.CASES)
+    assert again.stdout.startswith("kernels already compiled for these options (delete ")
+    other = tmp_path / "other.options"
+    other.write_text("OPT += -DPERIODIC\nOPT += -DPMGRID=32\n")
+    assert "compiling kernels: " in subprocess.run(
+        [sys.executable, "-m", "pygadget2.warmup", str(other)], capture_output=True, text=True,
+        cwd=REPO_ROOT).stdout
+
+
+def test_fingerprint_follows_modification_times(tmp_path):
+    import shutil
+
+    from pygadget2 import options
+
+    copy = tmp_path / "pkg"
+    shutil.copytree(options.PACKAGE_DIR, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    before = warmup.fingerprint(str(copy))
+    assert warmup.fingerprint(str(copy)) == before
+    stat = os.stat(copy / "peano.py")
+    os.utime(copy / "peano.py", ns=(stat.st_atime_ns, stat.st_mtime_ns + 10 ** 9))
+    assert warmup.fingerprint(str(copy)) != before  # numba would find its kernels stale
+
+
 def test_bad_options_file_fails_with_its_problems(tmp_path, config_cache):
     options_file = tmp_path / "typo.options"
     options_file.write_text("OPT += -DPERIODC\n")
