@@ -154,14 +154,15 @@ class _Rows:
         return out
 
     def unpacked(self, records: np.ndarray):
-        """A new container (the field set of `self`) holding `records`."""
+        """A new container (the field set of `self`) holding `records` (the fields missing from
+        the records, those of options that are off, get no rows)."""
         values = {}
         for name in self.fields():
             array = getattr(self, name)
-            if self._has_rows(array):
+            if name in records.dtype.names:
                 values[name] = np.ascontiguousarray(records[name], dtype=array.dtype)
-            else:
-                values[name] = array
+            else:  # a field of an option that is off: no rows
+                values[name] = array[:0]
         return type(self)(**values)
 
 

@@ -232,6 +232,9 @@ def begrun(run) -> None:
     run.units = set_units(run.params, cfg)
     print_units(run)
     check_output_dir(run)
+    from .io import check_output_options
+
+    check_output_options(run)  # GADGET-2 finds these at the first snapshot, after the logs are opened
     if run.restart_flag not in (0, 2):
         _resume_from_restart(run)
     from .init import refuse_unimplemented

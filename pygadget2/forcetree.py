@@ -55,6 +55,11 @@ NODE_WIDTH = 12
 NB_BITFLAGS, NB_SIBLING, NB_NEXTNODE, NB_FATHER = range(8, 12)
 
 
+class TreeFull(EndRun):
+    """GADGET-2's `maximum number of tree-nodes reached` (MaxNodes too small): the caller may
+    build again with more nodes."""
+
+
 @dataclass
 class Tree:
     """One gravity tree (GADGET's Nodes/Extnodes/Nextnode/Father and DomainNodeIndex)."""
@@ -133,6 +138,8 @@ def create_empty_nodes(npart, nf, ni, suns, top_daughter, top_leaf, domain_node_
         z = st_z[sp]
         sub = 7 & peano_hilbert_key((x << 1) + i, (y << 1) + j, (z << 1) + k, bits)
         count = i + 2 * j + 4 * k
+        if nextfree >= max_nodes:  # no room for this node (checked before it is written)
+            return -1
         suns[no, count] = npart + nextfree
         plen = np.float64(nf[no, LEN])
         _init_node(nf, ni, suns, nextfree, 0.5 * plen,
@@ -512,16 +519,16 @@ def force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal
     numnodes = create_empty_nodes(npart, nf, ni, suns, domain.top_daughter, domain.top_leaf, dni,
                                   max_nodes)
     if numnodes < 0:
-        raise EndRun(11, "task %d: maximum number %d of tree-nodes reached.\nin create empty nodes\n"
-                     % (rank, max_nodes), collective=False)
+        raise TreeFull(11, "task %d: maximum number %d of tree-nodes reached.\nin create empty nodes\n"
+                       % (rank, max_nodes), collective=False)
     numnodes, failed = insert_particles(
         P.pos, P.type, P.id, P.grav_cost, fsoft, np.asarray(rnd_table, np.float64), bool(notreernd),
         np.asarray(domain.corner, np.float64), float(domain.fac), domain.top_daughter,
         domain.top_size, domain.top_startkey, domain.top_leaf, dni, nf, ni, suns, numnodes,
         max_nodes)
     if failed >= 0:
-        raise EndRun(1, "task %d: maximum number %d of tree-nodes reached.\nfor particle %d\n"
-                     % (rank, max_nodes, failed), collective=False)
+        raise TreeFull(1, "task %d: maximum number %d of tree-nodes reached.\nfor particle %d\n"
+                       % (rank, max_nodes, failed), collective=False)
     status = insert_pseudo_particles(npart, max_nodes, nf, suns, dni, domain.my_start,
                                      domain.my_last)
     if status:

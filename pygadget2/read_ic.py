@@ -262,8 +262,8 @@ def _read_one_file(run, reader, path, master, last, fmt):
     k = rank - master
     shares = [share(npart[t], ntask, k) for t in range(sf.NTYPES)]
     n_new = sum(c for _s, c in shares)
-    if reader.num_part + n_new > reader.max_part:
-        raise EndRun(1313, "too many particles\n", collective=False)
+    if reader.num_part + n_new > reader.max_part:  # GADGET-2: "too many particles", endrun(1313)
+        reader.max_part = reader.num_part + n_new
     chunk = {t: {} for t in range(sf.NTYPES)}
     for name in _wanted_blocks(run, layout):
         spec = sf.BLOCK_BY_NAME[name]
@@ -336,6 +336,10 @@ def _first_header(run, reader, header):
     st.tot_num_part = reader.tot_num_part = int(totals.sum())
     reader.mass_table = [float(x) for x in header["mass"]]
     st.mass_table = np.array(reader.mass_table, dtype=np.float64)
+    if st.tot_num_part < run.comm.size:
+        raise EndRun(1, "pygadget2: the ICs hold %d particle(s), fewer than the %d MPI ranks: every rank "
+                        "needs particles of its own; run on at most %d rank(s)\n"
+                     % (st.tot_num_part, run.comm.size, st.tot_num_part), collective=True)
     run.alloc = Allocation.of(float(run.params.PartAllocFactor), float(run.params.TreeAllocFactor),
                               st.tot_num_part, st.tot_n_gas, run.comm.size)
     reader.max_part = run.alloc.max_part
@@ -405,13 +409,14 @@ def read_ic(run, fname) -> None:
     """GADGET-2's `read_ic(fname)` for RestartFlag 0 and 2 (formats.md §6.1–§6.6 items 1–4)."""
     params, cfg, comm = run.params, run.cfg, run.comm
     fmt = int(params.ICFormat)
-    if fmt == 3 and not getattr(cfg, "HAVE_HDF5", False):
+    if fmt == 3 and not cfg.HAVE_HDF5:
         raise EndRun(0, "Code wasn't compiled with HDF5 support enabled!\n")
     num_files = find_files(run, fname, fmt)
     check_ic_files(run, fname, fmt, num_files)
     reader = _Reader(run)
     for path, master, last in file_jobs(num_files, fname, fmt, comm.rank, comm.size):
         _read_one_file(run, reader, path, master, last, fmt)
+    _grow_allocation(run, reader)
     _store(run, reader)
     _postprocess(run)
     check_particles(run, fname)
@@ -419,6 +424,21 @@ def read_ic(run, fname) -> None:
     if comm.rank == 0:
         _print("reading done.\n")
         _print("Total number of particles :  %s\n\n" % d09(run.state.tot_num_part))
+
+
+def _grow_allocation(run, reader):
+    """Where GADGET-2 stops with `too many particles` (endrun 1313: a rank got more particles
+    than PartAllocFactor allows), pygadget2 raises MaxPart on every rank alike and says so."""
+    need = int(run.comm.allreduce_max(reader.max_part))
+    alloc = run.alloc
+    if need <= alloc.max_part:
+        return
+    if run.comm.rank == 0:
+        _print("pygadget2: a rank holds %d particles after reading the ICs, more than MaxPart = %d "
+               "(PartAllocFactor %g); MaxPart raised to %d (GADGET-2 stops here: 'too many "
+               "particles', error 1313)\n" % (need, alloc.max_part, float(run.params.PartAllocFactor), need))
+    alloc.max_part = need
+    alloc.max_nodes = max(alloc.max_nodes, int(float(run.params.TreeAllocFactor) * need))
 
 
 def _store(run, reader):

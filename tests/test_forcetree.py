@@ -410,3 +410,20 @@ def test_export_mode_walk_equals_the_local_walk_when_no_top_node_is_accepted(mix
                                      np.zeros(targets.size), P.old_acc[targets].copy())
     acc1, _pot1, cost1 = tree_walk(run, targets, 1e-6, mode=1, imported=imported)
     assert acc1.tobytes() == acc.tobytes() and cost1.tobytes() == cost.tobytes()
+
+
+def test_too_few_tree_nodes_are_grown_to_the_same_tree(shared_dir, capsys):
+    """TreeAllocFactor far too small: GADGET-2 stops (`maximum number of tree-nodes reached`);
+    pygadget2 raises MaxNodes, says so, and builds the same tree (same forces and GravCost)."""
+    rng = np.random.default_rng(12)
+    pos = rng.normal(0, 3.0, (1500, 3))
+    roomy = small_run(shared_dir, pos, tree_alloc=0.8)
+    tight = small_run(shared_dir, pos, tree_alloc=0.02)
+    assert "MaxNodes raised to" in capsys.readouterr().out
+    assert tight.alloc.max_nodes > int(0.02 * tight.alloc.max_part)
+    assert tight.tree.numnodes == roomy.tree.numnodes
+    targets = np.arange(tight.P.n)
+    a1, _p1, c1 = tree_walk(tight, targets, 0.0)
+    a0, _p0, c0 = tree_walk(roomy, targets, 0.0)
+    assert a1.tobytes() == a0.tobytes() and c1.tobytes() == c0.tobytes()
+    assert tight.P.grav_cost.tobytes() == roomy.P.grav_cost.tobytes()

@@ -176,7 +176,12 @@ def test_bad_ic_gives_gadget_message_first(shared_dir, tmp_path):
     assert err.value.code == 890 and "format-2" in err.value.message
 
 
-def test_too_many_particles(shared_dir):
-    with pytest.raises(EndRun) as err:
-        read_ic.read_ic(make_run(alloc=0.5), os.path.join(shared_dir, "reference/ICs/gassphere_littleendian.dat"))
-    assert err.value.code == 1313 and err.value.message == "too many particles\n"
+def test_too_many_particles_raises_maxpart_instead_of_stopping(shared_dir, capsys):
+    """PartAllocFactor 0.5: GADGET-2 stops with `too many particles` (1313); pygadget2 raises
+    MaxPart to what the rank holds, says so, and reads everything."""
+    run = make_run(alloc=0.5)
+    read_ic.read_ic(run, os.path.join(shared_dir, "reference/ICs/gassphere_littleendian.dat"))
+    assert run.P.n == 1472 and run.alloc.max_part == 1472
+    assert run.alloc.max_nodes == int(0.8 * 1472)
+    out = capsys.readouterr().out
+    assert "pygadget2: a rank holds 1472 particles after reading the ICs, more than MaxPart = 736" in out
