@@ -28,6 +28,7 @@ return new arrays; scalar reductions return Python scalars.
 
 import sys
 
+import numba
 import numpy as np
 
 
@@ -237,21 +238,31 @@ def bunch_bounds(export_targets, n_targets, bunch_size, ntask):
     while fewer than `bunch_size - NTask` exports have been collected before the next one.
 
     Returns a list of (target start, target end, export start, export end)."""
-    limit = bunch_size - ntask
-    counts = np.bincount(export_targets, minlength=n_targets) if n_targets else np.zeros(0, np.int64)
-    bounds = []
+    counts = np.bincount(export_targets, minlength=n_targets).astype(np.int64) if n_targets else np.zeros(0, np.int64)
+    return [tuple(int(x) for x in row) for row in _bunch_bounds(counts, int(bunch_size - ntask))]
+
+
+@numba.njit(cache=True)
+def _bunch_bounds(counts, limit):
+    n = counts.shape[0]
+    out = np.zeros((n + 1, 4), np.int64)
+    nb = 0
     start = 0
     export_start = 0
-    while start < n_targets:
+    while start < n:
         end = start
         nexport = 0
-        while end < n_targets and nexport < limit:
-            nexport += int(counts[end])
+        while end < n and nexport < limit:
+            nexport += counts[end]
             end += 1
-        bounds.append((start, end, export_start, export_start + nexport))
+        out[nb, 0] = start
+        out[nb, 1] = end
+        out[nb, 2] = export_start
+        out[nb, 3] = export_start + nexport
+        nb += 1
         export_start += nexport
         start = end
-    return bounds
+    return out[:nb]
 
 
 def export_rounds(comm, export_flags, bunch_size, make_payload, evaluate_imported, add_result):

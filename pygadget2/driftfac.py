@@ -393,25 +393,29 @@ def timeline_of(run) -> Timeline:
 
 
 @numba.njit(cache=True)
-def _timeline_factor(tl, table, ti0, ti1):
-    if tl.comoving:
-        return table_factor(table, tl.log_time_begin, tl.log_time_max, tl.interval, ti0, ti1)
-    return (ti1 - ti0) * tl.interval
+def timeline_factor(comoving, table, log_tb, log_tm, interval, ti0, ti1):
+    """The factor from ti0 to ti1 of one table (comoving) or `(ti1 - ti0)·interval`, for the
+    kernels; they unpack their Timeline once (numba passes a tuple of arrays to a helper with
+    reference counting on every array at every call, which costs more than the lookup)."""
+    if comoving:
+        return table_factor(table, log_tb, log_tm, interval, ti0, ti1)
+    return (ti1 - ti0) * interval
 
 
 @numba.njit(cache=True)
 def drift_factor(tl, ti0, ti1):
-    """`get_drift_factor(ti0, ti1)` (comoving) or the time difference (numba-callable)."""
-    return _timeline_factor(tl, tl.drift, ti0, ti1)
+    """`get_drift_factor(ti0, ti1)` (comoving) or the time difference (numba-callable, for
+    code outside per-particle loops)."""
+    return timeline_factor(tl.comoving, tl.drift, tl.log_time_begin, tl.log_time_max, tl.interval, ti0, ti1)
 
 
 @numba.njit(cache=True)
 def gravkick_factor(tl, ti0, ti1):
-    """`get_gravkick_factor(ti0, ti1)` (comoving) or the time difference (numba-callable)."""
-    return _timeline_factor(tl, tl.gravkick, ti0, ti1)
+    """`get_gravkick_factor(ti0, ti1)` (comoving) or the time difference."""
+    return timeline_factor(tl.comoving, tl.gravkick, tl.log_time_begin, tl.log_time_max, tl.interval, ti0, ti1)
 
 
 @numba.njit(cache=True)
 def hydrokick_factor(tl, ti0, ti1):
-    """`get_hydrokick_factor(ti0, ti1)` (comoving) or the time difference (numba-callable)."""
-    return _timeline_factor(tl, tl.hydrokick, ti0, ti1)
+    """`get_hydrokick_factor(ti0, ti1)` (comoving) or the time difference."""
+    return timeline_factor(tl.comoving, tl.hydrokick, tl.log_time_begin, tl.log_time_max, tl.interval, ti0, ti1)

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from .allvars import gamma_of
-from .driftfac import Timeline, gravkick_factor, hydrokick_factor, timeline_of
+from .driftfac import Timeline, timeline_factor, timeline_of
 from .logs import c_g
 
 
@@ -33,51 +33,49 @@ class EnergyConfig(NamedTuple):
 
 
 @njit(cache=True)
-def _synchronised_kicks(i, p, e):
-    """(gravity kick, hydro kick, entropy time) from the step midpoint of particle i to Ti_Current."""
-    tl = e.timeline
-    mid = (p.ti_begstep[i] + p.ti_endstep[i]) // 2
-    dt_entr = (e.ti_current - mid) * tl.interval
-    if tl.comoving:
-        kick_g = (gravkick_factor(tl, p.ti_begstep[i], e.ti_current)
-                  - gravkick_factor(tl, p.ti_begstep[i], mid))
-        kick_h = (hydrokick_factor(tl, p.ti_begstep[i], e.ti_current)
-                  - hydrokick_factor(tl, p.ti_begstep[i], mid))
-        return kick_g, kick_h, dt_entr
-    return dt_entr, dt_entr, dt_entr
-
-
-@njit(cache=True)
 def _energy_sums(p, s, e):
+    tl = e.timeline
+    comoving, interval, lb, lm = tl.comoving, tl.interval, tl.log_time_begin, tl.log_time_max
+    gk, hk = tl.gravkick, tl.hydrokick
+    mass, potential, vel, ga, gpm, ptype = p.mass, p.potential, p.vel, p.grav_accel, p.grav_pm, p.type
+    ti_beg, ti_end = p.ti_begstep, p.ti_endstep
+    hyd, entropy, dt_entropy, density = s.hydro_accel, s.entropy, s.dt_entropy, s.density
     mass_comp = np.zeros(6)
     pot_comp = np.zeros(6)
     kin_comp = np.zeros(6)
     int_comp = np.zeros(6)
-    for i in range(p.mass.shape[0]):
-        t = p.type[i]
-        kick_g, kick_h, dt_entr = _synchronised_kicks(i, p, e)
-        mass_comp[t] += p.mass[i]
-        pot_comp[t] += 0.5 * p.mass[i] * p.potential[i] / e.a1
-        v0 = p.vel[i, 0] + p.grav_accel[i, 0] * kick_g
-        v1 = p.vel[i, 1] + p.grav_accel[i, 1] * kick_g
-        v2 = p.vel[i, 2] + p.grav_accel[i, 2] * kick_g
+    for i in range(mass.shape[0]):
+        t = ptype[i]
+        mid = (ti_beg[i] + ti_end[i]) // 2
+        dt_entr = (e.ti_current - mid) * interval
+        kick_g = kick_h = dt_entr
+        if comoving:  # the velocity kicked from the step midpoint to Ti_Current
+            kick_g = (timeline_factor(True, gk, lb, lm, interval, ti_beg[i], e.ti_current)
+                      - timeline_factor(True, gk, lb, lm, interval, ti_beg[i], mid))
+            kick_h = (timeline_factor(True, hk, lb, lm, interval, ti_beg[i], e.ti_current)
+                      - timeline_factor(True, hk, lb, lm, interval, ti_beg[i], mid))
+        mass_comp[t] += mass[i]
+        pot_comp[t] += 0.5 * mass[i] * potential[i] / e.a1
+        v0 = vel[i, 0] + ga[i, 0] * kick_g
+        v1 = vel[i, 1] + ga[i, 1] * kick_g
+        v2 = vel[i, 2] + ga[i, 2] * kick_g
         entr = 0.0
         if t == 0:
-            v0 += s.hydro_accel[i, 0] * kick_h
-            v1 += s.hydro_accel[i, 1] * kick_h
-            v2 += s.hydro_accel[i, 2] * kick_h
-            entr = s.entropy[i] + s.dt_entropy[i] * dt_entr
+            v0 += hyd[i, 0] * kick_h
+            v1 += hyd[i, 1] * kick_h
+            v2 += hyd[i, 2] * kick_h
+            entr = entropy[i] + dt_entropy[i] * dt_entr
         if e.use_pm:
-            v0 += p.grav_pm[i, 0] * e.kick_pm
-            v1 += p.grav_pm[i, 1] * e.kick_pm
-            v2 += p.grav_pm[i, 2] * e.kick_pm
-        kin_comp[t] += 0.5 * p.mass[i] * (v0 * v0 + v1 * v1 + v2 * v2) / e.a2
+            v0 += gpm[i, 0] * e.kick_pm
+            v1 += gpm[i, 1] * e.kick_pm
+            v2 += gpm[i, 2] * e.kick_pm
+        kin_comp[t] += 0.5 * mass[i] * (v0 * v0 + v1 * v1 + v2 * v2) / e.a2
         if t == 0:
             if e.isotherm:
                 egyspec = entr
             else:
-                egyspec = entr / e.gamma_minus1 * (s.density[i] / e.a3) ** e.gamma_minus1
-            int_comp[0] += p.mass[i] * egyspec
+                egyspec = entr / e.gamma_minus1 * (density[i] / e.a3) ** e.gamma_minus1
+            int_comp[0] += mass[i] * egyspec
     return mass_comp, pot_comp, kin_comp, int_comp
 
 

@@ -32,28 +32,26 @@ class DriftConfig(NamedTuple):
 @njit(cache=True)
 def drift_kernel(p, s, d):
     """Drift the particle bundle `p` (and predict the gas quantities of `s`) by `d`."""
-    for i in range(p.pos.shape[0]):
+    pos, vel, ptype, ga, gpm, ti_beg, ti_end = p.pos, p.vel, p.type, p.grav_accel, p.grav_pm, p.ti_begstep, p.ti_endstep
+    vel_pred, hyd, density, hsml, div_vel = s.vel_pred, s.hydro_accel, s.density, s.hsml, s.div_vel
+    entropy, dt_entropy, pressure = s.entropy, s.dt_entropy, s.pressure
+    for i in range(pos.shape[0]):
         for k in range(3):
-            p.pos[i, k] = p.pos[i, k] + p.vel[i, k] * d.dt_drift
-        if p.type[i] == 0:
-            _predict_gas(i, p, s, d)
-
-
-@njit(cache=True)
-def _predict_gas(i, p, s, d):
-    for k in range(3):
-        if d.use_pm:
-            s.vel_pred[i, k] = s.vel_pred[i, k] + ((p.grav_accel[i, k] + p.grav_pm[i, k]) * d.dt_gravkick
-                                                   + s.hydro_accel[i, k] * d.dt_hydrokick)
-        else:
-            s.vel_pred[i, k] = s.vel_pred[i, k] + (p.grav_accel[i, k] * d.dt_gravkick
-                                                   + s.hydro_accel[i, k] * d.dt_hydrokick)
-    s.density[i] = s.density[i] * math.exp(-s.div_vel[i] * d.dt_drift)
-    s.hsml[i] = s.hsml[i] * math.exp(0.333333333333 * s.div_vel[i] * d.dt_drift)
-    if s.hsml[i] < d.min_gas_hsml:
-        s.hsml[i] = d.min_gas_hsml
-    dt_entr = (d.ti1 - (p.ti_begstep[i] + p.ti_endstep[i]) // 2) * d.interval
-    s.pressure[i] = (s.entropy[i] + s.dt_entropy[i] * dt_entr) * s.density[i] ** d.gamma
+            pos[i, k] = pos[i, k] + vel[i, k] * d.dt_drift
+        if ptype[i] != 0:
+            continue
+        for k in range(3):
+            if d.use_pm:
+                vel_pred[i, k] = vel_pred[i, k] + ((ga[i, k] + gpm[i, k]) * d.dt_gravkick
+                                                   + hyd[i, k] * d.dt_hydrokick)
+            else:
+                vel_pred[i, k] = vel_pred[i, k] + (ga[i, k] * d.dt_gravkick + hyd[i, k] * d.dt_hydrokick)
+        density[i] = density[i] * math.exp(-div_vel[i] * d.dt_drift)
+        hsml[i] = hsml[i] * math.exp(0.333333333333 * div_vel[i] * d.dt_drift)
+        if hsml[i] < d.min_gas_hsml:
+            hsml[i] = d.min_gas_hsml
+        dt_entr = (d.ti1 - (ti_beg[i] + ti_end[i]) // 2) * d.interval
+        pressure[i] = (entropy[i] + dt_entropy[i] * dt_entr) * density[i] ** d.gamma
 
 
 def drift_factors(run, ti0: int, ti1: int):

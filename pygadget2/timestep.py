@@ -21,7 +21,7 @@ from numba import njit
 from typing import NamedTuple
 
 from .allvars import RNDTABLE, TIMEBASE, gamma_of
-from .driftfac import Timeline, gravkick_factor, hydrokick_factor, timeline_of
+from .driftfac import Timeline, timeline_factor, timeline_of
 from .endrun import EndRun
 from .logs import c_g, c_int32, print_root
 from .rng import rnd_index
@@ -193,10 +193,9 @@ def _sequential_sum(values):
 
 
 class StepConfig(NamedTuple):
-    """The constants of one `advance_and_find_timesteps` step selection, as one kernel argument."""
+    """The constants of one `advance_and_find_timesteps` step selection, as one kernel argument
+    (scalars only, so that the per-particle helpers can take it by value for free)."""
 
-    softening_table: np.ndarray  # SofteningTable (double, per type)
-    rnd_table: np.ndarray  # RndTable (PSEUDOSYMMETRIC)
     err_tol_int: float
     courant_fac: float
     max_size: float  # MaxSizeTimestep
@@ -221,6 +220,10 @@ class StepConfig(NamedTuple):
     pseudosymmetric: bool
 
 
+# Numba passes arrays to a function that is not inlined with reference counting at each call
+# (and tuples of arrays by value): the per-particle helpers below take scalars only.
+
+
 @njit(cache=True)
 def _int_of(value):
     if not (-2147483648.0 <= value < 2147483648.0):
@@ -237,38 +240,22 @@ def _power_of_two_floor(ti_step):
 
 
 @njit(cache=True)
-def _physical_acceleration(i, p, s, c):
-    ax = c.fac1 * p.grav_accel[i, 0]
-    ay = c.fac1 * p.grav_accel[i, 1]
-    az = c.fac1 * p.grav_accel[i, 2]
-    if c.use_pm:
-        ax += c.fac1 * p.grav_pm[i, 0]
-        ay += c.fac1 * p.grav_pm[i, 1]
-        az += c.fac1 * p.grav_pm[i, 2]
-    if p.type[i] == 0:
-        ax += c.fac2 * s.hydro_accel[i, 0]
-        ay += c.fac2 * s.hydro_accel[i, 1]
-        az += c.fac2 * s.hydro_accel[i, 2]
-    return math.sqrt(ax * ax + ay * ay + az * az)
-
-
-@njit(cache=True)
-def _get_timestep(i, ac, p, s, c, diag):
-    """GADGET's `get_timestep(i, &aphys, 0)`: (ti_step, status); diag receives (dt,
-    dt_courant*hubble_a, ac, dt0, ti_step) for the error messages."""
+def _timestep_of(ac, is_gas, eps, hsml, max_signal_vel, c):
+    """GADGET's `get_timestep(i, &aphys, 0)` for a particle with physical acceleration `ac`,
+    softening `eps` (SofteningTable of its type): (ti_step, status, dt, dt_courant·hubble_a,
+    ac, dt0), the last four for the error messages."""
     if ac == 0:
         ac = 1.0e-30
-    ptype = p.type[i]
-    if c.adaptive_gas_soft and ptype == 0:
-        dt = math.sqrt(2 * c.err_tol_int * c.atime * s.hsml[i] / 2.8 / ac)
+    if c.adaptive_gas_soft and is_gas:
+        dt = math.sqrt(2 * c.err_tol_int * c.atime * hsml / 2.8 / ac)
     else:
-        dt = math.sqrt(2 * c.err_tol_int * c.atime * c.softening_table[ptype] / ac)
+        dt = math.sqrt(2 * c.err_tol_int * c.atime * eps / ac)
     dt_courant = 0.0
-    if ptype == 0:
+    if is_gas:
         if c.comoving:
-            dt_courant = 2 * c.courant_fac * c.time * s.hsml[i] / (c.fac3 * s.max_signal_vel[i])
+            dt_courant = 2 * c.courant_fac * c.time * hsml / (c.fac3 * max_signal_vel)
         else:
-            dt_courant = 2 * c.courant_fac * s.hsml[i] / s.max_signal_vel[i]
+            dt_courant = 2 * c.courant_fac * hsml / max_signal_vel
         if dt_courant < dt:
             dt = dt_courant
     dt *= c.hubble_a
@@ -276,57 +263,77 @@ def _get_timestep(i, ac, p, s, c, diag):
         dt = c.max_size
     if dt >= c.dt_displacement:
         dt = c.dt_displacement
-    diag[0] = dt
-    diag[1] = dt_courant * c.hubble_a
-    diag[2] = ac
-    diag[3] = math.sqrt(2 * c.err_tol_int * c.atime * c.softening_table[ptype] / ac) * c.hubble_a
+    dt0 = math.sqrt(2 * c.err_tol_int * c.atime * eps / ac) * c.hubble_a
     if dt < c.min_size:
         if not c.nostop:
-            return 0, _BELOW_MIN
+            return 0, _BELOW_MIN, dt, dt_courant * c.hubble_a, ac, dt0
         dt = c.min_size
     ti_step = _int_of(dt / c.interval)
-    diag[0] = dt
     if not (ti_step > 0 and ti_step < (1 << 28)):
-        diag[4] = ti_step
-        return ti_step, _ZERO_STEP
-    return ti_step, _OK
+        return ti_step, _ZERO_STEP, dt, dt_courant * c.hubble_a, ac, dt0
+    return ti_step, _OK, dt, dt_courant * c.hubble_a, ac, dt0
 
 
 @njit(cache=True)
-def _aphys_for_step(flag_step, ptype, c):
+def _aphys_for_step(flag_step, eps, c):
     """get_timestep(p, &aphys, flag>0): the acceleration that would give step `flag_step`."""
     dt = flag_step * c.interval
     dt /= c.hubble_a
-    return 2 * c.err_tol_int * c.atime * c.softening_table[ptype] / (dt * dt)
+    return 2 * c.err_tol_int * c.atime * eps / (dt * dt)
 
 
 @njit(cache=True)
-def assign_new_steps(active, p, s, c, out_steps, diag):
+def assign_new_steps(active, p, s, softening_table, rnd_table, c, out_steps, diag):
     """New integer steps of the `active` particles (in particle order, as GADGET's loop), for
-    the particle bundle `p`, the SPH bundle `s` and the step constants `c` (StepConfig).
+    the particle bundle `p`, the SPH bundle `s`, SofteningTable, RndTable and the step
+    constants `c` (StepConfig).
 
-    Returns (status, index of the failing particle).  out_steps[k] is the step of active[k].
+    Returns (status, index of the failing particle); `diag` then holds (dt, dt_courant, ac,
+    dt0, ti_step) for the message.  out_steps[k] is the step of active[k].
     """
+    ptype_a, ga, gpm, ids = p.type, p.grav_accel, p.grav_pm, p.id
+    ti_end, ti_beg, aphys_old, flex_grp = p.ti_endstep, p.ti_begstep, p.aphys_old, p.flex_step_grp
+    hyd, hsml_a, maxsig_a = s.hydro_accel, s.hsml, s.max_signal_vel
     for k in range(active.shape[0]):
         i = active[k]
-        aphys = _physical_acceleration(i, p, s, c)
-        ti_step, status = _get_timestep(i, aphys, p, s, c, diag)
+        ptype = ptype_a[i]
+        is_gas = ptype == 0
+        ax = c.fac1 * ga[i, 0]
+        ay = c.fac1 * ga[i, 1]
+        az = c.fac1 * ga[i, 2]
+        if c.use_pm:
+            ax += c.fac1 * gpm[i, 0]
+            ay += c.fac1 * gpm[i, 1]
+            az += c.fac1 * gpm[i, 2]
+        hsml = 0.0
+        maxsig = 0.0
+        if is_gas:
+            ax += c.fac2 * hyd[i, 0]
+            ay += c.fac2 * hyd[i, 1]
+            az += c.fac2 * hyd[i, 2]
+            hsml = hsml_a[i]
+            maxsig = maxsig_a[i]
+        aphys = math.sqrt(ax * ax + ay * ay + az * az)
+        eps = softening_table[ptype]
+        ti_step, status, dt, dtc, ac, dt0 = _timestep_of(aphys, is_gas, eps, hsml, maxsig, c)
         if status != _OK:
+            diag[0], diag[1], diag[2], diag[3], diag[4] = dt, dtc, ac, dt0, ti_step
             return status, i
         ti_step = _power_of_two_floor(ti_step)
-        old_step = p.ti_endstep[i] - p.ti_begstep[i]
+        old_step = ti_end[i] - ti_beg[i]
         if c.flexsteps:
-            ti_grp = p.flex_step_grp[i] % c.present_max_step
+            ti_grp = flex_grp[i] % c.present_max_step
             ti_grp = (ti_grp // c.present_min_step) * c.present_min_step
-            ti_step = (((p.ti_endstep[i] + ti_grp + ti_step) // ti_step) * ti_step
-                       - (p.ti_endstep[i] + ti_grp))
+            ti_step = ((ti_end[i] + ti_grp + ti_step) // ti_step) * ti_step - (ti_end[i] + ti_grp)
         else:
-            if c.pseudosymmetric and p.type[i] != 0:
-                if p.ti_endstep[i] > p.ti_begstep[i]:
-                    ti_step = _pseudosymmetric_step(i, ti_step, aphys, old_step, p, s, c, diag)
-                p.aphys_old[i] = aphys
+            if c.pseudosymmetric and not is_gas:
+                if ti_end[i] > ti_beg[i]:
+                    ti_step = _pseudosymmetric_step(ti_step, aphys, aphys_old[i], old_step, eps,
+                                                    rnd_table[rnd_index(ids[i])],
+                                                    rnd_table[rnd_index(ids[i] + 1)], hsml, maxsig, c)
+                aphys_old[i] = aphys
             if c.synchronization:
-                if ti_step > old_step and ((1 << 28) - p.ti_endstep[i]) % ti_step > 0:
+                if ti_step > old_step and ((1 << 28) - ti_end[i]) % ti_step > 0:
                     ti_step = old_step
         if c.ti_current == (1 << 28):
             ti_step = 0
@@ -337,20 +344,22 @@ def assign_new_steps(active, p, s, c, out_steps, diag):
 
 
 @njit(cache=True)
-def _pseudosymmetric_step(i, ti_step, aphys, old_step, p, s, c, diag):
-    apred = aphys + ((aphys - p.aphys_old[i]) / old_step) * ti_step
+def _pseudosymmetric_step(ti_step, aphys, aphys_old, old_step, eps, rnd_down, rnd_up, hsml, maxsig, c):
+    """PSEUDOSYMMETRIC: halve or double the step at random when the predicted acceleration
+    wants another step (`rnd_down`/`rnd_up`: get_random_number(ID) and (ID + 1))."""
+    apred = aphys + ((aphys - aphys_old) / old_step) * ti_step
     if abs(apred - aphys) < 0.5 * aphys:
-        ti_step2, _ = _get_timestep(i, apred, p, s, c, diag)
+        ti_step2 = _timestep_of(apred, False, eps, hsml, maxsig, c)[0]
         ti_step2 = _power_of_two_floor(ti_step2)
         if ti_step2 < ti_step:
-            apred = _aphys_for_step(ti_step, p.type[i], c)
-            prob = ((apred - aphys) / (aphys - p.aphys_old[i]) * old_step) / ti_step
-            if prob < c.rnd_table[rnd_index(p.id[i])]:
+            apred = _aphys_for_step(ti_step, eps, c)
+            prob = ((apred - aphys) / (aphys - aphys_old) * old_step) / ti_step
+            if prob < rnd_down:
                 ti_step //= 2
         elif ti_step2 > ti_step:
-            apred = _aphys_for_step(2 * ti_step, p.type[i], c)
-            prob = ((apred - aphys) / (aphys - p.aphys_old[i]) * old_step) / ti_step
-            if prob < c.rnd_table[rnd_index(p.id[i] + 1)]:
+            apred = _aphys_for_step(2 * ti_step, eps, c)
+            prob = ((apred - aphys) / (aphys - aphys_old) * old_step) / ti_step
+            if prob < rnd_up:
                 ti_step *= 2
     return ti_step
 
@@ -375,47 +384,50 @@ def kick_particles(active, steps, p, s, k, dv_out):
     update, and the FLOAT `dv` is what is added to the FLOAT velocity, as in GADGET-2.
     """
     tl = k.timeline
+    comoving, interval, lb, lm = tl.comoving, tl.interval, tl.log_time_begin, tl.log_time_max
+    gk, hk = tl.gravkick, tl.hydrokick
+    ti_beg, ti_end, vel, ga, ptype = p.ti_begstep, p.ti_endstep, p.vel, p.grav_accel, p.type
+    hyd, vel_pred, gpm = s.hydro_accel, s.vel_pred, p.grav_pm
+    entropy, dt_entropy, density = s.entropy, s.dt_entropy, s.density
     for q in range(active.shape[0]):
         i = active[q]
         ti_step = steps[q]
-        tstart = (p.ti_begstep[i] + p.ti_endstep[i]) // 2
-        tend = p.ti_endstep[i] + ti_step // 2
-        dt_gravkick = gravkick_factor(tl, tstart, tend)
-        p.ti_begstep[i] = p.ti_endstep[i]
-        p.ti_endstep[i] = p.ti_begstep[i] + ti_step
+        tstart = (ti_beg[i] + ti_end[i]) // 2
+        tend = ti_end[i] + ti_step // 2
+        if comoving:  # (the table helper takes an array: not called for Newtonian runs)
+            dt_gravkick = timeline_factor(True, gk, lb, lm, interval, tstart, tend)
+        else:
+            dt_gravkick = (tend - tstart) * interval
+        ti_beg[i] = ti_end[i]
+        ti_end[i] = ti_beg[i] + ti_step
         for d in range(3):
-            dv_out[q, d] = p.grav_accel[i, d] * dt_gravkick
-            p.vel[i, d] = p.vel[i, d] + dv_out[q, d]
-        if p.type[i] == 0:
-            _kick_gas(i, q, tstart, tend, ti_step, p, s, k, dv_out)
-
-
-@njit(cache=True)
-def _kick_gas(i, q, tstart, tend, ti_step, p, s, k, dv_out):
-    tl = k.timeline
-    dt_hydrokick = hydrokick_factor(tl, tstart, tend)
-    dt_gravkick2 = gravkick_factor(tl, p.ti_begstep[i], tend)
-    dt_hydrokick2 = hydrokick_factor(tl, p.ti_begstep[i], tend)
-    for d in range(3):
-        dv_out[q, d] = dv_out[q, d] + s.hydro_accel[i, d] * dt_hydrokick
-        p.vel[i, d] = p.vel[i, d] + s.hydro_accel[i, d] * dt_hydrokick
-        s.vel_pred[i, d] = (p.vel[i, d] - dt_gravkick2 * p.grav_accel[i, d]
-                            - dt_hydrokick2 * s.hydro_accel[i, d])
-        if k.use_pm:
-            s.vel_pred[i, d] = s.vel_pred[i, d] + p.grav_pm[i, d] * k.dt_gravkick_b
-    dt_entr = (tend - tstart) * tl.interval
-    if s.dt_entropy[i] * dt_entr > -0.5 * s.entropy[i]:
-        s.entropy[i] = s.entropy[i] + s.dt_entropy[i] * dt_entr
-    else:
-        s.entropy[i] = s.entropy[i] * 0.5
-    if k.min_egy_spec != 0:
-        minentropy = k.min_egy_spec * k.gamma_minus1 / (s.density[i] * k.a3inv) ** k.gamma_minus1
-        if s.entropy[i] < minentropy:
-            s.entropy[i] = minentropy
-            s.dt_entropy[i] = 0
-    dt_entr = (ti_step // 2) * tl.interval
-    if s.entropy[i] + s.dt_entropy[i] * dt_entr < 0.5 * s.entropy[i]:
-        s.dt_entropy[i] = -0.5 * s.entropy[i] / dt_entr
+            dv_out[q, d] = ga[i, d] * dt_gravkick
+            vel[i, d] = vel[i, d] + dv_out[q, d]
+        if ptype[i] != 0:
+            continue
+        dt_hydrokick = timeline_factor(comoving, hk, lb, lm, interval, tstart, tend)
+        dt_gravkick2 = timeline_factor(comoving, gk, lb, lm, interval, ti_beg[i], tend)
+        dt_hydrokick2 = timeline_factor(comoving, hk, lb, lm, interval, ti_beg[i], tend)
+        for d in range(3):
+            dv_out[q, d] = dv_out[q, d] + hyd[i, d] * dt_hydrokick
+            vel[i, d] = vel[i, d] + hyd[i, d] * dt_hydrokick
+            vel_pred[i, d] = vel[i, d] - dt_gravkick2 * ga[i, d] - dt_hydrokick2 * hyd[i, d]
+            if k.use_pm:
+                vel_pred[i, d] = vel_pred[i, d] + gpm[i, d] * k.dt_gravkick_b
+        # entropy: stored as FLOAT at every step (array stores round, as GADGET-2's struct does)
+        dt_entr = (tend - tstart) * interval
+        if dt_entropy[i] * dt_entr > -0.5 * entropy[i]:
+            entropy[i] = entropy[i] + dt_entropy[i] * dt_entr
+        else:
+            entropy[i] = entropy[i] * 0.5
+        if k.min_egy_spec != 0:
+            minentropy = k.min_egy_spec * k.gamma_minus1 / (density[i] * k.a3inv) ** k.gamma_minus1
+            if entropy[i] < minentropy:
+                entropy[i] = minentropy
+                dt_entropy[i] = 0
+        dt_entr = (ti_step // 2) * interval
+        if entropy[i] + dt_entropy[i] * dt_entr < 0.5 * entropy[i]:
+            dt_entropy[i] = -0.5 * entropy[i] / dt_entr
 
 
 # --------------------------------------------------------------------------------------
@@ -455,9 +467,7 @@ def step_config(run, cosmo) -> StepConfig:
     p = run.params
     st = run.state
     fac1, fac2, fac3, hubble_a, atime = cosmo
-    rnd_table = run.rnd_table if run.rnd_table is not None else np.zeros(RNDTABLE)
     return StepConfig(
-        softening_table=np.asarray(st.softening_table, np.float64), rnd_table=rnd_table,
         err_tol_int=float(p.ErrTolIntAccuracy), courant_fac=float(p.CourantFac),
         max_size=float(p.MaxSizeTimestep), min_size=float(p.MinSizeTimestep),
         dt_displacement=float(st.dt_displacement), interval=float(st.timebase_interval),
@@ -475,7 +485,10 @@ def _new_steps(run, active, parts, config):
     with GADGET's 818/888 messages."""
     steps = np.zeros(active.shape[0], np.int32)
     diag = np.zeros(5)
-    status, failing = assign_new_steps(active, parts, run.sph_arrays(), config, steps, diag)
+    rnd_table = run.rnd_table if run.rnd_table is not None else np.zeros(RNDTABLE)
+    status, failing = assign_new_steps(active, parts, run.sph_arrays(),
+                                       np.asarray(run.state.softening_table, np.float64), rnd_table,
+                                       config, steps, diag)
     if status != _OK:
         raise EndRun(818 if status == _ZERO_STEP else 888, _step_error_message(run, status, failing, diag),
                      collective=False)

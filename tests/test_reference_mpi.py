@@ -170,3 +170,42 @@ def test_galaxy_np2_full_run_is_byte_identical_to_gadget(tmp_path):
     for name in ["info.txt", "energy.txt"] + ["snapshot_%03d" % k for k in range(6)]:
         assert (run.output / name).read_bytes() == (run.reference / "output" / name).read_bytes(), name
     assert run.gadget_lines() == (run.reference / "stdout.txt").read_text().splitlines()
+
+
+def test_a_small_communication_buffer_splits_the_exports_into_bunches(short_np2, tmp_path):
+    """BufferSize 1 (MB): the 30000 exports of a rank at step 0 no longer fit into one bunch,
+    so GADGET-2 needs two rounds (`iter= 2` in timings.txt, as it prints it) — and the bits do
+    not change."""
+    def small_buffer(workdir):
+        short_galaxy_np2(workdir)
+        param = workdir / "galaxy_np2.param"
+        param.write_text(re.sub(r"(?m)^BufferSize\s+\S+", "BufferSize 1", param.read_text()))
+
+    run = run_case("galaxy_np2", tmp_path, prepare=small_buffer, ranks=2)
+    assert run.returncode == 0, run.stdout[-2000:]
+    iters = [line.split("iter=")[1].strip() for line in (run.output / "timings.txt").read_text().splitlines()
+             if "iter=" in line]
+    assert iters[:4] == ["2", "2", "1", "1"]
+    for name in ["snapshot_000", "snapshot_001", "energy.txt", "info.txt"]:
+        assert (run.output / name).read_bytes() == (short_np2.output / name).read_bytes(), name
+
+
+def test_bunches_follow_gadgets_export_loop():
+    """comm.bunch_bounds against GADGET-2's loop written out: targets are taken while fewer than
+    BunchSizeForce - NTask exports have been collected."""
+    from pygadget2.comm import bunch_bounds
+
+    rng = np.random.default_rng(3)
+    for trial in range(50):
+        n = int(rng.integers(0, 40))
+        flags = rng.integers(0, 3, n)  # exports per target
+        targets = np.repeat(np.arange(n), flags)
+        bunch_size, ntask = int(rng.integers(3, 12)), 2
+        expected, i = [], 0
+        while i < n:
+            start, nexport = i, 0
+            while i < n and nexport < bunch_size - ntask:
+                nexport += int(flags[i])
+                i += 1
+            expected.append((start, i))
+        assert [(a, b) for a, b, _c, _d in bunch_bounds(targets, n, bunch_size, ntask)] == expected

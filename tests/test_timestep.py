@@ -73,14 +73,15 @@ def _run_kernel(P, soft, min_size=0.0, nostop=False, flexsteps=False, present=(1
     steps = np.zeros(active.size, np.int32)
     diag = np.zeros(5)
     config = timestep.StepConfig(
-        softening_table=np.asarray(soft, np.float64), rnd_table=np.zeros(3000), err_tol_int=0.025,
+        err_tol_int=0.025,
         courant_fac=0.15, max_size=max_size, min_size=min_size, dt_displacement=max_size,
         interval=interval, time=0.0, ti_current=ti_current, present_min_step=present[0],
         present_max_step=present[1], fac1=1.0, fac2=1.0, fac3=1.0, hubble_a=1.0, atime=1.0,
         comoving=False, use_pm=False, adaptive_gas_soft=False, nostop=nostop,
         synchronization=sync, flexsteps=flexsteps, pseudosymmetric=False)
     status, failing = timestep.assign_new_steps(active, P.arrays(), SphParticles.empty(0).arrays(),
-                                                config, steps, diag)
+                                                np.asarray(soft, np.float64), np.zeros(3000), config,
+                                                steps, diag)
     return status, failing, steps, diag
 
 
