@@ -66,7 +66,9 @@ OPTIONAL_FIELDS = {"grav_pm": "PMGRID", "grav_accel_direct": "FORCETEST",
 class ParticleArrays(NamedTuple):
     """The arrays of :class:`Particles` as one argument for the numba kernels (numba compiles
     a NamedTuple of arrays into a struct of arrays: a new field is added here and in
-    `Particles`, not in every kernel signature)."""
+    `Particles`, not in every kernel signature).  The IDs are not in the bundle: their type
+    changes with LONGIDS, and the few kernels that read them take them on their own, so that
+    LONGIDS does not make every kernel compile again."""
 
     pos: np.ndarray
     mass: np.ndarray
@@ -76,7 +78,6 @@ class ParticleArrays(NamedTuple):
     grav_accel_direct: np.ndarray
     potential: np.ndarray
     old_acc: np.ndarray
-    id: np.ndarray
     type: np.ndarray
     ti_endstep: np.ndarray
     ti_begstep: np.ndarray

@@ -283,15 +283,15 @@ def _aphys_for_step(flag_step, eps, c):
 
 
 @njit(cache=True)
-def assign_new_steps(active, p, s, softening_table, rnd_table, c, out_steps, diag):
+def assign_new_steps(active, p, ids, s, softening_table, rnd_table, c, out_steps, diag):
     """New integer steps of the `active` particles (in particle order, as GADGET's loop), for
-    the particle bundle `p`, the SPH bundle `s`, SofteningTable, RndTable and the step
-    constants `c` (StepConfig).
+    the particle bundle `p` (and the IDs `ids`), the SPH bundle `s`, SofteningTable, RndTable
+    and the step constants `c` (StepConfig).
 
     Returns (status, index of the failing particle); `diag` then holds (dt, dt_courant, ac,
     dt0, ti_step) for the message.  out_steps[k] is the step of active[k].
     """
-    ptype_a, ga, gpm, ids = p.type, p.grav_accel, p.grav_pm, p.id
+    ptype_a, ga, gpm = p.type, p.grav_accel, p.grav_pm
     ti_end, ti_beg, aphys_old, flex_grp = p.ti_endstep, p.ti_begstep, p.aphys_old, p.flex_step_grp
     hyd, hsml_a, maxsig_a = s.hydro_accel, s.hsml, s.max_signal_vel
     for k in range(active.shape[0]):
@@ -328,9 +328,10 @@ def assign_new_steps(active, p, s, softening_table, rnd_table, c, out_steps, dia
         else:
             if c.pseudosymmetric and not is_gas:
                 if ti_end[i] > ti_beg[i]:
+                    pid = np.int64(ids[i])  # (numba: uint64 + int gives a float)
                     ti_step = _pseudosymmetric_step(ti_step, aphys, aphys_old[i], old_step, eps,
-                                                    rnd_table[rnd_index(ids[i])],
-                                                    rnd_table[rnd_index(ids[i] + 1)], hsml, maxsig, c)
+                                                    rnd_table[rnd_index(pid)],
+                                                    rnd_table[rnd_index(pid + 1)], hsml, maxsig, c)
                 aphys_old[i] = aphys
             if c.synchronization:
                 if ti_step > old_step and ((1 << 28) - ti_end[i]) % ti_step > 0:
@@ -486,7 +487,7 @@ def _new_steps(run, active, parts, config):
     steps = np.zeros(active.shape[0], np.int32)
     diag = np.zeros(5)
     rnd_table = run.rnd_table if run.rnd_table is not None else np.zeros(RNDTABLE)
-    status, failing = assign_new_steps(active, parts, run.sph_arrays(),
+    status, failing = assign_new_steps(active, parts, run.P.id, run.sph_arrays(),
                                        np.asarray(run.state.softening_table, np.float64), rnd_table,
                                        config, steps, diag)
     if status != _OK:

@@ -79,7 +79,7 @@ def _run_kernel(P, soft, min_size=0.0, nostop=False, flexsteps=False, present=(1
         present_max_step=present[1], fac1=1.0, fac2=1.0, fac3=1.0, hubble_a=1.0, atime=1.0,
         comoving=False, use_pm=False, adaptive_gas_soft=False, nostop=nostop,
         synchronization=sync, flexsteps=flexsteps, pseudosymmetric=False)
-    status, failing = timestep.assign_new_steps(active, P.arrays(), SphParticles.empty(0).arrays(),
+    status, failing = timestep.assign_new_steps(active, P.arrays(), P.id, SphParticles.empty(0).arrays(),
                                                 np.asarray(soft, np.float64), np.zeros(3000), config,
                                                 steps, diag)
     return status, failing, steps, diag

@@ -85,8 +85,10 @@ def one_force(run):
     gravtree.build_tree(run)
     t1 = time.perf_counter()
     targets = np.arange(run.P.n)
-    forcetree.walk(run.tree, run.P, None, 0, targets, st.force_softening, 0.0,
-                   float(run.params.ErrTolForceAcc), False, True, False)
+    view = forcetree.walk_tree(run.tree, run.P, st.force_softening)
+    params = forcetree.WalkParams(float(run.params.ErrTolForceAcc), 0.0, 0.0, forcetree.WALK_BLOCK)
+    forcetree.walk(view, forcetree.local_targets(run.P, targets), params,
+                   forcetree.walk_flags(run.cfg, run.tree, False, 0.0))
     return t1 - t0, time.perf_counter() - t1
 
 
