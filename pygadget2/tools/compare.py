@@ -416,7 +416,7 @@ class DirComparison:
         return "\n".join(out)
 
 
-def _snapshot_sets(directory):
+def snapshot_sets(directory):
     """Base names of the snapshot (sets) in a directory: `snapshot_000`, `snapshot_001.hdf5` -> base."""
     names = set()
     for entry in os.listdir(directory):
@@ -431,7 +431,7 @@ def _snapshot_sets(directory):
 def compare_dirs(a, b, rtol=0.0, atol=0.0, tolerances=None, log_rtol=0.0, log_atol=0.0,
                  strict_timings=False, header_rtol=0.0, logs=LOG_FILES) -> DirComparison:
     rep = DirComparison(str(a), str(b))
-    sa, sb = _snapshot_sets(a), _snapshot_sets(b)
+    sa, sb = snapshot_sets(a), snapshot_sets(b)
     for name in sorted(set(sa) | set(sb)):
         if name not in sa or name not in sb:
             rep.missing.append((name, "A" if name in sa else "B"))

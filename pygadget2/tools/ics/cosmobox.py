@@ -27,9 +27,9 @@ import numpy as np
 from . import common, spectrum
 
 try:  # scipy's FFTs are faster and take several threads; numpy's are the fallback
-    from scipy import fft as _fft
+    from scipy import fft
 except ImportError:  # pragma: no cover - scipy absent
-    _fft = np.fft
+    fft = np.fft
 
 
 def wavenumbers(n, box):
@@ -55,7 +55,7 @@ def gaussian_field_k(n, box, power_of_k, rng):
     """delta(k) (unnormalised DFT of the density contrast on the mesh) with <|delta_k|^2> =
     n^6 P(k) / box^3; `power_of_k` takes k in 1/box-units."""
     white = rng.standard_normal((n, n, n))
-    delta_k = _fft.rfftn(white)
+    delta_k = fft.rfftn(white)
     kx, ky, kz = wavenumbers(n, box)
     kk = np.sqrt(kx * kx + ky * ky + kz * kz)
     amplitude = np.zeros_like(kk)
@@ -72,7 +72,7 @@ def displacement_fields(delta_k, n, box):
     k2[0, 0, 0] = 1.0
     fields = []
     for ki in (kx, ky, kz):
-        fields.append(_fft.irfftn(1j * ki / k2 * delta_k, s=(n, n, n)))
+        fields.append(fft.irfftn(1j * ki / k2 * delta_k, s=(n, n, n)))
     return fields
 
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import common
-from .cosmobox import _fft, wavenumbers
+from .cosmobox import fft, wavenumbers
 
 
 @dataclass
@@ -85,7 +85,7 @@ def measure_power(pos, weights, box, ngrid=64, deconvolve=True, subtract_shot_no
     weights = np.asarray(weights, np.float64)
     mesh = cic_assign(pos, weights, box, ngrid)
     delta = mesh / mesh.mean() - 1.0
-    delta_k = _fft.rfftn(delta) / ngrid ** 3  # continuous convention: delta_k / V
+    delta_k = fft.rfftn(delta) / ngrid ** 3  # continuous convention: delta_k / V
     if deconvolve:
         delta_k = delta_k / cic_window(ngrid, box)
     power_modes = np.abs(delta_k) ** 2 * box ** 3

@@ -24,7 +24,7 @@ FLOOR = 1e-17  # where identical values are drawn on the log axis
 
 def snapshot_differences(dir_a, dir_b):
     """{field: (times, median_rel, max_rel)} over the snapshot sets present in both directories."""
-    common_sets = sorted(set(compare_tool._snapshot_sets(dir_a)) & set(compare_tool._snapshot_sets(dir_b)))
+    common_sets = sorted(set(compare_tool.snapshot_sets(dir_a)) & set(compare_tool.snapshot_sets(dir_b)))
     rows = {}
     for name in common_sets:
         a, b = os.path.join(dir_a, name), os.path.join(dir_b, name)
