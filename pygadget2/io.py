@@ -30,10 +30,6 @@ def _print(text):
     sys.stdout.flush()
 
 
-def _flag(cfg, name):
-    return getattr(cfg, name, False)
-
-
 def snapshot_name(params, num, filenr=None):
     """`<OutputDir><SnapshotFileBase>_%03d[.filenr]` (without the `.hdf5` of format 3)."""
     name = "%s%s_%03d" % (params.OutputDir, params.SnapshotFileBase, num)
@@ -47,7 +43,7 @@ def check_output_options(run):
         raise EndRun(0, "Fatal error.\nNumber of processors must be larger or equal than All.NumFilesPerSnapshot.\n")
     if int(p.SnapFormat) not in (1, 2, 3):
         raise EndRun(0, "Unsupported File-Format\n")
-    if int(p.SnapFormat) == 3 and not _flag(run.cfg, "HAVE_HDF5"):
+    if int(p.SnapFormat) == 3 and not run.cfg.HAVE_HDF5:
         raise EndRun(0, "Code wasn't compiled with HDF5 support enabled!\n")
 
 
@@ -84,7 +80,7 @@ def _f32(x):
 def _cosmo_factors(run):
     if run.params.ComovingIntegrationOn:
         a = float(run.state.time)
-        gamma = gamma_of(bool(_flag(run.cfg, "ISOTHERM_EQS")))
+        gamma = gamma_of(bool(run.cfg.ISOTHERM_EQS))
         return 1 / (a * a * a), 1 / (a * a), 1 / math.pow(a, 3 * gamma - 2)
     return 1.0, 1.0, 1.0
 
@@ -97,7 +93,7 @@ def local_blocks(run):
     a3inv, fac1, fac2 = _cosmo_factors(run)
     sqrt_a3inv = math.sqrt(a3inv)
     dk_g, dk_h = _kick_factors(run, P.ti_begstep, P.ti_endstep)
-    dk_pm = _pm_kick(run) if _flag(cfg, "PMGRID") else 0.0
+    dk_pm = _pm_kick(run) if cfg.PMGRID else 0.0
     gas = np.arange(P.n) < n_gas
     hydro = np.zeros_like(P.grav_accel)
     if n_gas:
@@ -106,24 +102,24 @@ def local_blocks(run):
     vel = _f32(P.vel.astype(np.float64) + P.grav_accel.astype(np.float64) * dk_g[:, None])
     if n_gas:
         vel[gas] = _f32(vel[gas].astype(np.float64) + hydro[gas].astype(np.float64) * dk_h[gas, None])
-    if _flag(cfg, "PMGRID"):
+    if cfg.PMGRID:
         vel = _f32(vel.astype(np.float64) + P.grav_pm.astype(np.float64) * dk_pm)
     vel = _f32(vel.astype(np.float64) * sqrt_a3inv)
     values = {"POS": _positions(run), "VEL": vel, "ID": P.id, "MASS": _f32(P.mass)}
     if n_gas:
         gas_vals = {"U": _internal_energy(run, a3inv), "RHO": _f32(SphP.density), "HSML": _f32(SphP.hsml)}
-        if _flag(cfg, "OUTPUTCHANGEOFENTROPY"):
+        if cfg.OUTPUTCHANGEOFENTROPY:
             gas_vals["ENDT"] = _f32(SphP.dt_entropy)
-    if _flag(cfg, "OUTPUTPOTENTIAL"):
+    if cfg.OUTPUTPOTENTIAL:
         values["POT"] = _f32(P.potential)
-    if _flag(cfg, "OUTPUTACCELERATION"):
+    if cfg.OUTPUTACCELERATION:
         acc = _f32(fac1 * P.grav_accel.astype(np.float64))
-        if _flag(cfg, "PMGRID"):
+        if cfg.PMGRID:
             acc = _f32(acc.astype(np.float64) + fac1 * P.grav_pm.astype(np.float64))
         if n_gas:
             acc[gas] = _f32(acc[gas].astype(np.float64) + fac2 * hydro[gas].astype(np.float64))
         values["ACCE"] = acc
-    if _flag(cfg, "OUTPUTTIMESTEP"):
+    if cfg.OUTPUTTIMESTEP:
         values["TSTP"] = _f32((P.ti_endstep.astype(np.int64) - P.ti_begstep) * st.timebase_interval)
     out = {}
     mass_table = st.mass_table
@@ -151,11 +147,11 @@ def local_blocks(run):
 def _positions(run):
     P, cfg, params = run.P, run.cfg, run.params
     pos = _f32(P.pos)
-    if not _flag(cfg, "PERIODIC"):
+    if not cfg.PERIODIC:
         return pos
     fdt = np.dtype(cfg.FLOAT_DTYPE)
     for k, long_flag in enumerate(("LONG_X", "LONG_Y", "LONG_Z")):
-        factor = float(getattr(cfg, long_flag, 0) or 0)
+        factor = float(getattr(cfg, long_flag))
         box = fdt.type(params.BoxSize * factor if factor else params.BoxSize)
         col = pos[:, k]
         while True:  # float arithmetic on the float value, as `fp[k] += boxSize`
@@ -173,7 +169,7 @@ def _positions(run):
 
 def _internal_energy(run, a3inv):
     SphP = run.SphP
-    if _flag(run.cfg, "ISOTHERM_EQS"):
+    if run.cfg.ISOTHERM_EQS:
         return _f32(SphP.entropy)
     gm1 = gamma_of(False) - 1
     u = SphP.entropy.astype(np.float64) / gm1 * np.power(SphP.density.astype(np.float64) * a3inv, gm1)

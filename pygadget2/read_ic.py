@@ -142,7 +142,7 @@ def _wanted_blocks(run, layout):
     names = ["POS", "VEL", "ID", "MASS", "U"]
     if run.restart_flag != 0:
         names += ["RHO", "HSML"]
-        names += [b.name for b in sf.BLOCKS if b.flag and getattr(run.cfg, b.flag, False)]
+        names += [b.name for b in sf.BLOCKS if b.flag and getattr(run.cfg, b.flag)]
     return names
 
 
@@ -475,7 +475,7 @@ def _postprocess(run):
     u = SphP.entropy.astype(np.float64)
     init_temp = float(getattr(run.params, "InitGasTemp", 0.0))
     if run.restart_flag == 0 and init_temp > 0:
-        u_init = u_init_of(init_temp, run.units, bool(getattr(run.cfg, "ISOTHERM_EQS", False)))
+        u_init = u_init_of(init_temp, run.units, bool(run.cfg.ISOTHERM_EQS))
         u = np.where(SphP.entropy == 0, np.float64(np.asarray(u_init, SphP.entropy.dtype)), u)
     SphP.entropy[:] = np.maximum(float(run.units.MinEgySpec), u)
 

@@ -8,8 +8,8 @@ computed here from a description of each struct's members under x86-64 natural a
 member is aligned to its own size, a struct or union to its largest member, and the total is
 padded to that alignment.
 
-``sizeof(name, cfg)`` takes any object with the option attributes of the generated config
-(`cfg.DOUBLEPRECISION`, `cfg.PMGRID`, ...); missing attributes count as "not defined".
+``sizeof(name, cfg)`` takes a complete option set (the generated config module, or the same
+attributes in a namespace: `cfg.DOUBLEPRECISION`, `cfg.PMGRID`, ...).
 """
 
 # C scalar types: (size, alignment).  "FLOAT" is GADGET's FLOAT: float, double with
@@ -18,7 +18,7 @@ _SCALARS = {"int": 4, "uint": 4, "float": 4, "double": 8, "u64": 8}
 
 
 def _on(cfg, name) -> bool:
-    return bool(getattr(cfg, name, False))
+    return bool(getattr(cfg, name))
 
 
 def _float(cfg) -> str:

@@ -4,11 +4,12 @@ import types
 
 import numpy as np
 
+from configs import full_config
 from pygadget2.allvars import OPTIONAL_FIELDS, Particles
 
 
 def test_fields_of_options_that_are_off_have_no_rows_and_survive_reordering():
-    cfg = types.SimpleNamespace(PMGRID=0, FORCETEST=0.0, FLEXSTEPS=True, PSEUDOSYMMETRIC=False)
+    cfg = full_config(FLEXSTEPS=True)
     P = Particles.empty(5, np.float32, np.uint32, cfg)
     assert P.grav_pm.shape == (0, 3) and P.grav_accel_direct.shape == (0, 3)
     assert P.aphys_old.shape == (0,) and P.flex_step_grp.shape == (5,)

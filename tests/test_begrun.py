@@ -65,7 +65,7 @@ def test_units_operation_order():
 
 
 def test_commbuffer_int_arithmetic():
-    cfg = types.SimpleNamespace()
+    cfg = full_config()
     assert begrun.commbuffer_sizes(5, cfg) == {"force": 119156, "density": 40960,
                                               "hydro": 32768, "domain": 32768}
     assert begrun.commbuffer_sizes(0, cfg)["force"] == 0

@@ -6,6 +6,7 @@ import types
 import numpy as np
 import pytest
 
+from configs import full_config
 from pygadget2 import driftfac
 from pygadget2.allvars import TIMEBASE
 
@@ -18,7 +19,7 @@ def make_run(time_begin, time_max, omega0, omega_lambda, isotherm=False):
     state = types.SimpleNamespace(time_begin=time_begin, time_max=time_max,
                                   timebase_interval=(math.log(time_max) - math.log(time_begin)) / TIMEBASE)
     return types.SimpleNamespace(params=params, state=state, units=types.SimpleNamespace(Hubble=HUBBLE),
-                                 cfg=types.SimpleNamespace(ISOTHERM_EQS=isotherm), drift_tables=None)
+                                 cfg=full_config(ISOTHERM_EQS=isotherm), drift_tables=None)
 
 
 def table_ends(time_begin, time_max):

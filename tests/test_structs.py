@@ -1,15 +1,14 @@
 """C struct sizes (pygadget2/structs.py) against formats.md §7 and logs.md §7.1 item 5."""
 
-from types import SimpleNamespace
-
 import pytest
 
+from configs import full_config
 from pygadget2.structs import STRUCTS, sizeof
 
-ALL_FLAGS = SimpleNamespace(DOUBLEPRECISION=True, PMGRID=128, FORCETEST=0.1, FLEXSTEPS=True,
-                            PSEUDOSYMMETRIC=True, LONGIDS=True, UNEQUALSOFTENINGS=True,
-                            ADAPTIVE_GRAVSOFT_FORGAS=True)
-NONE = SimpleNamespace()
+ALL_FLAGS = full_config(DOUBLEPRECISION=True, PMGRID=128, FORCETEST=0.1, FLEXSTEPS=True,
+                        PSEUDOSYMMETRIC=True, LONGIDS=True, UNEQUALSOFTENINGS=True,
+                        ADAPTIVE_GRAVSOFT_FORGAS=True)
+NONE = full_config()
 
 
 @pytest.mark.parametrize("name,size", [
@@ -28,13 +27,13 @@ def test_all_options_sizes(name, size):
 
 
 def test_single_flag_sizes():
-    assert sizeof("particle_data", SimpleNamespace(PMGRID=128)) == 80
-    assert sizeof("DomainNODE", SimpleNamespace(UNEQUALSOFTENINGS=True)) == 32
-    assert sizeof("gravdata_in", SimpleNamespace(UNEQUALSOFTENINGS=True)) == 20
+    assert sizeof("particle_data", full_config(PMGRID=128)) == 80
+    assert sizeof("DomainNODE", full_config(UNEQUALSOFTENINGS=True)) == 32
+    assert sizeof("gravdata_in", full_config(UNEQUALSOFTENINGS=True)) == 20
     # LONGIDS alone: 8-byte ID at offset 48, then 3 ints + GravCost = 72 (multiple of 8)
-    assert sizeof("particle_data", SimpleNamespace(LONGIDS=True)) == 72
+    assert sizeof("particle_data", full_config(LONGIDS=True)) == 72
     # DOUBLEPRECISION hydrodata_in: 12 doubles + 3 ints = 108, padded to 112
-    assert sizeof("hydrodata_in", SimpleNamespace(DOUBLEPRECISION=True)) == 112
+    assert sizeof("hydrodata_in", full_config(DOUBLEPRECISION=True)) == 112
 
 
 def test_default_commbuffer_capacities():
