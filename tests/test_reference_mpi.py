@@ -209,3 +209,35 @@ def test_bunches_follow_gadgets_export_loop():
                 i += 1
             expected.append((start, i))
         assert [(a, b) for a, b, _c, _d in bunch_bounds(targets, n, bunch_size, ntask)] == expected
+
+
+GADGET2_BINARY = os.environ.get("GADGET2_BINARY")  # a GADGET-2.0.7 built with the galaxy options
+
+
+@pytest.mark.skipif(not GADGET2_BINARY, reason="needs $GADGET2_BINARY (a GADGET-2.0.7 built with the galaxy "
+                                              "options) to compare with at rank counts that have no reference run")
+@pytest.mark.parametrize("ranks,files,parallel", [(4, 1, 1), (2, 2, 1), (2, 2, 2)])
+def test_byte_identical_to_a_gadget2_run_side_by_side(tmp_path, ranks, files, parallel):
+    """At 4 ranks, and with two files per snapshot at 2 ranks, there is no GADGET-2 reference
+    run: with a GADGET-2 binary at hand both codes run the same short galaxy case here, and
+    the snapshots, energy.txt and info.txt must be equal byte for byte."""
+    def setup(workdir):
+        short_galaxy_np2(workdir)
+        param = workdir / "galaxy_np2.param"
+        text = re.sub(r"(?m)^NumFilesPerSnapshot\s+\S+", "NumFilesPerSnapshot %d" % files, param.read_text())
+        text = re.sub(r"(?m)^NumFilesWrittenInParallel\s+\S+", "NumFilesWrittenInParallel %d" % parallel, text)
+        param.write_text(text)
+
+    ours = run_case("galaxy_np2", tmp_path / "ours", prepare=setup, ranks=ranks)
+    assert ours.returncode == 0, ours.stdout[-2000:]
+    theirs = ours.workdir.parent / "gadget2"  # the same depth: ../../ICs/ resolves
+    shutil.copytree(ours.workdir, theirs, ignore=shutil.ignore_patterns("output"))
+    (theirs / "output").mkdir()
+    mpirun = os.environ.get("GADGET2_MPIRUN", "mpirun")
+    extra = ["--allow-run-as-root", "--oversubscribe"] if "mpich" not in mpirun else []
+    subprocess.run([mpirun] + extra + ["-np", str(ranks), GADGET2_BINARY, "galaxy_np2.param"], cwd=theirs,
+                   capture_output=True, check=True, timeout=600)
+    names = sorted(p.name for p in (theirs / "output").glob("snapshot_*")) + ["energy.txt", "info.txt"]
+    assert len(names) >= 4
+    for name in names:
+        assert (ours.output / name).read_bytes() == (theirs / "output" / name).read_bytes(), name
