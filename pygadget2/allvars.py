@@ -380,6 +380,7 @@ class Run:
     drift_tables: Any = None  # driftfac.DriftTables (comoving runs)
     header_carry: bytes = bytes(64)  # header bytes 192..255 of the last IC header read
     flag_entropy_instead_u: int = 0  # the IC header's flag (carried into snapshots)
+    checkpoint: Any = None  # restart.CheckpointInfo: run id, checkpoints written (restart files)
     logs: Any = None  # the open log files (energy/info/timings/cpu), rank 0 only
     tree: Any = None  # the current gravity tree (forcetree.Tree), rebuilt when flagged
     domain: Any = None  # the last domain decomposition (domain.DomainState)

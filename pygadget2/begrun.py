@@ -8,9 +8,10 @@ units -> [PERIODIC && (!PMGRID || FORCETEST)] Ewald tables -> log files -> rando
 files -> [PMGRID] PM region -> [comoving] drift tables -> next output time.
 
 Modules of later stages (forcetree, longrange, rng, init, driftfac, timestep) are imported only
-when called.  Resuming from restart files (every flag other than 0 and 2) is not supported yet:
-begrun keeps GADGET-2's "Restart file '%s' not found." / endrun(7870) when the file is absent
-and otherwise stops with a clear message.
+when called.  Every flag other than 0 and 2 resumes from restart files (:mod:`restart`:
+GADGET-2's `restart(RestartFlag)` and the copying of the changeable parameters), in place of
+`set_random_numbers()` and `init()`; as for the other flags, nothing is written into OutputDir
+before the restart files and the new parameter file have passed every check.
 """
 
 import math
@@ -161,6 +162,10 @@ def open_outputfiles(run) -> None:
     """GADGET-2's `open_outputfiles()`: the four logs ("w" for flag 0, else "a"), and with
     FORCETEST an empty forcetest.txt for flag 0."""
     is_root = run.comm.rank == 0
+    if run.restart_flag not in (0, 2):
+        from .restart import cut_logs_back
+
+        cut_logs_back(run)
     run.logs = LogFiles(run.params.OutputDir, run.params, run.restart_flag, is_root)
     if is_root and run.cfg.FORCETEST and run.restart_flag == 0:
         path = run.params.OutputDir + "forcetest.txt"
@@ -170,16 +175,11 @@ def open_outputfiles(run) -> None:
             raise EndRun(1, "error in opening file '%s'\n" % path, collective=False)
 
 
-def restart_file_name(run) -> str:
-    return "%s%s.%d" % (run.params.OutputDir, run.params.RestartFile, run.comm.rank)
-
-
 def _resume_from_restart(run) -> None:
-    path = restart_file_name(run)
-    if not os.path.exists(path):
-        raise EndRun(7870, "Restart file '%s' not found.\n" % path, collective=False)
-    raise EndRun(1, "pygadget2: RestartFlag %d: resuming from restart files (%s) is not "
-                    "supported yet.\n" % (run.restart_flag, path), collective=False)
+    """begrun's `else` branch for RestartFlag 1 (and every flag other than 0 and 2)."""
+    from .restart import resume
+
+    resume(run)
 
 
 def _optional_hook(module_name: str, function: str):
@@ -235,8 +235,6 @@ def begrun(run) -> None:
     from .io import check_output_options
 
     check_output_options(run)  # GADGET-2 finds these at the first snapshot, after the logs are opened
-    if run.restart_flag not in (0, 2):
-        _resume_from_restart(run)
     from .init import refuse_unimplemented
 
     refuse_unimplemented(run)
@@ -253,10 +251,13 @@ def begrun(run) -> None:
         if hook is not None:
             hook(run)
     run.state.time_last_restart_file = run.state.cpu_this_run
-    rng.set_random_numbers(run)
-    from .init import init
+    if run.restart_flag in (0, 2):
+        rng.set_random_numbers(run)
+        from .init import init
 
-    init(run)
+        init(run)
+    else:
+        _resume_from_restart(run)
     if cfg.PMGRID:
         hook = _optional_hook("longrange", "long_range_init_regionsize")
         if hook is not None:
@@ -270,4 +271,7 @@ def begrun(run) -> None:
     ti = run.state.ti_current + (1 if run.restart_flag == 2 else 0)
     run.state.ti_nextoutput = find_next_outputtime(run, ti)
     run.state.time_last_restart_file = run.state.cpu_this_run
+    from .restart import check_saveable
+
+    check_saveable(run)  # a run state that could not be checkpointed fails now, not hours later
     open_run_files(run)

@@ -373,3 +373,51 @@ def check_parameters(params: Parameters, ntask: int, cfg=None, err=None):
         for tag, _, note in failures:
             err.write("%s: %s\n" % (params.where(tag) if tag else params.parameter_file, note))
         raise EndRun(0, failures[0][1])
+
+
+# --- RestartFlag 1 (parameters.md §6; begrun.c's `RestartFlag == 1` branch) ----------------
+# The tags whose value comes from the new parameter file when a run continues from restart
+# files: the fields begrun.c copies back from the freshly read `all` into `All` (the output
+# list with OutputListOn), TimeMax (readjust_timebase) and the two allocation factors
+# (restart() itself).  Every other tag is taken from the restart files.
+RESTART_CHANGEABLE = frozenset((
+    "OutputDir", "SnapshotFileBase", "EnergyFile", "CpuFile", "InfoFile", "TimingsFile",
+    "RestartFile", "ResubmitCommand", "OutputListFilename", "OutputListOn",
+    "CpuTimeBetRestartFile", "TimeBetStatistics", "TimeMax", "TimeBetSnapshot",
+    "TreeDomainUpdateFrequency", "ErrTolIntAccuracy", "ErrTolForceAcc", "MaxSizeTimestep",
+    "MinSizeTimestep", "MaxRMSDisplacementFac", "ArtBulkViscConst", "CourantFac",
+    "MaxNumNgbDeviation", "SnapFormat", "NumFilesPerSnapshot", "NumFilesWrittenInParallel",
+    "ResubmitOn", "TypeOfTimestepCriterion", "TypeOfOpeningCriterion", "TimeLimitCPU",
+    "BufferSize", "PartAllocFactor", "TreeAllocFactor",
+))
+
+
+def saved_values(params: Parameters) -> dict:
+    """The tag values as restart files record them (and the output list)."""
+    values = params.as_dict()
+    values["OutputListTimes"] = list(params.OutputListTimes)
+    return values
+
+
+def _same(a, b) -> bool:
+    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
+
+
+def restart_refusals(saved: dict, params: Parameters) -> List[str]:
+    """One line per tag that `params` changes although GADGET-2 takes it from the restart
+    files (where it would silently keep the old value): tag, old and new value, file:line."""
+    lines = []
+    for tag, kind in TAGS:
+        if tag in RESTART_CHANGEABLE or tag not in saved:
+            continue
+        old, new = saved[tag], getattr(params, tag)
+        if not _same(old, new):
+            texts = [_shown(kind, old), _shown(kind, new)]
+            if texts[0] == texts[1]:  # doubles that %g prints alike
+                texts = [repr(old), repr(new)]
+            lines.append("%s: %s in the restart files, %s in %s" % (tag, texts[0], texts[1], params.where(tag)))
+    return lines
+
+
+def _shown(kind, value) -> str:
+    return "'%s'" % value if kind == S else (c_g(value) if kind == D else "%d" % value)

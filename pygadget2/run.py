@@ -8,19 +8,23 @@ the stop-file / CPU-limit / periodic-restart checks.  The loop runs while
 `Ti_Current < TIMEBASE && Time <= TimeMax`, so the closing half-kick at TIMEBASE is executed;
 then the final snapshot.
 
+Restart files (:mod:`restart`) are written where GADGET-2 writes them: when the stop file
+appears, at 0.85·TimeLimitCPU (then the run ends, `cont` is created and, with ResubmitOn, rank 0
+runs ResubmitCommand), every CpuTimeBetRestartFile seconds, and at the end of the run before
+the final snapshot.  Rank 0 decides and broadcasts, so all ranks write together.
+
 Addition to GADGET-2: a progress line (step, time, % of the run, ETA) on stdout, prefixed
 `pygadget2: ` like every line GADGET-2 would not print, at most every few seconds.
-Restart files are a later issue: where GADGET-2 would write them (stop file, CPU limit, end of
-run, CpuTimeBetRestartFile) this says so on stdout with a `pygadget2:` line.
 """
 
 import os
+import sys
 import time as _time
 
 import numpy as np
 
 from .allvars import TIMEBASE
-from .logs import c_g, print_root
+from .logs import c_g
 from .timestep import time_of_ti
 
 PROGRESS_INTERVAL_S = 5.0
@@ -56,11 +60,11 @@ def run(run) -> None:
         st.num_current_ti_step += 1
         stopflag = _check_stop(run, stop_file)
         if stopflag:
-            written = _write_restart(run, "stop file" if stopflag == 1 else "CPU-time limit")
+            _write_restart(run, "stop file" if stopflag == 1 else "CPU-time limit")
             if stopflag == 2 and run.comm.rank == 0:
-                open(cont_file, "w").close()
+                _touch(cont_file)
             if stopflag == 2 and p.ResubmitOn:
-                _resubmit(run, written)
+                _resubmit(run)
             return
         restart_due = st.cpu_this_run - st.time_last_restart_file >= p.CpuTimeBetRestartFile
         if run.comm.bcast(restart_due if run.comm.rank == 0 else None):
@@ -91,28 +95,28 @@ def _check_stop(run, stop_file: str) -> int:
     return run.comm.bcast(stopflag)
 
 
-def _write_restart(run, reason: str) -> bool:
-    """Write restart files where GADGET-2 does (all ranks together); until the restart issue
-    lands, say so instead.  Returns whether restart files were written."""
+def _write_restart(run, reason: str) -> None:
+    """GADGET-2's `restart(0)`: every rank writes its restart file (`reason` is recorded)."""
+    from .restart import write_restart
+
+    write_restart(run, reason)
+
+
+def _touch(path: str) -> None:
+    """`fopen(contfname, "w")`; GADGET-2 ignores a failure, so does this."""
     try:
-        from .restart import write_restart
-    except ImportError:
-        print_root(run, "pygadget2: restart files are not implemented yet (%s); none written.\n" % reason)
-        return False
-    write_restart(run)
-    return True
+        open(path, "w").close()
+    except OSError:
+        pass
 
 
-def _resubmit(run, restart_written: bool) -> None:
-    """GADGET-2 runs ResubmitCommand after the CPU-time limit (rank 0).  Without restart files
-    a resubmitted job could not continue, so pygadget2 does not run it then and says so."""
+def _resubmit(run) -> None:
+    """GADGET-2, after the CPU-time limit with ResubmitOn: rank 0 closes the log files and runs
+    ResubmitCommand through the shell (`system()`); the only command pygadget2 ever runs."""
     if run.comm.rank != 0:
         return
-    if not restart_written:
-        print("pygadget2: ResubmitOn: not running ResubmitCommand '%s', because no restart file "
-              "was written (restart files are not implemented yet)" % run.params.ResubmitCommand, flush=True)
-        return
     run.logs.close()
+    sys.stdout.flush()
     os.system(run.params.ResubmitCommand)
 
 

@@ -128,7 +128,7 @@ def test_stop_file_ends_the_run_after_the_current_step(tmp_path):
     assert "Begin Step 0," in run.stdout and "Begin Step 1," not in run.stdout
     assert not (run.output / "stop").exists()  # removed, as GADGET-2 does
     assert sorted(p.name for p in run.output.glob("snapshot_*")) == ["snapshot_000"]  # no final snapshot
-    assert "pygadget2: restart files are not implemented yet (stop file)" in run.stdout
+    assert (run.output / "restart.0").exists() and "pygadget2: restart files written (stop file)" in run.stdout
 
 
 def test_unimplemented_option_is_refused_before_outputs_are_touched(tmp_path):
