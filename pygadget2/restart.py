@@ -98,14 +98,14 @@ def rank_local_names(run) -> list:
             if f.name in RANK_LOCAL or f.metadata.get("restart") == "rank-local"]
 
 
-def state_tree(run) -> rf.Group:
-    return rf.build_tree({name: getattr(run, name) for name in saved_field_names(run)})
+def saved_state(run) -> dict:
+    return {name: getattr(run, name) for name in saved_field_names(run)}
 
 
 def check_saveable(run) -> None:
     """Raise restartfile.StateError now (at start-up) if a part of the run state could not be
     written into a restart file later."""
-    rf.find_views(list(rf.walk_arrays(state_tree(run))))
+    rf.check_values(saved_state(run))
 
 
 # --------------------------------------------------------------------------------------------
@@ -181,25 +181,18 @@ def _remove(path) -> None:
 
 
 def _write_rank_file(run, tmp, info, reason, marks) -> None:
-    import h5py
+    from .parameters import saved_values
 
-    head, tail = os.path.split(tmp)
+    head = os.path.dirname(tmp)
     main_name = os.path.basename(restart_paths(run.params, run.comm.rank)[0])
     remove_stale_temps(head, re.escape(main_name) + r"(?:\.bak)?")
-    tree = state_tree(run)
     summary = _summary(run, info)
+    meta = dict(summary, reason=reason, pygadget2=__version__, host=socket.gethostname(),
+                written=time.strftime("%Y-%m-%d %H:%M:%S %z"), parameter_file=run.parameter_file)
+    documents = {"meta": meta, "options": options_document(run.cfg),
+                 "parameters": saved_values(run.params), "logs": marks}
     try:
-        with h5py.File(tmp, "w", userblock_size=rf.USERBLOCK_SIZE) as h5:
-            rf.write_json(h5, "meta", dict(summary, reason=reason, pygadget2=__version__,
-                                            written=time.strftime("%Y-%m-%d %H:%M:%S %z"),
-                                            host=socket.gethostname(), parameter_file=run.parameter_file))
-            rf.write_json(h5, "options", options_document(run.cfg))
-            from .parameters import saved_values
-
-            rf.write_json(h5, "parameters", saved_values(run.params))
-            rf.write_json(h5, "logs", marks)
-            rf.write_tree(h5, tree)
-        rf.seal(tmp, summary)
+        rf.write_file(tmp, documents, saved_state(run), summary)
     except BaseException:
         _remove(tmp)
         raise
@@ -496,13 +489,12 @@ def _summary_tuple(s):
 
 def _check_compatible(run, path):
     """Rank 0: the options and the parameters of the restart files against this run's."""
-    import h5py
-
     from .parameters import restart_refusals
 
-    with h5py.File(path, "r") as h5:
-        reader = rf.Reader(h5, path)
-        options, saved, logs = reader.json("options"), reader.json("parameters"), reader.json("logs")
+    try:
+        options, saved, logs = rf.read_documents(path, ("options", "parameters", "logs"))
+    except rf.FileProblem as problem:
+        raise EndRun(1, "pygadget2: RestartFlag 1: cannot continue from %s: %s\n" % (problem.path, problem.reason))
     ours = options_document(run.cfg)
     if options["hash"] != ours["hash"]:
         theirs, mine = set(options["flags"]), set(ours["flags"])
@@ -531,8 +523,9 @@ def _load(run, paths) -> None:
         jobs += [(paths[k], list(PARTICLE_FIELDS)) for k in range(comm.rank, len(paths), comm.size)]
     problem = None
     loaded = []
+    templates = {name: getattr(run, name) for name in names}
     try:
-        loaded = [_read_fields(path, wanted, run) for path, wanted in jobs]
+        loaded = [rf.read_values(path, wanted, templates) for path, wanted in jobs]
     except rf.FileProblem as err:
         problem = str(err)
     problems = [p for p in comm.allgather(problem) if p]
@@ -542,19 +535,6 @@ def _load(run, paths) -> None:
         setattr(run, name, value)
     if len(paths) != comm.size:
         _merge_particles(run, [values for values in loaded[1:]])
-
-
-def _read_fields(path, names, run) -> dict:
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as h5:
-            reader = rf.Reader(h5, path)
-            fields = reader.fields("run")
-            return {name: reader.value("run", name, fields, getattr(run, name), "run." + name)
-                    for name in names}
-    except OSError as err:
-        raise rf.FileProblem(path, "HDF5 cannot read it: %s" % str(err).split("\n")[0])
 
 
 def _adjust_allocation(run, saved) -> None:
@@ -685,4 +665,4 @@ def spread_evenly(run) -> None:
 
 def _exchange(comm, container, index, destination, dtype):
     per_rank = [container.pack(index[destination == r], dtype) for r in range(comm.size)]
-    return list(comm.alltoallv_records(per_rank, np.zeros(0, dtype)))
+    return list(comm.alltoallv_records(per_rank, dtype))

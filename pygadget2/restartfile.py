@@ -82,8 +82,8 @@ def to_json(value):
         return {"__tuple__": [to_json(v) for v in value]}
     if isinstance(value, list):
         return [to_json(v) for v in value]
-    if isinstance(value, dict):
-        return {"__dict__": {k: to_json(v) for k, v in value.items()}}
+    if isinstance(value, dict):  # pairs: the key order survives (cpu.txt's column order)
+        return {"__dict__": [[k, to_json(v)] for k, v in value.items()]}
     return value
 
 
@@ -99,7 +99,7 @@ def from_json(value):
     if "__tuple__" in value:
         return tuple(from_json(v) for v in value["__tuple__"])
     if "__dict__" in value:
-        return {k: from_json(v) for k, v in value["__dict__"].items()}
+        return {k: from_json(v) for k, v in value["__dict__"]}
     raise ValueError("unknown JSON value %r" % (value,))
 
 
@@ -325,9 +325,53 @@ def seal(path, summary: dict) -> None:
         os.fsync(handle.fileno())
 
 
+def check_values(values: dict) -> None:
+    """StateError if `values` (name -> value) could not be written."""
+    find_views(list(walk_arrays(build_tree(values))))
+
+
+def write_file(path, documents: dict, values: dict, summary: dict) -> None:
+    """Write a restart file: the JSON `documents` (name -> document), the state `values`
+    under /run, and the user block with `summary`."""
+    import h5py
+
+    tree = build_tree(values)
+    with h5py.File(path, "w", userblock_size=USERBLOCK_SIZE) as h5:
+        for name, document in documents.items():
+            write_json(h5, name, document)
+        write_tree(h5, tree)
+    seal(path, summary)
+
+
 # --------------------------------------------------------------------------------------------
 # reading
 # --------------------------------------------------------------------------------------------
+
+def _open(path):
+    import h5py
+
+    try:
+        return h5py.File(path, "r")
+    except OSError as err:
+        raise FileProblem(path, "HDF5 cannot read it: %s" % str(err).split("\n")[0])
+
+
+def read_documents(path, names) -> list:
+    """The JSON documents `names` of restart file `path` (checksums checked)."""
+    with _open(path) as h5:
+        reader = Reader(h5, path)
+        return [reader.json(name) for name in names]
+
+
+def read_values(path, names, templates: dict) -> dict:
+    """The state values `names` of restart file `path`; `templates` holds the running code's
+    current values (for classes that are not dataclasses)."""
+    with _open(path) as h5:
+        reader = Reader(h5, path)
+        fields = reader.fields("run")
+        return {name: reader.value("run", name, fields, templates.get(name), "run." + name)
+                for name in names}
+
 
 def read_summary(path, verify=True) -> dict:
     """The user-block summary of restart file `path`, after checking the magic line, the

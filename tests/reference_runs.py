@@ -45,6 +45,12 @@ def run_case(case: str, tmp_root: Path, extra_env=None, timeout=1200, prepare=No
     """Copy the case's inputs to tmp_root/runs/<case>/ and run pygadget2 there (`prepare(workdir)`,
     if given, is called just before the start); `ranks` > 1 runs it under the mpich `mpiexec`
     next to the interpreter, with one numba thread per rank."""
+    workdir = copy_case(case, tmp_root, prepare)
+    return run_in(case, workdir, [case + ".param"], extra_env=extra_env, timeout=timeout, ranks=ranks)
+
+
+def copy_case(case: str, tmp_root: Path, prepare=None) -> Path:
+    """The case's inputs in tmp_root/runs/<case>/ (ICs linked), `prepare(workdir)` applied."""
     source = REFERENCE_RUNS / case
     if not source.is_dir():
         from conftest import missing_reference
@@ -61,12 +67,19 @@ def run_case(case: str, tmp_root: Path, extra_env=None, timeout=1200, prepare=No
             shutil.copy(source / name, workdir / name)
     if prepare is not None:
         prepare(workdir)
+    return workdir
+
+
+def run_in(case: str, workdir: Path, args, extra_env=None, timeout=1200, ranks=1, script=None) -> CaseRun:
+    """`python -m pygadget2 --options Makefile.options ARGS` in `workdir` (or `script` ... ARGS
+    with `script` a list of the interpreter's arguments before them)."""
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     env.setdefault("PYGADGET2_CACHE_DIR", str(REPO / ".pygadget2-cache"))
     if extra_env:
         env.update(extra_env)
-    command = [sys.executable, "-m", "pygadget2", "--options", "Makefile.options", case + ".param"]
+    head = ["-m", "pygadget2"] if script is None else list(script)
+    command = [sys.executable] + head + ["--options", "Makefile.options"] + [str(a) for a in args]
     if ranks > 1:
         command = [str(Path(sys.executable).parent / "mpiexec"), "-n", str(ranks)] + command
         env.setdefault("NUMBA_NUM_THREADS", "1")

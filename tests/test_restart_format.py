@@ -1,0 +1,185 @@
+"""The restart-file format (pygadget2/restartfile.py, docs/RESTART_FORMAT.md) and the restart-time
+parameter rules (pygadget2/parameters.py; spec parameters.md §6): exact round trips of the run
+state by introspection, views, damage detection, refusals."""
+
+import dataclasses
+import json
+import math
+import os
+
+import h5py
+import numpy as np
+import pytest
+
+from pygadget2 import restartfile as rf
+from pygadget2.allvars import Allocation, Particles, TimeState
+from pygadget2.rng import Ranlxd1
+
+SUMMARY = {"run": "r", "checkpoint": 1, "rank": 0, "ranks": 1}
+
+
+def _tree_like():
+    """A forcetree.Tree with its node buffer and the float/int views of it, as the tree builder
+    makes them, and a used part followed by zero rows."""
+    from pygadget2.forcetree import Tree, _node_arrays
+
+    nb, nbi, nf, ni = _node_arrays(20000, np.float32)
+    nf[:300] = np.random.default_rng(3).normal(size=(300, 8))
+    ni[:300] = np.arange(1200).reshape(300, 4)
+    return Tree(npart=10, max_nodes=20000, numnodes=300, nf=nf, ni=ni, vs=np.zeros((20000, 3), np.float32),
+                hmax=np.zeros(20000, np.float32), maxsoft=np.zeros(0, np.float32),
+                nextnode_p=np.arange(12, dtype=np.int32), father_p=np.arange(10, dtype=np.int32),
+                domain_node_index=np.arange(2), my_start=0, my_last=1, nb=nb, nbi=nbi)
+
+
+def _particles():
+    P = Particles.empty(50)
+    rng = np.random.default_rng(1)
+    P.pos[:] = rng.normal(size=(50, 3))
+    P.pos[0, 0] = -0.0
+    P.pos[1, 1] = np.nan
+    P.id[:] = np.arange(50) + 2**31
+    P.ti_endstep[:] = 1 << 27
+    return P
+
+
+def _write(path, values):
+    rf.write_file(path, {"meta": {"a": 1}}, values, SUMMARY)
+
+
+def _read(path, names, templates=None):
+    rf.read_summary(path)
+    return rf.read_values(path, names, templates or {})
+
+
+def test_round_trip_is_exact_for_dataclasses_numbers_and_generators(tmp_path):
+    state = TimeState(time=0.1 + 0.2, ti_current=123, snapshot_file_count=7, flag_full_step=True,
+                      dt_displacement=math.inf, tot_num_part=2**40)
+    state.cpu["Total"] = 1 / 3
+    gen = Ranlxd1(42)
+    gen.uniform_array(17)
+    values = {"P": _particles(), "state": state, "alloc": Allocation(10, 0, 8), "rng": gen,
+              "rnd_table": gen.uniform_array(3000), "header": bytes(range(64)), "none": None,
+              "scalar": np.float32(1.5), "pair": (1, 2.5, "x"), "nested": {"a": [np.arange(3), 4]}}
+    path = tmp_path / "r.0"
+    _write(path, values)
+    out = _read(path, list(values), {"rng": Ranlxd1(42)})
+    P, Q = values["P"], out["P"]
+    assert type(Q) is Particles
+    for f in dataclasses.fields(P):
+        a, b = getattr(P, f.name), getattr(Q, f.name)
+        assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), f.name
+    for f in dataclasses.fields(state):
+        a, b = getattr(state, f.name), getattr(out["state"], f.name)
+        assert type(a) is type(b) and (np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b), f.name
+    assert list(out["state"].cpu) == list(state.cpu)  # the column order of cpu.txt
+    assert out["alloc"] == Allocation(10, 0, 8)
+    assert out["header"] == bytes(range(64)) and out["none"] is None and out["pair"] == (1, 2.5, "x")
+    assert type(out["scalar"]) is np.float32 and out["scalar"] == 1.5
+    assert np.array_equal(out["nested"]["a"][0], np.arange(3)) and out["nested"]["a"][1] == 4
+    assert np.array_equal(out["rng"].uniform_array(5), gen.uniform_array(5))  # same stream on
+
+
+def test_tree_views_are_restored_as_views_and_zero_rows_are_not_stored(tmp_path):
+    tree = _tree_like()
+    path = tmp_path / "r.0"
+    _write(path, {"tree": tree})
+    with h5py.File(path) as h5:
+        assert h5["run/tree/nb"].shape[0] == 300  # only the used rows on disk
+        assert "nf" not in h5["run/tree"] and "nbi" not in h5["run/tree"]  # views: no second copy
+    assert os.path.getsize(path) < tree.nb.nbytes / 10
+    back = _read(path, ["tree"])["tree"]
+    for name in ("nb", "nbi", "nf", "ni", "vs", "hmax", "nextnode_p"):
+        a, b = getattr(tree, name), getattr(back, name)
+        assert a.shape == b.shape and a.strides == b.strides and a.tobytes() == b.tobytes(), name
+    assert back.nb.ctypes.data % 64 == 0
+    back.nf[5, 0] = 99.0  # writing through a view reaches the buffer, as in the tree code
+    back.ni[5, 1] = -7
+    assert back.nb[5, 0] == 99.0 and back.nbi[5, 9] == -7
+
+
+def test_a_flipped_byte_is_found_and_named(tmp_path):
+    path = tmp_path / "r.0"
+    _write(path, {"P": _particles()})
+    with h5py.File(path) as h5:
+        offset = h5["run/P/vel"].id.get_offset()
+    with open(path, "r+b") as handle:
+        handle.seek(offset + 13)
+        byte = handle.read(1)
+        handle.seek(offset + 13)
+        handle.write(bytes([byte[0] ^ 0x10]))
+    with pytest.raises(rf.FileProblem) as err:
+        rf.read_summary(path)
+    assert "damaged: its checksum does not match (dataset /run/P/vel)" in err.value.reason
+    with pytest.raises(rf.FileProblem) as err:  # without the whole-file check: the dataset's own
+        rf.read_values(path, ["P"], {})
+    assert "dataset /run/P/vel does not match its checksum" in err.value.reason
+
+
+def test_truncated_empty_foreign_and_newer_files_are_refused_with_the_reason(tmp_path):
+    path = tmp_path / "r.0"
+    _write(path, {"P": _particles()})
+    data = path.read_bytes()
+    (tmp_path / "cut").write_bytes(data[:len(data) - 100])
+    (tmp_path / "empty").write_bytes(b"")
+    (tmp_path / "gadget").write_bytes(np.arange(2000, dtype=np.int32).tobytes())  # a raw memory image
+    block = json.loads(data[len(rf.MAGIC):rf.USERBLOCK_SIZE].split(b"\n")[0])
+    block["version"] = rf.VERSION + 1
+    newer = rf.MAGIC + json.dumps(block).encode() + b"\n"
+    (tmp_path / "newer").write_bytes(newer.ljust(rf.USERBLOCK_SIZE) + data[rf.USERBLOCK_SIZE:])
+    reasons = {}
+    for name in ("cut", "empty", "gadget", "newer"):
+        with pytest.raises(rf.FileProblem) as err:
+            rf.read_summary(tmp_path / name)
+        reasons[name] = err.value.reason
+    assert reasons["cut"] == "truncated: the file has %d bytes, its writer wrote %d" % (len(data) - 100, len(data))
+    assert reasons["empty"] == "is empty"
+    assert "not a pygadget2 restart file (GADGET-2's own restart files are raw memory" in reasons["gadget"]
+    assert "restart format version %d by a newer pygadget2" % (rf.VERSION + 1) in reasons["newer"]
+
+
+def test_a_field_the_running_code_needs_is_missing_from_the_file(tmp_path):
+    path = tmp_path / "r.0"
+    _write(path, {"P": _particles(), "state": TimeState()})
+    with h5py.File(path, "r+") as h5:  # as a file of a version whose Particles lacked `old_acc`
+        del h5["run/P/old_acc"]
+        fields = json.loads(h5["run/state/__fields__"][()].tobytes())
+        del fields["num_force_update"]
+        del h5["run/state/__fields__"]
+        rf.write_json(h5["run/state"], "__fields__", fields)
+    with pytest.raises(rf.FileProblem) as err:
+        rf.read_values(path, ["P"], {})
+    assert "lacks run.P.old_acc, which this pygadget2 needs" in err.value.reason
+    with pytest.raises(rf.FileProblem) as err:
+        rf.read_values(path, ["state"], {})
+    assert "lacks run.state.num_force_update" in err.value.reason
+
+
+def test_state_that_cannot_be_saved_is_named():
+    with pytest.raises(rf.StateError) as err:
+        rf.check_values({"plans": {"fft": open}})
+    assert "run.plans.k0: a builtins.builtin_function_or_method cannot be saved" in str(err.value)
+    base = np.zeros(10)
+    with pytest.raises(rf.StateError) as err:  # overlapping views of an unsaved buffer
+        rf.check_values({"a": base[0:6], "b": base[4:10]})
+    assert "run.a and run.b share memory" in str(err.value)
+
+
+def test_restart_parameter_rules_follow_gadget2():
+    from pygadget2.parameters import RESTART_CHANGEABLE, TAGS, Parameters, restart_refusals, saved_values
+
+    old = Parameters("old.param")
+    old.SofteningHalo, old.TimeMax, old.InitCondFile, old.ErrTolTheta = 1.0, 1.0, "ics", 0.5
+    saved = saved_values(old)
+    new = Parameters("new.param")
+    for tag, _ in TAGS:
+        setattr(new, tag, getattr(old, tag))
+    new.tag_lines = {"SofteningHalo": 12, "InitCondFile": 1}
+    new.TimeMax, new.TimeLimitCPU, new.OutputDir, new.PartAllocFactor = 2.0, 5.0, "elsewhere/", 3.0
+    assert restart_refusals(saved, new) == []  # all of these may change (parameters.md §6)
+    new.SofteningHalo, new.InitCondFile, new.ErrTolTheta = 2.0, "other", 0.5 + 1e-12
+    assert restart_refusals(saved, new) == [
+        "InitCondFile: 'ics' in the restart files, 'other' in new.param:1",
+        "ErrTolTheta: 0.5 in the restart files, 0.500000000001 in new.param",
+        "SofteningHalo: 1 in the restart files, 2 in new.param:12"]
+    assert len(RESTART_CHANGEABLE) == 33 and RESTART_CHANGEABLE <= {t for t, _ in TAGS}
