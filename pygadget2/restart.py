@@ -221,6 +221,8 @@ def commit(tmp, main, bak) -> None:
 
 
 def keep_previous(main, bak) -> None:
+    if os.path.exists(bak) and os.path.samefile(main, bak):
+        return  # a commit stopped right after this step: `.bak` is already the previous file
     link = temp_name(bak)
     try:
         os.link(main, link)

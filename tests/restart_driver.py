@@ -9,9 +9,9 @@ the N-th occurrence (counted from 1, on rank RANK only if given) of
 
 * `step`: the N-th tree-force computation (in the middle of a step),
 * `snapshot`: the N-th snapshot file, after its temporary file is half written,
-* `dataset`: the N-th dataset of a restart file being written (counted over all checkpoints),
-* `commit`: the N-th restart file renamed into place, after its `.bak` was made and before the
-  new file got its name (other ranks wait a second first, so that they finish theirs).
+* `dataset`: written `dataset:C.D`, the D-th dataset of the C-th restart file being written,
+* `commit`: the N-th restart file renamed into place, a second after the other ranks renamed
+  theirs, once its `.bak` was made and before the new file got its name.
 """
 
 import os
@@ -69,24 +69,37 @@ def _kill_snapshot(hit, function, path, *args, **kwargs):
 
 
 def _kill_commit(hit, function, *args, **kwargs):
+    if hit:
+        time.sleep(1.0)
     result = function(*args, **kwargs)
     if hit:
         _die()
     return result
 
 
+def _install_dataset_kill(checkpoint, dataset):
+    from pygadget2 import restart, restartfile
+
+    count = {"checkpoint": 0, "dataset": 0}
+    write_restart, write_array = restart.write_restart, restartfile.write_array
+
+    def counting_restart(*args, **kwargs):
+        count["checkpoint"] += 1
+        count["dataset"] = 0
+        return write_restart(*args, **kwargs)
+
+    def counting_array(*args, **kwargs):
+        count["dataset"] += 1
+        if (count["checkpoint"], count["dataset"]) == (checkpoint, dataset):
+            _die()
+        return write_array(*args, **kwargs)
+
+    restart.write_restart = counting_restart
+    restartfile.write_array = counting_array
+
+
 def _install_kill(point, n, rank):
     if rank is not None and rank != _rank():
-        if point == "commit":
-            from pygadget2 import restart
-
-            original = restart.commit
-
-            def slow_commit(*args, **kwargs):
-                time.sleep(1.0)
-                return original(*args, **kwargs)
-
-            restart.commit = slow_commit
         return
     if point == "step":
         from pygadget2 import gravtree
@@ -99,9 +112,7 @@ def _install_kill(point, n, rank):
         snapformat.write_binary_file = _counting(snapformat.write_binary_file, n, _kill_snapshot)
         snapformat.write_hdf5_file = _counting(snapformat.write_hdf5_file, n, _kill_snapshot)
     elif point == "dataset":
-        from pygadget2 import restartfile
-
-        restartfile.write_array = _counting(restartfile.write_array, n, _kill_step)
+        _install_dataset_kill(*n)
     elif point == "commit":
         from pygadget2 import restart
 
@@ -140,7 +151,8 @@ def _apply(options):
             _install_stop(int(options[k + 1]))
         elif options[k] == "--kill":
             parts = options[k + 1].split(":")
-            _install_kill(parts[0], int(parts[1]), int(parts[2]) if len(parts) > 2 else None)
+            n = tuple(int(x) for x in parts[1].split(".")) if "." in parts[1] else int(parts[1])
+            _install_kill(parts[0], n, int(parts[2]) if len(parts) > 2 else None)
         else:
             raise SystemExit("unknown option %r" % options[k])
         k += 2
