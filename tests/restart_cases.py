@@ -9,7 +9,6 @@ from pathlib import Path
 from reference_runs import REFERENCE_RUNS, copy_case, run_in
 
 CASE = "galaxy_fmt1"
-PARAM = CASE + ".param"
 REFERENCE = REFERENCE_RUNS / CASE / "output"
 DRIVER = Path(__file__).with_name("restart_driver.py")
 SNAPSHOTS = ["snapshot_%03d" % k for k in range(4)]
@@ -18,7 +17,7 @@ OUTPUTS = SNAPSHOTS + ["energy.txt", "info.txt"]
 
 def set_tags(workdir: Path, **tags) -> None:
     """Give tags of the case's parameter file new values."""
-    path = workdir / PARAM
+    path = next(workdir.glob("*.param"))
     text = path.read_text()
     for tag, value in tags.items():
         text, count = re.subn(r"(?m)^%s\s+.*$" % tag, "%s %s" % (tag, value), text)
@@ -26,21 +25,22 @@ def set_tags(workdir: Path, **tags) -> None:
     path.write_text(text)
 
 
-def galaxy(tmp_path: Path, name: str = "case", **tags) -> Path:
+def galaxy(tmp_path: Path, name: str = "case", case: str = CASE, **tags) -> Path:
     """A copy of the case under tmp_path/name with `tags` set."""
-    return copy_case(CASE, tmp_path / name, lambda workdir: set_tags(workdir, **tags))
+    return copy_case(case, tmp_path / name, lambda workdir: set_tags(workdir, **tags))
 
 
 def start(workdir: Path, flag=None, ranks=1, stop_after=None, kill=None, timeout=900):
     """Run the case in `workdir` (RestartFlag `flag`), through the driver for a stop/kill."""
+    case = workdir.name
     options = []
     if stop_after is not None:
         options += ["--stop-after-step", str(stop_after)]
     if kill is not None:
         options += ["--kill", kill]
     script = [str(DRIVER)] + options + ["--"] if options else None
-    args = [PARAM] + ([str(flag)] if flag is not None else [])
-    return run_in(CASE, workdir, args, ranks=ranks, script=script, timeout=timeout,
+    args = [case + ".param"] + ([str(flag)] if flag is not None else [])
+    return run_in(case, workdir, args, ranks=ranks, script=script, timeout=timeout,
                   extra_env={"NUMBA_NUM_THREADS": "1"})
 
 
