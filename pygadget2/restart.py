@@ -500,9 +500,11 @@ def _check_compatible(run, path):
     ours = options_document(run.cfg)
     if options["hash"] != ours["hash"]:
         theirs, mine = set(options["flags"]), set(ours["flags"])
-        diff = ["+" + f for f in sorted(mine - theirs)] + ["-" + f for f in sorted(theirs - mine)]
+        name = lambda flag: flag[2:] if flag.startswith("-D") else flag  # noqa: E731
+        diff = (["+" + name(f) for f in sorted(mine - theirs)] + ["-" + name(f) for f in sorted(theirs - mine)])
         raise EndRun(1, "pygadget2: RestartFlag 1: %s was written with other options; this run "
-                        "differs by: %s\n" % (path, " ".join(diff) or "(the option values)"))
+                        "differs by: %s (+ only here, - only in the restart files)\n"
+                     % (path, " ".join(diff) or "(the option values)"))
     refused = restart_refusals(saved, run.params)
     if refused:
         raise EndRun(1, "pygadget2: RestartFlag 1: %s changes tags that GADGET-2 takes from the "

@@ -16,11 +16,19 @@ from restart_cases import (REFERENCE, SNAPSHOTS, assert_no_torn_file, differing,
 pytestmark = pytest.mark.usefixtures("reference_runs_present")
 
 
+def _resubmit_script(work):
+    script = work / "resubmit.sh"
+    script.write_text("#!/bin/sh\nls output > resubmit-saw.txt\n")
+    script.chmod(0o755)
+
+
 def test_stop_file_after_step_2_then_restart_flag_1_gives_the_uninterrupted_run(tmp_path):
-    work = galaxy(tmp_path)
+    work = galaxy(tmp_path, ResubmitOn=1, ResubmitCommand="./resubmit.sh")
+    _resubmit_script(work)
     first = ok(start(work, stop_after=2))
     out = work / "output"
     assert "Begin Step 2," in first.stdout and "Begin Step 3," not in first.stdout
+    assert not (work / "resubmit-saw.txt").exists() and not (out / "cont").exists()  # only at the CPU limit
     assert not (out / "stop").exists() and (out / "restart.0").exists()
     assert sorted(p.name for p in out.glob("snapshot_*")) == ["snapshot_000"]  # the next is at step 4
     second = ok(start(work, flag=1))
@@ -35,9 +43,7 @@ def test_cpu_time_limit_at_an_output_time_resubmits_and_continues_as_gadget2(tmp
     continued run finds that output time again and writes it once more (snapshot_001, at
     time 0), so its later snapshots are the uninterrupted run's, numbered one higher."""
     work = galaxy(tmp_path, TimeLimitCPU=0, ResubmitOn=1, ResubmitCommand="./resubmit.sh")
-    script = work / "resubmit.sh"
-    script.write_text("#!/bin/sh\nls output > resubmit-saw.txt\n")
-    script.chmod(0o755)
+    _resubmit_script(work)
     first = ok(start(work))
     out = work / "output"
     assert "reaching time-limit. stopping." in first.stdout and "Begin Step 1," not in first.stdout
@@ -45,7 +51,7 @@ def test_cpu_time_limit_at_an_output_time_resubmits_and_continues_as_gadget2(tmp
     (work / "resubmit-saw.txt").unlink()
     from restart_cases import set_tags
 
-    set_tags(work, TimeLimitCPU=36000)  # the tags that may change on restart (parameters.md §6)
+    set_tags(work, TimeLimitCPU=36000, ResubmitOn=0)  # tags that may change on restart (parameters.md §6)
     ok(start(work, flag=1))
     assert not (work / "resubmit-saw.txt").exists() and not (out / "cont").exists()
     assert differing(out, REFERENCE, ["energy.txt", "info.txt", "snapshot_000"]) == []
