@@ -16,7 +16,7 @@ uses its cube and top-level tree.  Kernels here are numba functions of arrays; M
 """
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numba
@@ -53,7 +53,9 @@ class DomainState:
     my_last: int
     work: Any = None  # DomainWork per leaf
     count: Any = None  # DomainCount per leaf
-    keys: Any = None  # the Peano-Hilbert keys of the local particles, in their order
+    # the Peano-Hilbert keys of the local particles, in their order (used only within the
+    # decomposition that made them: not kept in restart files)
+    keys: Any = field(default=None, metadata={"restart": "rebuilt"})
 
 
 # --------------------------------------------------------------------------------------------

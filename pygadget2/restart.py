@@ -189,8 +189,8 @@ def _write_rank_file(run, tmp, info, reason, marks) -> None:
     summary = _summary(run, info)
     meta = dict(summary, reason=reason, pygadget2=__version__, host=socket.gethostname(),
                 written=time.strftime("%Y-%m-%d %H:%M:%S %z"), parameter_file=run.parameter_file)
-    documents = {"meta": meta, "options": options_document(run.cfg),
-                 "parameters": saved_values(run.params), "logs": marks}
+    documents = {"meta": {"about": meta, "options": options_document(run.cfg),
+                          "parameters": saved_values(run.params), "logs": marks}}
     try:
         rf.write_file(tmp, documents, saved_state(run), summary)
     except BaseException:
@@ -217,7 +217,6 @@ def commit(tmp, main, bak) -> None:
     if os.path.exists(main):
         keep_previous(main, bak)
     os.replace(tmp, main)
-    _fsync_directory(os.path.dirname(main) or ".")
 
 
 def keep_previous(main, bak) -> None:
@@ -230,19 +229,6 @@ def keep_previous(main, bak) -> None:
         os.replace(main, bak)
         return
     os.replace(link, bak)
-
-
-def _fsync_directory(directory) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 # --------------------------------------------------------------------------------------------
@@ -494,7 +480,8 @@ def _check_compatible(run, path):
     from .parameters import restart_refusals
 
     try:
-        options, saved, logs = rf.read_documents(path, ("options", "parameters", "logs"))
+        (meta,) = rf.read_documents(path, ("meta",))
+        options, saved, logs = meta["options"], meta["parameters"], meta["logs"]
     except rf.FileProblem as problem:
         raise EndRun(1, "pygadget2: RestartFlag 1: cannot continue from %s: %s\n" % (problem.path, problem.reason))
     ours = options_document(run.cfg)

@@ -5,32 +5,34 @@ docs/RESTART_FORMAT.md).
 One HDF5 file per rank, written through h5py, with a 1024-byte user block in front:
 
 * the user block holds a line `pygadget2 restart file`, then one JSON object: the format
-  version, the byte length of the file and the CRC-32 of every byte after the user block, and a
-  summary (run id, checkpoint number, rank, rank count, time, step) that lets the reader pick a
-  consistent set of files without opening them with HDF5.  A flipped byte anywhere or a
+  version, the byte length of the file and the checksum of every byte after the user block, and
+  a summary (run id, checkpoint number, rank, rank count, time, step) that lets the reader pick
+  a consistent set of files without opening them with HDF5.  A flipped byte anywhere or a
   truncated file is therefore detected before anything is read;
-* `/meta`, `/options`, `/parameters`, `/logs` are JSON documents (uint8 datasets);
-* `/run/<field>` is the saved run state, one entry per field of the run object, written by
-  introspection: a numpy array becomes a dataset, a dataclass (or another pygadget2 object) a
-  group with its class name, numbers, strings, bytes and small lists/dicts go into the group's
-  JSON document `__fields__`.  So a field added to `Particles`, `TimeState`, ... later is saved
-  without a change here; a file that lacks a field the running code's dataclass has is refused
-  by name.
+* `/meta` (who wrote the file when and why, the options, the parameters, the log lengths) and
+  `/state` are JSON documents (uint8 datasets, their checksum in the attribute `checksum`);
+* the run state is saved by introspection, one entry per field of the run object: a numpy
+  array becomes a dataset `/run/<field>[/<subfield>...]`, a dataclass (or another pygadget2
+  object) a group of the tree that `/state` describes: for every group path its kind and
+  class, its numbers, strings, bytes and small lists/dicts, and for each array its dtype,
+  shape, stored rows and checksum (small arrays are held there as hex).  So a field added to
+  `Particles`, `TimeState`, ... later is saved without a change here; a file that lacks a
+  field the running code's dataclass has is refused by name.
 
-Every dataset carries the CRC-32 of its bytes (attribute `crc32`), checked when it is read.
-Arrays that are views of another saved array (the tree's node buffer and its float/int views)
-are stored once and restored as the same views; large arrays are stored without their trailing
-all-zero rows (tree buffers allocated for MaxNodes), with the full row count in `rows`.
-Nothing is pickled: classes are named, looked up in the pygadget2 package and filled field by
-field.
+Checksums are Fletcher-64 sums (two 64-bit sums over the 64-bit words: any flipped bit changes
+them) computed at memory speed.  Arrays that are views of another saved array (the tree's node
+buffer and its float/int views) are stored once and restored as the same views; large arrays
+are stored without their trailing all-zero rows (tree buffers allocated for MaxNodes); arrays
+without elements have no dataset.  Nothing is pickled: classes are named, looked up in the
+pygadget2 package and filled field by field.
 """
 
 import dataclasses
 import importlib
 import json
 import os
-import zlib
 
+import numba
 import numpy as np
 
 FORMAT = "pygadget2 restart file"
@@ -39,7 +41,7 @@ USERBLOCK_SIZE = 1024
 MAGIC = (FORMAT + "\n").encode()
 ALIGN = 64  # restored arrays start on a cache line, as the tree's node buffer does
 TRIM_MIN_BYTES = 1 << 16  # arrays at least this large are stored without trailing zero rows
-_CHUNK = 1 << 22
+INLINE_BYTES = 4096  # smaller arrays go into their group's JSON document (hex), not a dataset
 
 
 class FileProblem(Exception):
@@ -126,11 +128,23 @@ def class_name(cls) -> str:
     return "%s.%s" % (cls.__module__, cls.__qualname__)
 
 
+def saved_fields(cls) -> list:
+    """The fields of dataclass `cls` that restart files hold: all but those declared
+    `field(..., metadata={"restart": "rebuilt"})` (recomputed before they are used again)."""
+    return [f for f in dataclasses.fields(cls) if f.metadata.get("restart") != "rebuilt"]
+
+
+def _default(f):
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None if f.default is dataclasses.MISSING else f.default
+
+
 def _children(value):
     """(kind, class name, {name: child}) of a container value."""
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return "object", class_name(type(value)), {f.name: getattr(value, f.name)
-                                                   for f in dataclasses.fields(value)}
+                                                   for f in saved_fields(type(value))}
     if isinstance(value, tuple) and hasattr(value, "_fields"):
         return "namedtuple", class_name(type(value)), dict(zip(value._fields, value))
     if isinstance(value, (list, tuple)):
@@ -242,87 +256,141 @@ def _descr_items(items):
 
 
 # --------------------------------------------------------------------------------------------
+# checksums (Fletcher-64 over 64-bit words: every flipped bit changes it, and it runs at memory
+# speed, unlike zlib's CRC-32 at ~1 GB/s)
+# --------------------------------------------------------------------------------------------
+
+@numba.njit(cache=True)
+def _fletcher64(words, tail):
+    """(sum, sum of sums) of the uint64 `words` and the last bytes `tail` (< 8, as one word)."""
+    a = np.uint64(0)
+    b = np.uint64(0)
+    for k in range(words.shape[0]):
+        a += words[k]
+        b += a
+    if tail.shape[0]:
+        last = np.uint64(0)
+        for k in range(tail.shape[0]):
+            last |= np.uint64(tail[k]) << np.uint64(8 * k)
+        a += last
+        b += a
+    return a, b
+
+
+def checksum_bytes(data) -> str:
+    """The checksum of a 1-D uint8 array (contiguous), as 32 hex digits."""
+    n8 = data.shape[0] // 8 * 8
+    a, b = _fletcher64(data[:n8].view(np.uint64), data[n8:])
+    return "%016x%016x" % (int(a), int(b))
+
+
+def checksum(array) -> str:
+    """The checksum of the bytes of `array` (C order)."""
+    data = np.ascontiguousarray(array)
+    return checksum_bytes(data.reshape(-1).view(np.uint8) if data.size else np.zeros(0, np.uint8))
+
+
+@numba.njit(cache=True)
+def _last_nonzero(words):
+    """Index of the last non-zero element of `words`, -1 if all are zero (scans from the end)."""
+    for k in range(words.shape[0] - 1, -1, -1):
+        if words[k] != 0:
+            return k
+    return -1
+
+
+# --------------------------------------------------------------------------------------------
 # writing
 # --------------------------------------------------------------------------------------------
 
 def stored_rows(array) -> int:
     """The rows to store: all but the trailing rows whose bytes are all zero (large arrays)."""
-    if array.ndim == 0 or array.nbytes < TRIM_MIN_BYTES or not array.flags.c_contiguous:
-        return array.shape[0] if array.ndim else 0
-    rows = array.reshape(array.shape[0], -1).view(np.uint8)
-    end = array.shape[0]
-    block = max(1, (1 << 20) // max(rows.shape[1], 1))
-    while end > 0:
-        start = max(0, end - block)
-        nonzero = np.flatnonzero(rows[start:end].any(axis=1))
-        if nonzero.size:
-            return start + int(nonzero[-1]) + 1
-        end = start
-    return 0
-
-
-def crc32(array) -> int:
-    data = np.ascontiguousarray(array)
-    return zlib.crc32(data.reshape(-1).view(np.uint8)) if data.size else 0
+    if array.nbytes < TRIM_MIN_BYTES or not array.flags.c_contiguous:
+        return array.shape[0]
+    flat = array.reshape(-1).view(np.uint8)
+    row_bytes = flat.shape[0] // array.shape[0]
+    n8 = flat.shape[0] // 8 * 8
+    last = n8 + _last_nonzero(flat[n8:])  # the bytes after the last whole word, then the words
+    if last < n8:
+        last = 8 * _last_nonzero(flat[:n8].view(np.uint64)) + 7  # (at most one zero row too many)
+    return min(array.shape[0], -(-(last + 1) // row_bytes)) if last >= 0 else 0
 
 
 def write_json(h5, name, document) -> None:
     data = np.frombuffer(json_bytes(document), np.uint8)
     dataset = h5.create_dataset(name, data=data)
-    dataset.attrs["crc32"] = crc32(data)
+    dataset.attrs["checksum"] = checksum_bytes(data)
 
 
-def write_array(h5, name, array) -> None:
-    data = array[:stored_rows(array)] if array.ndim else np.array(array, order="C")
-    dataset = h5.create_dataset(name, data=np.ascontiguousarray(data) if array.ndim else data)
-    dataset.attrs["crc32"] = crc32(data)
-    dataset.attrs["dtype"] = array.dtype.str
-    dataset.attrs["descr"] = _descr(array.dtype)
-    dataset.attrs["rows"] = array.shape[0] if array.ndim else -1
+def write_array(h5, name, array) -> dict:
+    """Store `array` (its trailing zero rows left out) as dataset `name`, or in the returned
+    entry for the group's JSON document if it is small; the entry has dtype, shape, stored
+    rows and checksum."""
+    rows = stored_rows(array) if array.ndim else 1
+    data = np.ascontiguousarray(array[:rows] if array.ndim else array.reshape(1))
+    entry = {"dtype": array.dtype.str, "descr": _descr(array.dtype), "shape": list(array.shape),
+             "rows": rows, "checksum": checksum(data)}
+    if data.nbytes <= INLINE_BYTES:
+        entry["hex"] = data.reshape(-1).view(np.uint8).tobytes().hex()
+    else:
+        h5.create_dataset(name, data=data)
+    return entry
+
+
+STATE = "state"  # the JSON document describing every group of /run
 
 
 def write_tree(h5, tree: Group) -> None:
-    """Write the state tree under `/run` (views resolved across the whole tree)."""
+    """Write the state tree: its arrays as datasets under `/run`, and one JSON document
+    `/state` with, for every group path, its kind, class, JSON fields and array entries."""
     views = find_views(list(walk_arrays(tree)))
-    _write_group(h5.create_group("run"), tree, "run", views)
+    documents = {}
+    _write_group(h5, tree, "run", views, documents)
+    write_json(h5, STATE, documents)
 
 
-def _write_group(h5group, group: Group, prefix, views) -> None:
-    h5group.attrs["kind"] = group.kind
-    h5group.attrs["class"] = group.cls
+def _write_group(h5, group: Group, prefix, views, documents) -> None:
     fields = dict(group.fields)
+    arrays = {}
     for name, array in group.arrays.items():
         path = "%s/%s" % (prefix, name)
         if path in views:
             owner, offset = views[path]
             fields[name] = view_spec(array, owner, offset)
         else:
-            write_array(h5group, name, array)
-    write_json(h5group, "__fields__", fields)
+            arrays[name] = write_array(h5, path, array)
+    documents[prefix] = {"kind": group.kind, "class": group.cls, "fields": fields,
+                         "arrays": arrays, "groups": list(group.groups)}
     for name, child in group.groups.items():
-        _write_group(h5group.create_group(name), child, "%s/%s" % (prefix, name), views)
+        _write_group(h5, child, "%s/%s" % (prefix, name), views, documents)
+
+
+def _file_checksum(handle) -> str:
+    """The checksum of everything after the user block of the open file (through mmap)."""
+    import mmap
+
+    size = os.fstat(handle.fileno()).st_size
+    if size <= USERBLOCK_SIZE:
+        return checksum_bytes(np.zeros(0, np.uint8))
+    with mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as mapped:
+        data = np.frombuffer(mapped, np.uint8)
+        try:
+            return checksum_bytes(data[USERBLOCK_SIZE:])
+        finally:
+            del data
 
 
 def seal(path, summary: dict) -> None:
     """Write the user block of the closed HDF5 file `path`: the magic line and a JSON object
-    with `summary`, the format version, the file length and the CRC-32 of the HDF5 part."""
-    size = os.path.getsize(path)
-    crc = 0
+    with `summary`, the format version, the file length and the checksum of the HDF5 part."""
     with open(path, "r+b") as handle:
-        handle.seek(USERBLOCK_SIZE)
-        while True:
-            chunk = handle.read(_CHUNK)
-            if not chunk:
-                break
-            crc = zlib.crc32(chunk, crc)
-        block = dict(summary, format=FORMAT, version=VERSION, bytes=size, crc32=crc)
+        block = dict(summary, format=FORMAT, version=VERSION, bytes=os.fstat(handle.fileno()).st_size,
+                     checksum=_file_checksum(handle))
         text = MAGIC + json_bytes(block) + b"\n"
         if len(text) > USERBLOCK_SIZE:
             raise StateError("restart file summary longer than the user block (%d bytes)" % len(text))
         handle.seek(0)
         handle.write(text.ljust(USERBLOCK_SIZE, b" "))
-        handle.flush()
-        os.fsync(handle.fileno())
 
 
 def check_values(values: dict) -> None:
@@ -368,14 +436,12 @@ def read_values(path, names, templates: dict) -> dict:
     current values (for classes that are not dataclasses)."""
     with _open(path) as h5:
         reader = Reader(h5, path)
-        fields = reader.fields("run")
-        return {name: reader.value("run", name, fields, templates.get(name), "run." + name)
-                for name in names}
+        return reader.values("run", names, templates)
 
 
 def read_summary(path, verify=True) -> dict:
     """The user-block summary of restart file `path`, after checking the magic line, the
-    format version, the length and (verify) the CRC-32 of the whole HDF5 part; FileProblem
+    format version, the length and (verify) the checksum of the whole HDF5 part; FileProblem
     with the reason otherwise."""
     try:
         with open(path, "rb") as handle:
@@ -393,16 +459,8 @@ def read_summary(path, verify=True) -> dict:
                 raise FileProblem(path, "%s: the file has %d bytes, its writer wrote %d"
                                   % ("truncated" if size < summary.get("bytes", 0) else "damaged",
                                      size, summary.get("bytes")))
-            if verify:
-                crc = 0
-                while True:
-                    chunk = handle.read(_CHUNK)
-                    if not chunk:
-                        break
-                    crc = zlib.crc32(chunk, crc)
-                if crc != summary.get("crc32"):
-                    raise FileProblem(path, "damaged: its checksum does not match (%s)"
-                                      % _damage_location(path))
+            if verify and _file_checksum(handle) != summary.get("checksum"):
+                raise FileProblem(path, "damaged: its checksum does not match (%s)" % _damage_location(path))
     except OSError as err:
         raise FileProblem(path, "cannot be read: %s" % (err.strerror or err))
     return summary
@@ -428,26 +486,17 @@ def _check_version(path, summary) -> None:
 
 def _damage_location(path) -> str:
     """Which dataset is damaged, if HDF5 can still tell (for the message)."""
-    import h5py
-
     try:
-        with h5py.File(path, "r") as h5:
-            bad = []
-
-            def visit(name, obj):
-                if isinstance(obj, h5py.Dataset) and "crc32" in obj.attrs:
-                    if crc32(obj[()]) != int(obj.attrs["crc32"]):
-                        bad.append(name)
-
-            h5.visititems(visit)
-    except Exception as exc:  # noqa: BLE001 -- any HDF5 failure is part of the diagnosis
+        with _open(path) as h5:
+            bad = Reader(h5, path).damaged()
+    except (FileProblem, OSError, KeyError, ValueError) as exc:
         return "HDF5 cannot read it: %s" % str(exc).split("\n")[0]
     if bad:
         return "dataset%s %s" % ("s" if len(bad) > 1 else "", ", ".join("/" + b for b in bad))
     return "outside the datasets"
 
 
-def aligned_empty(shape, dtype):
+def aligned_zeros(shape, dtype):
     dtype = np.dtype(dtype)
     nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
     raw = np.zeros(nbytes + ALIGN, np.uint8)
@@ -456,45 +505,73 @@ def aligned_empty(shape, dtype):
 
 
 class Reader:
-    """Restores values from an open restart file (h5py.File), checking every dataset's CRC-32."""
+    """Restores values from an open restart file (h5py.File), checking every dataset's checksum."""
 
     def __init__(self, h5, path):
         self.h5 = h5
         self.path = path
         self._arrays = {}
+        self._groups = None
 
     def problem(self, reason):
         return FileProblem(self.path, reason)
 
     def json(self, name):
-        data = self._dataset_bytes(name)
-        return json.loads(data.tobytes())
-
-    def _dataset_bytes(self, name):
         if name not in self.h5:
             raise self.problem("lacks /%s" % name)
         dataset = self.h5[name]
         data = dataset[()]
-        if crc32(data) != int(dataset.attrs["crc32"]):
+        if checksum_bytes(data) != dataset.attrs.get("checksum"):
             raise self.problem("damaged: dataset /%s does not match its checksum" % name)
-        return data
+        return json.loads(data.tobytes())
+
+    def group_document(self, path):
+        if self._groups is None:
+            self._groups = self.json(STATE)
+        if path not in self._groups:
+            raise self.problem("damaged: /%s has no entry for %s" % (STATE, path))
+        return self._groups[path]
+
+    def damaged(self) -> list:
+        """The datasets whose bytes do not match their checksums (for a damage message)."""
+        bad = []
+        for name in (n for n in ("meta", STATE) if n in self.h5):
+            try:
+                self.json(name)
+            except FileProblem:
+                bad.append(name)
+        self._damaged_in("run", bad)
+        return bad
+
+    def _damaged_in(self, path, bad):
+        try:
+            document = self.group_document(path)
+        except FileProblem:
+            return
+        for name in document["arrays"]:
+            try:
+                self.array("%s/%s" % (path, name))
+            except FileProblem:
+                bad.append("%s/%s" % (path, name))
+        for name in document["groups"]:
+            self._damaged_in("%s/%s" % (path, name), bad)
 
     def array(self, path):
         if path not in self._arrays:
-            dataset = self.h5[path]
-            rows = int(dataset.attrs["rows"])
-            dtype = _dtype_of(dataset.attrs["dtype"], dataset.attrs["descr"])
-            if rows < 0:
-                out = aligned_empty((), dtype)
-                out[()] = dataset[()]
-                stored = out
-            else:
-                out = aligned_empty((rows,) + dataset.shape[1:], dtype)
-                stored = out[:dataset.shape[0]]
-                out[dataset.shape[0]:] = 0
-                if stored.size:
-                    dataset.read_direct(stored)
-            if crc32(stored) != int(dataset.attrs["crc32"]):
+            group, _, name = path.rpartition("/")
+            entry = self.group_document(group)["arrays"][name]
+            shape = tuple(entry["shape"])
+            out = aligned_zeros(shape, _dtype_of(entry["dtype"], entry["descr"]))
+            flat = out.reshape(-1) if out.ndim else out.reshape(1)
+            rows = entry["rows"]
+            stored = out[:rows] if out.ndim else flat  # the rows after them stay zero
+            if "hex" in entry:
+                stored.reshape(-1).view(np.uint8)[:] = np.frombuffer(bytes.fromhex(entry["hex"]), np.uint8)
+            elif stored.size:
+                if path not in self.h5 or self.h5[path].shape != stored.shape:
+                    raise self.problem("damaged: dataset /%s is missing or has another shape" % path)
+                self.h5[path].read_direct(stored)
+            if checksum(stored) != entry["checksum"]:
                 raise self.problem("damaged: dataset /%s does not match its checksum" % path)
             self._arrays[path] = out
         return self._arrays[path]
@@ -504,54 +581,55 @@ class Reader:
         return np.ndarray(tuple(spec["shape"]), _dtype_of(spec["dtype"], spec["descr"]),
                           buffer=owner, offset=spec["offset"], strides=tuple(spec["strides"]))
 
-    def fields(self, path):
-        return self.json(path + "/__fields__")
+    def values(self, path, names, templates) -> dict:
+        return {name: self.value(path, name, templates.get(name), "run." + name) for name in names}
 
-    def value(self, path, name, fields, template=None, label=""):
-        """The value `name` of the group at `path` (`fields` its JSON document); `template`
-        is the running code's current value there (None if unknown)."""
-        child = "%s/%s" % (path, name)
-        if name in fields:
-            value = fields[name]
+    def value(self, path, name, template=None, label=""):
+        """The value `name` of the group at `path`; `template` is the running code's current
+        value there (None if unknown)."""
+        document = self.group_document(path)
+        label = label or ("%s/%s" % (path, name)).replace("/", ".")
+        if name in document["fields"]:
+            value = document["fields"][name]
             return self.view(value) if isinstance(value, dict) and "__view__" in value else from_json(value)
-        if child not in self.h5:
-            raise self.problem("lacks %s, which this pygadget2 needs (the file was written by a "
-                               "version without it)" % (label or child.replace("/", ".")))
-        import h5py
-
-        if isinstance(self.h5[child], h5py.Dataset):
-            return self.array(child)
-        return self.group(child, template, label or child.replace("/", "."))
+        if name in document["arrays"]:
+            return self.array("%s/%s" % (path, name))
+        if name in document["groups"]:
+            return self.group("%s/%s" % (path, name), template, label)
+        raise self.problem("lacks %s, which this pygadget2 needs (the file was written by a "
+                           "version without it)" % label)
 
     def group(self, path, template=None, label=""):
-        attrs = self.h5[path].attrs
-        kind, cls_name = str(attrs["kind"]), str(attrs["class"])
-        fields = self.fields(path)
-        names = [n for n in self.h5[path] if n != "__fields__"] + [n for n in fields if n != "__keys__"]
+        document = self.group_document(path)
+        kind, cls_name = document["kind"], document["class"]
         if kind == "dict":
-            keys = from_json(fields["__keys__"])
-            return {key: self.value(path, "k%d" % k, fields, None, "%s[%r]" % (label, key))
+            keys = from_json(document["fields"]["__keys__"])
+            return {key: self.value(path, "k%d" % k, None, "%s[%r]" % (label, key))
                     for k, key in enumerate(keys)}
         if kind in ("list", "tuple"):
-            items = [self.value(path, str(k), fields, None, "%s[%d]" % (label, k))
-                     for k in range(len(names))]
+            count = len(document["fields"]) + len(document["arrays"]) + len(document["groups"])
+            items = [self.value(path, str(k), None, "%s[%d]" % (label, k)) for k in range(count)]
             return items if kind == "list" else tuple(items)
         cls = self._resolve(cls_name, label)
-        wanted = self._required(cls, template, names)
+        names = list(document["fields"]) + list(document["arrays"]) + list(document["groups"])
         values = {}
-        for name in wanted:
+        for name in self._required(cls, template, names):
             sub = getattr(template, name, None) if template is not None else None
-            values[name] = self.value(path, name, fields, sub, "%s.%s" % (label, name))
+            values[name] = self.value(path, name, sub, "%s.%s" % (label, name))
         if kind == "namedtuple":
             return cls(**values)
+        if dataclasses.is_dataclass(cls):
+            saved = {f.name for f in saved_fields(cls)}
+            values.update({f.name: _default(f) for f in dataclasses.fields(cls) if f.name not in saved})
         obj = cls.__new__(cls)
         for name, value in values.items():
             object.__setattr__(obj, name, value)
         return obj
 
-    def _required(self, cls, template, names):
+    @staticmethod
+    def _required(cls, template, names):
         if dataclasses.is_dataclass(cls):
-            return [f.name for f in dataclasses.fields(cls)]
+            return [f.name for f in saved_fields(cls)]
         if hasattr(cls, "_fields"):
             return list(cls._fields)
         if template is not None and hasattr(template, "__dict__"):

@@ -33,12 +33,12 @@ def _tree_like():
 
 
 def _particles():
-    P = Particles.empty(50)
+    P = Particles.empty(2000)
     rng = np.random.default_rng(1)
-    P.pos[:] = rng.normal(size=(50, 3))
+    P.pos[:] = rng.normal(size=(2000, 3))
     P.pos[0, 0] = -0.0
     P.pos[1, 1] = np.nan
-    P.id[:] = np.arange(50) + 2**31
+    P.id[:] = np.arange(2000) + 2**31
     P.ti_endstep[:] = 1 << 27
     return P
 
@@ -110,7 +110,7 @@ def test_a_flipped_byte_is_found_and_named(tmp_path):
         handle.write(bytes([byte[0] ^ 0x10]))
     with pytest.raises(rf.FileProblem) as err:
         rf.read_summary(path)
-    assert "damaged: its checksum does not match (dataset /run/P/vel)" in err.value.reason
+    assert err.value.reason == "damaged: its checksum does not match (dataset /run/P/vel)"
     with pytest.raises(rf.FileProblem) as err:  # without the whole-file check: the dataset's own
         rf.read_values(path, ["P"], {})
     assert "dataset /run/P/vel does not match its checksum" in err.value.reason
@@ -138,15 +138,20 @@ def test_truncated_empty_foreign_and_newer_files_are_refused_with_the_reason(tmp
     assert "restart format version %d by a newer pygadget2" % (rf.VERSION + 1) in reasons["newer"]
 
 
+def _edit_state(h5, edit):
+    document = json.loads(h5[rf.STATE][()].tobytes())
+    edit(document)
+    del h5[rf.STATE]
+    rf.write_json(h5, rf.STATE, document)
+
+
 def test_a_field_the_running_code_needs_is_missing_from_the_file(tmp_path):
     path = tmp_path / "r.0"
     _write(path, {"P": _particles(), "state": TimeState()})
-    with h5py.File(path, "r+") as h5:  # as a file of a version whose Particles lacked `old_acc`
+    with h5py.File(path, "r+") as h5:  # as a file of a version without P.old_acc, state.num_force_update
         del h5["run/P/old_acc"]
-        fields = json.loads(h5["run/state/__fields__"][()].tobytes())
-        del fields["num_force_update"]
-        del h5["run/state/__fields__"]
-        rf.write_json(h5["run/state"], "__fields__", fields)
+        _edit_state(h5, lambda d: d["run/P"]["arrays"].pop("old_acc"))
+        _edit_state(h5, lambda d: d["run/state"]["fields"].pop("num_force_update"))
     with pytest.raises(rf.FileProblem) as err:
         rf.read_values(path, ["P"], {})
     assert "lacks run.P.old_acc, which this pygadget2 needs" in err.value.reason

@@ -95,7 +95,7 @@ def test_restart_files_of_other_options_are_refused(work):
 
 def _reseal(path, **changes):
     summary = rf.read_summary(path)
-    for key in ("format", "version", "bytes", "crc32"):
+    for key in ("format", "version", "bytes", "checksum"):
         del summary[key]
     summary.update(changes)
     rf.seal(path, summary)
