@@ -104,8 +104,7 @@ def _install_kill(point, n, rank):
     if point == "step":
         from pygadget2 import gravtree
 
-        gravtree.gravity_tree = _counting(gravtree.gravity_tree, n, _kill_step)
-        import pygadget2.accel  # noqa: F401 -- accel imports gravtree lazily, the patch is seen
+        gravtree.gravity_tree = _counting(gravtree.gravity_tree, n, _kill_step)  # accel looks it up per call
     elif point == "snapshot":
         from pygadget2 import snapformat
 
