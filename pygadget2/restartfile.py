@@ -1,0 +1,654 @@
+"""The restart-file format of pygadget2, version 1 (GADGET-2's `restart.c` writes the same
+content as raw memory images; spec: formats.md §7.  The layout is documented in
+docs/RESTART_FORMAT.md).
+
+One HDF5 file per rank, written through h5py, with a 1024-byte user block in front:
+
+* the user block holds a line `pygadget2 restart file`, then one JSON object: the format
+  version, the byte length of the file and the checksum of every byte after the user block, and
+  a summary (run id, checkpoint number, rank, rank count, time, step) that lets the reader pick
+  a consistent set of files without opening them with HDF5.  A flipped byte anywhere or a
+  truncated file is therefore detected before anything is read;
+* `/meta` (who wrote the file when and why, the options, the parameters, the log lengths) and
+  `/state` are JSON documents (uint8 datasets, their checksum in the attribute `checksum`);
+* the run state is saved by introspection, one entry per field of the run object: a numpy
+  array becomes a dataset `/run/<field>[/<subfield>...]`, a dataclass (or another pygadget2
+  object) a group of the tree that `/state` describes: for every group path its kind and
+  class, its numbers, strings, bytes and small lists/dicts, and for each array its dtype,
+  shape, stored rows and checksum (small arrays are held there as hex).  So a field added to
+  `Particles`, `TimeState`, ... later is saved without a change here; a file that lacks a
+  field the running code's dataclass has is refused by name.
+
+Checksums are Fletcher-64 sums (two 64-bit sums over the 64-bit words: any flipped bit changes
+them) computed at memory speed.  Arrays that are views of another saved array (the tree's node
+buffer and its float/int views) are stored once and restored as the same views; large arrays
+are stored without their trailing all-zero rows (tree buffers allocated for MaxNodes); arrays
+without elements have no dataset.  Nothing is pickled: classes are named, looked up in the
+pygadget2 package and filled field by field.
+"""
+
+import dataclasses
+import importlib
+import json
+import os
+
+import numba
+import numpy as np
+
+FORMAT = "pygadget2 restart file"
+VERSION = 1
+USERBLOCK_SIZE = 1024
+MAGIC = (FORMAT + "\n").encode()
+ALIGN = 64  # restored arrays start on a cache line, as the tree's node buffer does
+TRIM_MIN_BYTES = 1 << 16  # arrays at least this large are stored without trailing zero rows
+INLINE_BYTES = 4096  # smaller arrays go into their group's JSON document (hex), not a dataset
+
+
+class FileProblem(Exception):
+    """A restart file cannot be used; `reason` says why, for the user."""
+
+    def __init__(self, path, reason):
+        super().__init__("%s: %s" % (path, reason))
+        self.path = str(path)
+        self.reason = reason
+
+
+class StateError(TypeError):
+    """A part of the run state has no representation in the restart format (a programming
+    error: a new run field of an unsupported type)."""
+
+
+# --------------------------------------------------------------------------------------------
+# JSON values (numbers, strings, bytes, numpy scalars, lists/dicts of them), exact round trip
+# --------------------------------------------------------------------------------------------
+
+def is_plain(value) -> bool:
+    """Whether `value` goes into a JSON document (no arrays or objects inside)."""
+    if value is None or isinstance(value, (bool, int, float, str, bytes, np.generic)):
+        return not (isinstance(value, np.generic) and value.dtype.hasobject)
+    if isinstance(value, (list, tuple)) and not hasattr(value, "_fields"):
+        return all(is_plain(v) for v in value)
+    if isinstance(value, dict):
+        return all(isinstance(k, str) and is_plain(v) for k, v in value.items())
+    return False
+
+
+def to_json(value):
+    """`value` (see :func:`is_plain`) as a JSON-able structure that :func:`from_json` inverts
+    exactly (floats are written as their repr, so every double survives)."""
+    if isinstance(value, np.generic):
+        return {"__numpy__": value.dtype.str, "hex": value.tobytes().hex()}
+    if isinstance(value, bytes):
+        return {"__bytes__": value.hex()}
+    if isinstance(value, tuple):
+        return {"__tuple__": [to_json(v) for v in value]}
+    if isinstance(value, list):
+        return [to_json(v) for v in value]
+    if isinstance(value, dict):  # pairs: the key order survives (cpu.txt's column order)
+        return {"__dict__": [[k, to_json(v)] for k, v in value.items()]}
+    return value
+
+
+def from_json(value):
+    if isinstance(value, list):
+        return [from_json(v) for v in value]
+    if not isinstance(value, dict):
+        return value
+    if "__numpy__" in value:
+        return np.frombuffer(bytes.fromhex(value["hex"]), np.dtype(value["__numpy__"]))[0]
+    if "__bytes__" in value:
+        return bytes.fromhex(value["__bytes__"])
+    if "__tuple__" in value:
+        return tuple(from_json(v) for v in value["__tuple__"])
+    if "__dict__" in value:
+        return {k: from_json(v) for k, v in value["__dict__"]}
+    raise ValueError("unknown JSON value %r" % (value,))
+
+
+def json_bytes(document) -> bytes:
+    return json.dumps(document, sort_keys=True, allow_nan=True).encode()
+
+
+# --------------------------------------------------------------------------------------------
+# the state tree: values -> nodes
+# --------------------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Group:
+    """A container of the state tree: `kind` object / namedtuple / list / tuple / dict."""
+
+    kind: str
+    cls: str = ""
+    fields: dict = dataclasses.field(default_factory=dict)  # name -> JSON value
+    arrays: dict = dataclasses.field(default_factory=dict)  # name -> ndarray
+    groups: dict = dataclasses.field(default_factory=dict)  # name -> Group
+
+
+def class_name(cls) -> str:
+    return "%s.%s" % (cls.__module__, cls.__qualname__)
+
+
+def saved_fields(cls) -> list:
+    """The fields of dataclass `cls` that restart files hold: all but those declared
+    `field(..., metadata={"restart": "rebuilt"})` (recomputed before they are used again)."""
+    return [f for f in dataclasses.fields(cls) if f.metadata.get("restart") != "rebuilt"]
+
+
+def _default(f):
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None if f.default is dataclasses.MISSING else f.default
+
+
+def _children(value):
+    """(kind, class name, {name: child}) of a container value."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return "object", class_name(type(value)), {f.name: getattr(value, f.name)
+                                                   for f in saved_fields(type(value))}
+    if isinstance(value, tuple) and hasattr(value, "_fields"):
+        return "namedtuple", class_name(type(value)), dict(zip(value._fields, value))
+    if isinstance(value, (list, tuple)):
+        return type(value).__name__, "", {str(k): v for k, v in enumerate(value)}
+    if isinstance(value, dict):
+        return "dict", "", {"k%d" % k: v for k, v in enumerate(value.values())}
+    if type(value).__module__.split(".")[0] == "pygadget2" and hasattr(value, "__dict__"):
+        return "object", class_name(type(value)), dict(vars(value))
+    return None, "", {}
+
+
+def build_tree(values: dict, path: str = "run") -> Group:
+    """The state tree of `values` (name -> value); raises StateError naming the first value
+    that the format cannot hold."""
+    group = Group("fields")
+    for name, value in values.items():
+        _add(group, name, value, "%s.%s" % (path, name))
+    return group
+
+
+def _add(group: Group, name: str, value, path: str) -> None:
+    if isinstance(value, np.ndarray):
+        if value.dtype.hasobject:
+            raise StateError("%s: a numpy array of Python objects cannot be saved" % path)
+        group.arrays[name] = value
+        return
+    if is_plain(value):
+        group.fields[name] = to_json(value)
+        return
+    kind, cls, children = _children(value)
+    if kind is None:
+        raise StateError("%s: a %s cannot be saved in a restart file (add it to the restart "
+                         "format or mark the run field as rebuilt at start-up)"
+                         % (path, class_name(type(value))))
+    child = Group(kind, cls)
+    if kind == "dict":
+        child.fields["__keys__"] = to_json(list(value.keys()))
+        if not all(isinstance(k, (str, int)) for k in value):
+            raise StateError("%s: dict keys must be strings or integers" % path)
+    for key, item in children.items():
+        _add(child, key, item, "%s.%s" % (path, key))
+    group.groups[name] = child
+
+
+def walk_arrays(group: Group, prefix: str = "run"):
+    """(HDF5 path, array) of every array of the tree, in a fixed order."""
+    for name, array in group.arrays.items():
+        yield "%s/%s" % (prefix, name), array
+    for name, child in group.groups.items():
+        yield from walk_arrays(child, "%s/%s" % (prefix, name))
+
+
+# --------------------------------------------------------------------------------------------
+# arrays that share memory: one owner is stored, the others are views of it
+# --------------------------------------------------------------------------------------------
+
+def _extent(array):
+    lo = hi = array.__array_interface__["data"][0]
+    for n, stride in zip(array.shape, array.strides):
+        if stride > 0:
+            hi += (n - 1) * stride
+        else:
+            lo += (n - 1) * stride
+    return lo, hi + array.itemsize
+
+
+def find_views(arrays):
+    """{path: (owner path, byte offset)} for the arrays lying inside another, C-contiguous one
+    (the largest such, the first of equal ones); StateError for memory shared otherwise."""
+    items = [(path, a, _extent(a)) for path, a in arrays if a.size > 0]
+    owners = sorted((item for item in items if item[1].flags.c_contiguous),
+                    key=lambda item: item[2][0] - item[2][1])
+    views = {}
+    for path, array, (lo, hi) in items:
+        for owner_path, owner, (olo, ohi) in owners:
+            if olo <= lo and hi <= ohi:
+                if owner_path != path:
+                    views[path] = (owner_path, array.__array_interface__["data"][0] - olo)
+                break
+    stored = [(path, a, e) for path, a, e in items if path not in views]
+    stored.sort(key=lambda item: item[2][0])
+    for (p1, _, (_, hi1)), (p2, _, (lo2, _)) in zip(stored, stored[1:]):
+        if lo2 < hi1:
+            raise StateError("%s and %s share memory in a way the restart format cannot express"
+                             % (p1.replace("/", "."), p2.replace("/", ".")))
+    return views
+
+
+def view_spec(array, owner_path, offset) -> dict:
+    return {"__view__": owner_path, "offset": int(offset), "dtype": array.dtype.str,
+            "descr": _descr(array.dtype), "shape": list(array.shape), "strides": list(array.strides)}
+
+
+def _descr(dtype):
+    return json.dumps(dtype.descr) if dtype.fields else ""
+
+
+def _dtype_of(text, descr):
+    return np.dtype(_descr_items(json.loads(descr))) if descr else np.dtype(text)
+
+
+def _descr_items(items):
+    """A dtype description from its JSON form (lists back to tuples, nested records too)."""
+    out = []
+    for item in items:
+        kind = _descr_items(item[1]) if isinstance(item[1], list) else item[1]
+        out.append((item[0], kind) if len(item) == 2 else (item[0], kind, tuple(item[2])))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# checksums (Fletcher-64 over 64-bit words: every flipped bit changes it, and it runs at memory
+# speed, unlike zlib's CRC-32 at ~1 GB/s)
+# --------------------------------------------------------------------------------------------
+
+@numba.njit(cache=True)
+def _fletcher64(words, tail):
+    """(sum, sum of sums) of the uint64 `words` and the last bytes `tail` (< 8, as one word)."""
+    a = np.uint64(0)
+    b = np.uint64(0)
+    for k in range(words.shape[0]):
+        a += words[k]
+        b += a
+    if tail.shape[0]:
+        last = np.uint64(0)
+        for k in range(tail.shape[0]):
+            last |= np.uint64(tail[k]) << np.uint64(8 * k)
+        a += last
+        b += a
+    return a, b
+
+
+def checksum_bytes(data) -> str:
+    """The checksum of a 1-D uint8 array (contiguous), as 32 hex digits."""
+    n8 = data.shape[0] // 8 * 8
+    a, b = _fletcher64(data[:n8].view(np.uint64), data[n8:])
+    return "%016x%016x" % (int(a), int(b))
+
+
+def checksum(array) -> str:
+    """The checksum of the bytes of `array` (C order)."""
+    data = np.ascontiguousarray(array)
+    return checksum_bytes(data.reshape(-1).view(np.uint8) if data.size else np.zeros(0, np.uint8))
+
+
+@numba.njit(cache=True)
+def _last_nonzero(words):
+    """Index of the last non-zero element of `words`, -1 if all are zero (scans from the end)."""
+    for k in range(words.shape[0] - 1, -1, -1):
+        if words[k] != 0:
+            return k
+    return -1
+
+
+# --------------------------------------------------------------------------------------------
+# writing
+# --------------------------------------------------------------------------------------------
+
+def stored_rows(array) -> int:
+    """The rows to store: all but the trailing rows whose bytes are all zero (large arrays)."""
+    if array.nbytes < TRIM_MIN_BYTES or not array.flags.c_contiguous:
+        return array.shape[0]
+    flat = array.reshape(-1).view(np.uint8)
+    row_bytes = flat.shape[0] // array.shape[0]
+    n8 = flat.shape[0] // 8 * 8
+    last = n8 + _last_nonzero(flat[n8:])  # the bytes after the last whole word, then the words
+    if last < n8:
+        last = 8 * _last_nonzero(flat[:n8].view(np.uint64)) + 7  # (at most one zero row too many)
+    return min(array.shape[0], -(-(last + 1) // row_bytes)) if last >= 0 else 0
+
+
+def write_json(h5, name, document) -> None:
+    data = np.frombuffer(json_bytes(document), np.uint8)
+    dataset = h5.create_dataset(name, data=data)
+    dataset.attrs["checksum"] = checksum_bytes(data)
+
+
+def write_array(h5, name, array) -> dict:
+    """Store `array` (its trailing zero rows left out) as dataset `name`, or in the returned
+    entry for the group's JSON document if it is small; the entry has dtype, shape, stored
+    rows and checksum."""
+    rows = stored_rows(array) if array.ndim else 1
+    data = np.ascontiguousarray(array[:rows] if array.ndim else array.reshape(1))
+    entry = {"dtype": array.dtype.str, "descr": _descr(array.dtype), "shape": list(array.shape),
+             "rows": rows, "checksum": checksum(data)}
+    if data.nbytes <= INLINE_BYTES:
+        entry["hex"] = data.reshape(-1).view(np.uint8).tobytes().hex()
+    else:
+        h5.create_dataset(name, data=data)
+    return entry
+
+
+STATE = "state"  # the JSON document describing every group of /run
+
+
+def write_tree(h5, tree: Group) -> None:
+    """Write the state tree: its arrays as datasets under `/run`, and one JSON document
+    `/state` with, for every group path, its kind, class, JSON fields and array entries."""
+    views = find_views(list(walk_arrays(tree)))
+    documents = {}
+    _write_group(h5, tree, "run", views, documents)
+    write_json(h5, STATE, documents)
+
+
+def _write_group(h5, group: Group, prefix, views, documents) -> None:
+    fields = dict(group.fields)
+    arrays = {}
+    for name, array in group.arrays.items():
+        path = "%s/%s" % (prefix, name)
+        if path in views:
+            owner, offset = views[path]
+            fields[name] = view_spec(array, owner, offset)
+        else:
+            arrays[name] = write_array(h5, path, array)
+    documents[prefix] = {"kind": group.kind, "class": group.cls, "fields": fields,
+                         "arrays": arrays, "groups": list(group.groups)}
+    for name, child in group.groups.items():
+        _write_group(h5, child, "%s/%s" % (prefix, name), views, documents)
+
+
+def _file_checksum(handle) -> str:
+    """The checksum of everything after the user block of the open file (through mmap)."""
+    import mmap
+
+    size = os.fstat(handle.fileno()).st_size
+    if size <= USERBLOCK_SIZE:
+        return checksum_bytes(np.zeros(0, np.uint8))
+    with mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as mapped:
+        data = np.frombuffer(mapped, np.uint8)
+        try:
+            return checksum_bytes(data[USERBLOCK_SIZE:])
+        finally:
+            del data
+
+
+def seal(path, summary: dict) -> None:
+    """Write the user block of the closed HDF5 file `path`: the magic line and a JSON object
+    with `summary`, the format version, the file length and the checksum of the HDF5 part."""
+    with open(path, "r+b") as handle:
+        block = dict(summary, format=FORMAT, version=VERSION, bytes=os.fstat(handle.fileno()).st_size,
+                     checksum=_file_checksum(handle))
+        text = MAGIC + json_bytes(block) + b"\n"
+        if len(text) > USERBLOCK_SIZE:
+            raise StateError("restart file summary longer than the user block (%d bytes)" % len(text))
+        handle.seek(0)
+        handle.write(text.ljust(USERBLOCK_SIZE, b" "))
+
+
+def check_values(values: dict) -> None:
+    """StateError if `values` (name -> value) could not be written."""
+    find_views(list(walk_arrays(build_tree(values))))
+
+
+def write_file(path, documents: dict, values: dict, summary: dict) -> None:
+    """Write a restart file: the JSON `documents` (name -> document), the state `values`
+    under /run, and the user block with `summary`."""
+    import h5py
+
+    tree = build_tree(values)
+    with h5py.File(path, "w", userblock_size=USERBLOCK_SIZE) as h5:
+        for name, document in documents.items():
+            write_json(h5, name, document)
+        write_tree(h5, tree)
+    seal(path, summary)
+
+
+# --------------------------------------------------------------------------------------------
+# reading
+# --------------------------------------------------------------------------------------------
+
+def _open(path):
+    import h5py
+
+    try:
+        return h5py.File(path, "r")
+    except OSError as err:
+        raise FileProblem(path, "HDF5 cannot read it: %s" % str(err).split("\n")[0])
+
+
+def read_documents(path, names) -> list:
+    """The JSON documents `names` of restart file `path` (checksums checked)."""
+    with _open(path) as h5:
+        reader = Reader(h5, path)
+        return [reader.json(name) for name in names]
+
+
+def read_values(path, names, templates: dict) -> dict:
+    """The state values `names` of restart file `path`; `templates` holds the running code's
+    current values (for classes that are not dataclasses)."""
+    with _open(path) as h5:
+        reader = Reader(h5, path)
+        return reader.values("run", names, templates)
+
+
+def read_summary(path, verify=True) -> dict:
+    """The user-block summary of restart file `path`, after checking the magic line, the
+    format version, the length and (verify) the checksum of the whole HDF5 part; FileProblem
+    with the reason otherwise."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(USERBLOCK_SIZE)
+            if not head.startswith(MAGIC):
+                raise FileProblem(path, _foreign_reason(head))
+            try:
+                summary = json.loads(head[len(MAGIC):].split(b"\n", 1)[0])
+            except ValueError:
+                raise FileProblem(path, "damaged: its header (the first %d bytes) is not readable"
+                                  % USERBLOCK_SIZE)
+            _check_version(path, summary)
+            size = os.fstat(handle.fileno()).st_size
+            if size != summary.get("bytes"):
+                raise FileProblem(path, "%s: the file has %d bytes, its writer wrote %d"
+                                  % ("truncated" if size < summary.get("bytes", 0) else "damaged",
+                                     size, summary.get("bytes")))
+            if verify and _file_checksum(handle) != summary.get("checksum"):
+                raise FileProblem(path, "damaged: its checksum does not match (%s)" % _damage_location(path))
+    except OSError as err:
+        raise FileProblem(path, "cannot be read: %s" % (err.strerror or err))
+    return summary
+
+
+def _foreign_reason(head: bytes) -> str:
+    if not head:
+        return "is empty"
+    if head.startswith(b"\x89HDF"):
+        return "is an HDF5 file but not a pygadget2 restart file"
+    return ("is not a pygadget2 restart file (GADGET-2's own restart files are raw memory "
+            "images that pygadget2 cannot read; continue from a snapshot with RestartFlag 2)")
+
+
+def _check_version(path, summary) -> None:
+    if summary.get("format") != FORMAT:
+        raise FileProblem(path, "is not a pygadget2 restart file")
+    version = summary.get("version")
+    if not isinstance(version, int) or version > VERSION:
+        raise FileProblem(path, "was written in restart format version %s by a newer pygadget2; "
+                                "this one reads version %d" % (version, VERSION))
+
+
+def _damage_location(path) -> str:
+    """Which dataset is damaged, if HDF5 can still tell (for the message)."""
+    try:
+        with _open(path) as h5:
+            bad = Reader(h5, path).damaged()
+    except (FileProblem, OSError, KeyError, ValueError) as exc:
+        return "HDF5 cannot read it: %s" % str(exc).split("\n")[0]
+    if bad:
+        return "dataset%s %s" % ("s" if len(bad) > 1 else "", ", ".join("/" + b for b in bad))
+    return "outside the datasets"
+
+
+def aligned_zeros(shape, dtype):
+    dtype = np.dtype(dtype)
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    raw = np.zeros(nbytes + ALIGN, np.uint8)
+    start = (-raw.ctypes.data) % ALIGN
+    return raw[start:start + nbytes].view(dtype).reshape(shape)
+
+
+class Reader:
+    """Restores values from an open restart file (h5py.File), checking every dataset's checksum."""
+
+    def __init__(self, h5, path):
+        self.h5 = h5
+        self.path = path
+        self._arrays = {}
+        self._groups = None
+
+    def problem(self, reason):
+        return FileProblem(self.path, reason)
+
+    def json(self, name):
+        if name not in self.h5:
+            raise self.problem("lacks /%s" % name)
+        dataset = self.h5[name]
+        data = dataset[()]
+        if checksum_bytes(data) != dataset.attrs.get("checksum"):
+            raise self.problem("damaged: dataset /%s does not match its checksum" % name)
+        return json.loads(data.tobytes())
+
+    def group_document(self, path):
+        if self._groups is None:
+            self._groups = self.json(STATE)
+        if path not in self._groups:
+            raise self.problem("damaged: /%s has no entry for %s" % (STATE, path))
+        return self._groups[path]
+
+    def damaged(self) -> list:
+        """The datasets whose bytes do not match their checksums (for a damage message)."""
+        bad = []
+        for name in (n for n in ("meta", STATE) if n in self.h5):
+            try:
+                self.json(name)
+            except FileProblem:
+                bad.append(name)
+        self._damaged_in("run", bad)
+        return bad
+
+    def _damaged_in(self, path, bad):
+        try:
+            document = self.group_document(path)
+        except FileProblem:
+            return
+        for name in document["arrays"]:
+            try:
+                self.array("%s/%s" % (path, name))
+            except FileProblem:
+                bad.append("%s/%s" % (path, name))
+        for name in document["groups"]:
+            self._damaged_in("%s/%s" % (path, name), bad)
+
+    def array(self, path):
+        if path not in self._arrays:
+            group, _, name = path.rpartition("/")
+            entry = self.group_document(group)["arrays"][name]
+            shape = tuple(entry["shape"])
+            out = aligned_zeros(shape, _dtype_of(entry["dtype"], entry["descr"]))
+            flat = out.reshape(-1) if out.ndim else out.reshape(1)
+            rows = entry["rows"]
+            stored = out[:rows] if out.ndim else flat  # the rows after them stay zero
+            if "hex" in entry:
+                stored.reshape(-1).view(np.uint8)[:] = np.frombuffer(bytes.fromhex(entry["hex"]), np.uint8)
+            elif stored.size:
+                if path not in self.h5 or self.h5[path].shape != stored.shape:
+                    raise self.problem("damaged: dataset /%s is missing or has another shape" % path)
+                self.h5[path].read_direct(stored)
+            if checksum(stored) != entry["checksum"]:
+                raise self.problem("damaged: dataset /%s does not match its checksum" % path)
+            self._arrays[path] = out
+        return self._arrays[path]
+
+    def view(self, spec):
+        owner = self.array(spec["__view__"])
+        return np.ndarray(tuple(spec["shape"]), _dtype_of(spec["dtype"], spec["descr"]),
+                          buffer=owner, offset=spec["offset"], strides=tuple(spec["strides"]))
+
+    def values(self, path, names, templates) -> dict:
+        return {name: self.value(path, name, templates.get(name), "run." + name) for name in names}
+
+    def value(self, path, name, template=None, label=""):
+        """The value `name` of the group at `path`; `template` is the running code's current
+        value there (None if unknown)."""
+        document = self.group_document(path)
+        label = label or ("%s/%s" % (path, name)).replace("/", ".")
+        if name in document["fields"]:
+            value = document["fields"][name]
+            return self.view(value) if isinstance(value, dict) and "__view__" in value else from_json(value)
+        if name in document["arrays"]:
+            return self.array("%s/%s" % (path, name))
+        if name in document["groups"]:
+            return self.group("%s/%s" % (path, name), template, label)
+        raise self.problem("lacks %s, which this pygadget2 needs (the file was written by a "
+                           "version without it)" % label)
+
+    def group(self, path, template=None, label=""):
+        document = self.group_document(path)
+        kind, cls_name = document["kind"], document["class"]
+        if kind == "dict":
+            keys = from_json(document["fields"]["__keys__"])
+            return {key: self.value(path, "k%d" % k, None, "%s[%r]" % (label, key))
+                    for k, key in enumerate(keys)}
+        if kind in ("list", "tuple"):
+            count = len(document["fields"]) + len(document["arrays"]) + len(document["groups"])
+            items = [self.value(path, str(k), None, "%s[%d]" % (label, k)) for k in range(count)]
+            return items if kind == "list" else tuple(items)
+        cls = self._resolve(cls_name, label)
+        names = list(document["fields"]) + list(document["arrays"]) + list(document["groups"])
+        values = {}
+        for name in self._required(cls, template, names):
+            sub = getattr(template, name, None) if template is not None else None
+            values[name] = self.value(path, name, sub, "%s.%s" % (label, name))
+        if kind == "namedtuple":
+            return cls(**values)
+        if dataclasses.is_dataclass(cls):
+            saved = {f.name for f in saved_fields(cls)}
+            values.update({f.name: _default(f) for f in dataclasses.fields(cls) if f.name not in saved})
+        obj = cls.__new__(cls)
+        for name, value in values.items():
+            object.__setattr__(obj, name, value)
+        return obj
+
+    @staticmethod
+    def _required(cls, template, names):
+        if dataclasses.is_dataclass(cls):
+            return [f.name for f in saved_fields(cls)]
+        if hasattr(cls, "_fields"):
+            return list(cls._fields)
+        if template is not None and hasattr(template, "__dict__"):
+            return list(vars(template))
+        return names
+
+    def _resolve(self, name, label):
+        module_name, _, qualname = name.rpartition(".")
+        while module_name and module_name.split(".")[0] == "pygadget2":
+            try:
+                obj = importlib.import_module(module_name)
+                for part in qualname.split("."):
+                    obj = getattr(obj, part)
+                if isinstance(obj, type):
+                    return obj
+                break
+            except ImportError:
+                module_name, _, head = module_name.rpartition(".")
+                qualname = head + "." + qualname
+            except AttributeError:
+                break
+        raise self.problem("%s is a %s, which this pygadget2 does not have" % (label, name))
