@@ -3,8 +3,8 @@
 
 Order as in GADGET-2: [PM step: long-range force] -> tree gravity (the tree driver repeats the
 walk at Ti_Current == 0 with the relative criterion) -> [FORCETEST direct sums] -> [gas:
-density, hmax update, hydro force].  The long-range PM force and SPH are later issues; a run
-that needs them stops at start-up with a clear message (see `init.refuse_unimplemented`).
+density, hmax update, hydro force].  The long-range PM force is a later issue; a run that
+needs it stops at start-up with a clear message (see `init.refuse_unimplemented`).
 """
 
 from .endrun import EndRun
@@ -24,5 +24,25 @@ def compute_accelerations(run) -> None:
 
         gravtree_forcetest.gravity_forcetest(run)
     if run.state.tot_n_gas > 0:
-        raise EndRun(1, "pygadget2: SPH (density and hydro forces) is not implemented yet.\n")
+        sph_forces(run)
     print_root(run, "force computation done.\n")
+
+
+def sph_forces(run) -> None:
+    """accel.c's gas block: density (CPU_Hydro), force_update_hmax (CPU_Predict), hydro force
+    (CPU_Hydro)."""
+    from . import density, forcetree, hydra
+
+    cpu = run.state.cpu
+    second = run.second
+    print_root(run, "Start density computation...\n")
+    t0 = second()
+    density.density(run)
+    t1 = second()
+    cpu["Hydro"] += t1 - t0
+    forcetree.update_hmax_all(run.tree, run.SphP.hsml, run.comm)
+    t2 = second()
+    cpu["Predict"] += t2 - t1
+    print_root(run, "Start hydro-force computation...\n")
+    hydra.hydro_force(run)
+    cpu["Hydro"] += second() - t2

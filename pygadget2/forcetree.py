@@ -1165,3 +1165,38 @@ def update_len_all(tree, pos, comm) -> None:
     moments = np.concatenate(comm.allgatherv_records(local_leaf_moments(tree)))
     update_len_toptree_kernel(tree.npart, tree.nf, tree.ni, tree.domain_node_index, tree.my_start,
                               tree.my_last, np.ascontiguousarray(moments["len"]))
+
+
+@numba.njit(cache=True)
+def update_hmax_toptree_kernel(npart, ni, hmax, dni, my_start, my_last, leaf_hmax):
+    """`force_update_node_hmax_toptree`: the other ranks' top-level leaves take their owner's
+    hmax if larger, and their ancestors grow to it."""
+    for i in range(dni.shape[0]):
+        if my_start <= i <= my_last:
+            continue
+        t = dni[i] - npart
+        if hmax[t] < leaf_hmax[i]:
+            hmax[t] = leaf_hmax[i]
+        p = ni[t, FATHER]
+        while p >= 0:
+            tp = p - npart
+            if hmax[t] > hmax[tp]:
+                hmax[tp] = hmax[t]
+                t = tp
+                p = ni[tp, FATHER]
+            else:
+                break
+
+
+def update_hmax_all(tree, hsml, comm) -> None:
+    """`force_update_hmax()`: the local nodes grow to the gas particles' Hsml, then the hmax of
+    every rank's top-level leaves is shared and applied to the top-level tree."""
+    update_hmax(tree, hsml)
+    if comm.size == 1:
+        return
+    nodes = tree.domain_node_index[tree.my_start:tree.my_last + 1] - tree.npart
+    local = np.zeros(nodes.shape[0], np.dtype([("hmax", tree.hmax.dtype)]))
+    local["hmax"] = tree.hmax[nodes]
+    leaf_hmax = np.ascontiguousarray(np.concatenate(comm.allgatherv_records(local))["hmax"])
+    update_hmax_toptree_kernel(tree.npart, tree.ni, tree.hmax, tree.domain_node_index, tree.my_start,
+                               tree.my_last, leaf_hmax)

@@ -1,19 +1,24 @@
 """Start-up from initial conditions: GADGET-2's `init.c` (`init`, `check_omega`,
-`setup_smoothinglengths`) and the tree/ngb allocation messages of `forcetree.c`/`ngb.c`
-(spec: formats.md §6.6 items 5–10; logs.md §7.1 items 9–11; algorithms.md §12.1).
+`setup_smoothinglengths`), `ngb_treebuild` of `ngb.c` and the tree/ngb allocation messages of
+`forcetree.c`/`ngb.c` (spec: formats.md §6.6 items 5–10; logs.md §7.1 items 9–11;
+algorithms.md §12.1).
 
 Called by `begrun` for RestartFlag 0 and 2, after the parameters, units and log files are set.
-Features of later issues (TreePM, SPH, glass making, periodic Ewald sums, several ranks) are
-refused by `refuse_unimplemented`, which begrun calls before any output file is opened, with a
+Gas: VelPred = Vel, a tree of the gas alone, the first smoothing lengths and densities, then
+the conversion of the ICs' specific energy to the entropic function (unless the header says
+the file holds entropies, or ISOTHERM_EQS).
+Features of later issues (TreePM, glass making, periodic Ewald sums) are refused by `refuse_unimplemented`, which begrun calls before any output file is opened, with a
 clear message instead of failing half-way.
 """
 
 import math
 
+import numba
 import numpy as np
 
-from .allvars import MAX_NGB, MAXTOPNODES
+from .allvars import MAX_NGB, MAXTOPNODES, gamma_of
 from .endrun import EndRun
+from .forcetree import FATHER, LEN, MASS
 from .logs import print_root
 from .parameters import c_atoi
 from .rng import random_numbers_for
@@ -47,9 +52,6 @@ def init(run) -> None:
     if p.ICFormat not in (1, 2, 3):
         raise EndRun(0, "ICFormat=%d not supported.\n" % p.ICFormat)
     read_ic.read_ic(run, p.InitCondFile)
-    if st.tot_n_gas > 0:
-        raise EndRun(1, "pygadget2: not implemented yet: SPH (the ICs contain %d gas particles). "
-                        "Nothing was written.\n" % st.tot_n_gas)
     st.time = st.time_begin
     st.ti_current = 0
     comoving = bool(p.ComovingIntegrationOn)
@@ -71,13 +73,17 @@ def init(run) -> None:
     if comoving:
         P.vel[:] = (P.vel.astype(np.float64) * (math.sqrt(st.time) * st.time)).astype(P.vel.dtype)
     _reset_particles(run)
+    _reset_gas(run)
     _print_allocations(run)
     st.num_forces_since_last_domain_decomp = 1 + st.tot_num_part * p.TreeDomainUpdateFrequency
     st.flag_full_step = True
     domain.domain_decomposition(run)
-    print_root(run, "Begin Ngb-tree construction.\n")
-    print_root(run, "Ngb-Tree contruction finished \n")
+    ngb_treebuild(run)
+    setup_smoothinglengths(run)
     st.tree_reconstruct_flag = True
+    if not run.cfg.ISOTHERM_EQS and run.flag_entropy_instead_u == 0:
+        a3 = st.time * st.time * st.time if comoving else 1.0
+        entropy_from_energy(run.sph_arrays(), gamma_of(False) - 1, a3)
 
 
 def _reset_particles(run) -> None:
@@ -93,6 +99,75 @@ def _reset_particles(run) -> None:
     if run.cfg.FLEXSTEPS:
         run.state.present_min_step = 1 << 28
         P.flex_step_grp[:] = ((1 << 28) * random_numbers_for(run, P.id)).astype(np.int32)
+
+
+def _reset_gas(run) -> None:
+    """init()'s SPH start values: VelPred = Vel, no hydro force or entropy change yet; Hsml 0
+    and density -1 for a start from ICs (RestartFlag 2 keeps the snapshot's)."""
+    SphP = run.sph_arrays()
+    n_gas = run.n_gas
+    SphP.vel_pred[:] = run.P.vel[:n_gas]
+    SphP.hydro_accel[:] = 0
+    SphP.dt_entropy[:] = 0
+    if run.restart_flag == 0:
+        SphP.hsml[:] = 0
+        SphP.density[:] = -1
+
+
+def ngb_treebuild(run) -> None:
+    """`ngb_treebuild()`: the gravity tree of the local gas particles alone (GADGET-2's
+    `force_treebuild(N_gas)`), for the first smoothing lengths and densities."""
+    from . import forcetree
+
+    print_root(run, "Begin Ngb-tree construction.\n")
+    cfg = run.cfg
+    st = run.state
+    gas = run.P.take(slice(0, run.n_gas))  # views: the tiny-node re-routing updates P.grav_cost
+    tree = forcetree.force_treebuild(gas, run.sph_arrays().hsml, run.n_gas, run.domain, st.force_softening,
+                                     run.rnd_table, run.alloc.max_nodes, cfg.UNEQUALSOFTENINGS,
+                                     cfg.ADAPTIVE_GRAVSOFT_FORGAS, cfg.NOTREERND, rank=run.comm.rank)
+    forcetree.update_pseudoparticles(tree, run.comm, st.force_softening, cfg.UNEQUALSOFTENINGS,
+                                     cfg.ADAPTIVE_GRAVSOFT_FORGAS)
+    forcetree.flag_local(tree)
+    run.tree = tree
+    st.time_of_last_tree_construction = st.time
+    print_root(run, "Ngb-Tree contruction finished \n")
+
+
+def setup_smoothinglengths(run) -> None:
+    """`setup_smoothinglengths()`: a first Hsml from the smallest tree node above each gas
+    particle holding more than 10·DesNumNgb of its mass (RestartFlag 0), then `density()`."""
+    from . import density
+
+    if run.restart_flag == 0 and run.n_gas > 0:
+        tree = run.tree
+        first_smoothing_lengths(tree.npart, tree.nf, tree.ni, tree.father_p, run.P.mass, run.SphP.hsml,
+                                float(run.params.DesNumNgb), bool(run.cfg.TWODIMS))
+    density.density(run)
+
+
+@numba.njit(cache=True)
+def first_smoothing_lengths(npart, nf, ni, father_p, mass, hsml, des_num_ngb, twodims):
+    for i in range(hsml.shape[0]):
+        no = father_p[i]
+        while 10 * des_num_ngb * mass[i] > nf[no - npart, MASS]:
+            p = ni[no - npart, FATHER]
+            if p < 0:
+                break
+            no = p
+        t = no - npart
+        if twodims:
+            hsml[i] = math.pow(1.0 / math.pi * des_num_ngb * mass[i] / nf[t, MASS], 1.0 / 2) * nf[t, LEN]
+        else:
+            hsml[i] = math.pow(3.0 / (4 * math.pi) * des_num_ngb * mass[i] / nf[t, MASS], 1.0 / 3) * nf[t, LEN]
+
+
+@numba.njit(cache=True)
+def entropy_from_energy(s, gamma_minus1, a3):
+    """The entropic function A = (γ-1) u / (ρ/a³)^(γ-1) from the specific energy u read from
+    the ICs (init.c, after the first densities)."""
+    for i in range(s.entropy.shape[0]):
+        s.entropy[i] = gamma_minus1 * s.entropy[i] / math.pow(s.density[i] / a3, gamma_minus1)
 
 
 def _print_allocations(run) -> None:

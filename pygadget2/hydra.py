@@ -1,0 +1,347 @@
+"""The SPH force loop: GADGET-2's `hydra.c` (`hydro_force`, `hydro_evaluate`) (spec:
+algorithms.md SPH section; options.md NOVISCOSITYLIMITER, SPH_BND_PARTICLES, ISOTHERM_EQS).
+
+For each active gas particle i, summed over the gas particles j with r_ij < max(h_i, h_j) in
+the order of the pairwise tree search (:func:`pygadget2.ngb.next_pair`): the pressure force of
+the entropy formulation with the correction factors f_i = DhsmlDensityFactor,
+
+    a_i -= m_j [f_i P_i/ρ_i² ∇W(h_i) + f_j P_j/ρ_j² ∇W(h_j) + Π_ij ∇W̄],
+
+the artificial viscosity Π_ij = α/4 · v_sig (-μ_ij) / ρ̄_ij · (F_i + F_j) with the Balsara
+switch F = |∇·v| / (|∇·v| + |∇×v| + 0.0001 c/h), the signal velocity v_sig = c_i + c_j - 3 μ_ij
+(its maximum is MaxSignalVel, for the Courant step), the viscosity limiter (unless
+NOVISCOSITYLIMITER), and the viscous entropy production; at the end
+DtEntropy *= (γ-1) / (a²H ρ^(γ-1)), and SPH_BND_PARTICLES (ID 0) get neither.
+
+At several ranks the targets whose search reached another rank are exported through
+:func:`pygadget2.comm.export_rounds` (bunches of BunchSizeHydro); the FLOAT partial forces and
+entropy rates are added in GADGET-2's order, MaxSignalVel is the maximum.
+
+Arithmetic as GADGET-2's (`FLOAT` locals for the target's data, sums in double): e.g.
+`P/(ρ·ρ)·f` in FLOAT, ρ_i + ρ_j and F_i + F_j in FLOAT, differences of positions and
+velocities in FLOAT.
+"""
+
+import math
+import time
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from .allvars import gamma_of
+from .comm import export_rounds
+from .density import LoopTimes, kernel_dw, sph_kernel, sph_tree
+from .ngb import nearest, next_pair
+
+
+class HydroConfig(NamedTuple):
+    gamma: float
+    gamma_minus1: float
+    art_bulk_visc: float
+    fac_mu: float
+    fac_vsic_fix: float
+    hubble_a2: float
+    interval: float  # Timebase_interval
+    comoving: bool
+    limiter: bool  # not NOVISCOSITYLIMITER
+
+
+class HydroTargets(NamedTuple):
+    """Targets of one hydro walk (GADGET's `struct hydrodata_in`): FLOAT arrays, `timestep`
+    int32."""
+
+    pos: np.ndarray  # (m, 3)
+    vel: np.ndarray  # (m, 3) VelPred
+    hsml: np.ndarray
+    mass: np.ndarray
+    density: np.ndarray
+    pressure: np.ndarray
+    dhsml: np.ndarray  # DhsmlDensityFactor
+    f1: np.ndarray  # the Balsara factor
+    timestep: np.ndarray  # Ti_endstep - Ti_begstep
+
+
+class HydroSums(NamedTuple):
+    acc: np.ndarray  # (m, 3) FLOAT
+    dt_entropy: np.ndarray  # FLOAT
+    max_signal_vel: np.ndarray  # FLOAT
+    export_flags: np.ndarray  # (m, NTask) uint8
+
+
+def hydro_sums(m, ntask, fdt) -> HydroSums:
+    return HydroSums(np.zeros((m, 3), fdt), np.zeros(m, fdt), np.zeros(m, fdt),
+                     np.zeros((m, max(1, ntask)), np.uint8))
+
+
+def hydro_config(run) -> HydroConfig:
+    """The comoving factors of `hydro_force()` (all 1 for Newtonian runs)."""
+    p = run.params
+    gamma = gamma_of(run.cfg.ISOTHERM_EQS)
+    gm1 = gamma - 1
+    if p.ComovingIntegrationOn:
+        a = run.state.time
+        hubble_a = p.Omega0 / (a * a * a) + (1 - p.Omega0 - p.OmegaLambda) / (a * a) + p.OmegaLambda
+        hubble_a = run.units.Hubble * math.sqrt(hubble_a)
+        hubble_a2 = a * a * hubble_a
+        fac_mu = math.pow(a, 3 * (gamma - 1) / 2) / a
+        fac_vsic_fix = hubble_a * math.pow(a, 3 * gm1)
+    else:
+        hubble_a2 = fac_mu = fac_vsic_fix = 1.0
+    return HydroConfig(gamma, gm1, float(p.ArtBulkViscConst), fac_mu, fac_vsic_fix, hubble_a2,
+                       float(run.state.timebase_interval), bool(p.ComovingIntegrationOn),
+                       not run.cfg.NOVISCOSITYLIMITER)
+
+
+class HydroNeighbours(NamedTuple):
+    """What hydro_evaluate computes of a neighbour j from j's data alone, once per particle
+    (the same values, in the same arithmetic): P_j/ρ_j² (FLOAT, as a double), c_j and the
+    Balsara factor F_j (FLOAT)."""
+
+    p_over_rho2: np.ndarray  # double
+    soundspeed: np.ndarray  # double
+    f2: np.ndarray  # FLOAT
+
+
+@numba.njit(cache=True)
+def neighbour_terms(s, c, out):
+    """HydroNeighbours of every local gas particle: `P/(ρ·ρ)` in FLOAT, c = sqrt(γ P/ρ² ρ),
+    F = |div| / (|div| + curl + 0.0001 c / fac_mu / h) (hydra.c's f2, in this order)."""
+    for j in range(out.f2.shape[0]):
+        rho = s.density[j]
+        por2 = np.float64(s.pressure[j] / (rho * rho))
+        cs = math.sqrt(c.gamma * por2 * np.float64(rho))
+        d = abs(np.float64(s.div_vel[j]))
+        out.p_over_rho2[j] = por2
+        out.soundspeed[j] = cs
+        out.f2[j] = d / (d + np.float64(s.curl_vel[j]) + 0.0001 * cs / c.fac_mu / np.float64(s.hsml[j]))
+
+
+@numba.njit(cache=True)
+def local_f1(targets, s, c, out):
+    """F1 of the local targets (FLOAT), as hydro_evaluate (mode 0) and the export compute it:
+    |div| / (|div| + curl + 0.0001 c / h / fac_mu) with c = sqrt(γ P / ρ)."""
+    for k in range(targets.shape[0]):
+        i = targets[k]
+        cs = math.sqrt(c.gamma * np.float64(s.pressure[i]) / np.float64(s.density[i]))
+        d = abs(np.float64(s.div_vel[i]))
+        out[k] = d / (d + np.float64(s.curl_vel[i]) + 0.0001 * cs / np.float64(s.hsml[i]) / c.fac_mu)
+
+
+@numba.njit(cache=True, parallel=True)
+def hydro_kernel(targets, tree, p, s, nb, k, c, out):
+    """`hydro_evaluate` for every target (independent: the same bits at any thread count);
+    `tree` an ngb.NgbTree, `p` / `s` the particle and SPH bundles of the local particles,
+    `nb` their HydroNeighbours, `k` the SphKernel, `c` the HydroConfig."""
+    for q in numba.prange(targets.pos.shape[0]):
+        _hydro_one(q, targets, tree, p, s, nb, k, c, out)
+
+
+@numba.njit(cache=True)
+def _hydro_one(q, t, tree, p, s, nb, k, c, out):
+    px = t.pos[q, 0]
+    py = t.pos[q, 1]
+    pz = t.pos[q, 2]
+    vx = t.vel[q, 0]
+    vy = t.vel[q, 1]
+    vz = t.vel[q, 2]
+    h_i = t.hsml[q]
+    mass = t.mass[q]
+    rho = t.density[q]
+    pressure = t.pressure[q]
+    f1 = t.f1[q]
+    timestep = t.timestep[q]
+    soundspeed_i = math.sqrt(c.gamma * np.float64(pressure) / np.float64(rho))
+    p_over_rho2_i = np.float64(pressure / (rho * rho) * t.dhsml[q])
+    h_i2 = np.float64(h_i * h_i)
+    hinv_i = 1.0 / np.float64(h_i)
+    hinv4_i = _hinv4(hinv_i, k)
+    ax = 0.0
+    ay = 0.0
+    az = 0.0
+    dt_entropy = 0.0
+    max_signal_vel = 0.0
+    box, half = tree.box, tree.boxhalf
+    export_row = out.export_flags[q]
+    no = tree.npart
+    while True:
+        j, no = next_pair(tree, no, px, py, pz, h_i, export_row)
+        if j < 0:
+            break
+        dx = np.float64(px - tree.pos[j, 0])
+        dy = np.float64(py - tree.pos[j, 1])
+        dz = np.float64(pz - tree.pos[j, 2])
+        if tree.periodic:
+            dx = nearest(dx, box[0], half[0])
+            dy = nearest(dy, box[1], half[1])
+            dz = nearest(dz, box[2], half[2])
+        r2 = dx * dx + dy * dy + dz * dz
+        h_j = np.float64(s.hsml[j])
+        if not (r2 < h_i2 or r2 < h_j * h_j):
+            continue
+        r = math.sqrt(r2)
+        if not r > 0:
+            continue
+        p_over_rho2_j = nb.p_over_rho2[j]
+        soundspeed_j = nb.soundspeed[j]
+        dvx = np.float64(vx - s.vel_pred[j, 0])
+        dvy = np.float64(vy - s.vel_pred[j, 1])
+        dvz = np.float64(vz - s.vel_pred[j, 2])
+        vdotr = dx * dvx + dy * dvy + dz * dvz
+        if c.comoving:
+            vdotr2 = vdotr + c.hubble_a2 * r2
+        else:
+            vdotr2 = vdotr
+        dwk_i = 0.0
+        if r2 < h_i2:
+            dwk_i = kernel_dw(r * hinv_i, hinv4_i, k)
+        dwk_j = 0.0
+        if r2 < h_j * h_j:
+            hinv = 1.0 / h_j
+            dwk_j = kernel_dw(r * hinv, _hinv4(hinv, k), k)
+        if soundspeed_i + soundspeed_j > max_signal_vel:
+            max_signal_vel = soundspeed_i + soundspeed_j
+        visc = 0.0
+        if vdotr2 < 0:  # artificial viscosity
+            mu_ij = c.fac_mu * vdotr2 / r  # negative
+            vsig = soundspeed_i + soundspeed_j - 3 * mu_ij
+            if vsig > max_signal_vel:
+                max_signal_vel = vsig
+            rho_ij = 0.5 * np.float64(rho + s.density[j])
+            visc = 0.25 * c.art_bulk_visc * vsig * (-mu_ij) / rho_ij * np.float64(f1 + nb.f2[j])
+            if c.limiter:  # the viscous acceleration must not reverse the approach in one step
+                dt = max(timestep, p.ti_endstep[j] - p.ti_begstep[j]) * c.interval
+                if dt > 0 and (dwk_i + dwk_j) < 0:
+                    limit = (0.5 * c.fac_vsic_fix * vdotr2
+                             / (0.5 * np.float64(mass + p.mass[j]) * (dwk_i + dwk_j) * r * dt))
+                    if not visc < limit:
+                        visc = limit
+        p_over_rho2_j *= np.float64(s.dhsml_density_factor[j])
+        mass_j = np.float64(p.mass[j])
+        hfc_visc = 0.5 * mass_j * visc * (dwk_i + dwk_j) / r
+        hfc = hfc_visc + mass_j * (p_over_rho2_i * dwk_i + p_over_rho2_j * dwk_j) / r
+        ax -= hfc * dx
+        ay -= hfc * dy
+        az -= hfc * dz
+        dt_entropy += 0.5 * hfc_visc * vdotr2
+    out.acc[q, 0] = ax
+    out.acc[q, 1] = ay
+    out.acc[q, 2] = az
+    out.dt_entropy[q] = dt_entropy
+    out.max_signal_vel[q] = max_signal_vel
+
+
+@numba.njit(cache=True, inline="always")
+def _hinv4(hinv, k):
+    """1/h^4 (TWODIMS: 1/(h^3 boxSize_Z))."""
+    if k.twodims:
+        return hinv * hinv * hinv / k.box_z
+    return hinv * hinv * hinv * hinv
+
+
+@numba.njit(cache=True)
+def finish_targets(targets, p, s, c, sph_bnd):
+    """hydro_force()'s final operation: DtEntropy *= (γ-1) / (a²H ρ^(γ-1)); SPH_BND_PARTICLES
+    (ID 0) get no entropy change and no hydro force."""
+    for k in range(targets.shape[0]):
+        i = targets[k]
+        s.dt_entropy[i] = s.dt_entropy[i] * (c.gamma_minus1 / (c.hubble_a2 * math.pow(np.float64(s.density[i]),
+                                                                                    c.gamma_minus1)))
+        if sph_bnd and p.id[i] == 0:
+            s.dt_entropy[i] = 0
+            s.hydro_accel[i, 0] = 0
+            s.hydro_accel[i, 1] = 0
+            s.hydro_accel[i, 2] = 0
+
+
+# --------------------------------------------------------------------------------------------
+# the driver
+# --------------------------------------------------------------------------------------------
+
+def export_dtype(fdt):
+    """GADGET's `struct hydrodata_in` as sent."""
+    return np.dtype([("pos", fdt, (3,)), ("vel", fdt, (3,)), ("hsml", fdt), ("mass", fdt), ("density", fdt),
+                     ("pressure", fdt), ("f1", fdt), ("dhsml", fdt), ("timestep", np.int32)])
+
+
+def result_dtype(fdt):
+    """GADGET's `struct hydrodata_out`."""
+    return np.dtype([("acc", fdt, (3,)), ("dt_entropy", fdt), ("max_signal_vel", fdt)])
+
+
+def neighbour_data(run, config) -> HydroNeighbours:
+    fdt = run.SphP.density.dtype
+    n = run.n_gas
+    nb = HydroNeighbours(np.zeros(n), np.zeros(n), np.zeros(n, fdt))
+    neighbour_terms(run.sph_arrays(), config, nb)
+    return nb
+
+
+def hydro_force(run) -> None:
+    """GADGET-2's `hydro_force()`: HydroAccel, DtEntropy and MaxSignalVel of the active gas."""
+    P, SphP, comm, st = run.P, run.SphP, run.comm, run.state
+    n_gas = run.n_gas
+    fdt = SphP.density.dtype
+    config = hydro_config(run)
+    kern = sph_kernel(run.cfg, run.params.BoxSize)
+    tree = sph_tree(run)
+    times = LoopTimes()
+    t0 = time.perf_counter()
+    targets = np.flatnonzero(P.ti_endstep[:n_gas] == st.ti_current).astype(np.int64)
+    ntot = int(comm.allreduce_sum(int(targets.size)))
+    sph = run.sph_arrays()
+    parts = P.arrays()
+    f1 = np.zeros(targets.shape[0], fdt)
+    local_f1(targets, sph, config, f1)
+    local = HydroTargets(P.pos[targets], SphP.vel_pred[targets], SphP.hsml[targets], P.mass[targets],
+                         SphP.density[targets], SphP.pressure[targets], SphP.dhsml_density_factor[targets], f1,
+                         (P.ti_endstep[targets] - P.ti_begstep[targets]).astype(np.int32))
+    nb = neighbour_data(run, config)
+    out = hydro_sums(targets.shape[0], comm.size, fdt)
+    if ntot > 0:
+        hydro_kernel(local, tree, parts, sph, nb, kern, config, out)
+    SphP.hydro_accel[targets] = out.acc
+    SphP.dt_entropy[targets] = out.dt_entropy
+    SphP.max_signal_vel[targets] = out.max_signal_vel
+    times.comp += time.perf_counter() - t0
+    if comm.size > 1 and ntot > 0:
+        _exchange(run, targets, local, out, tree, parts, sph, nb, kern, config, times)
+    t0 = time.perf_counter()
+    finish_targets(targets, parts, sph, config, bool(run.cfg.SPH_BND_PARTICLES))
+    times.comp += time.perf_counter() - t0
+    times.add_to_cpu(run)
+
+
+def _exchange(run, targets, local, out, tree, parts, sph, nb, kern, config, times):
+    """The export/import rounds of hydro_force() and the sums of the partial results."""
+    comm, SphP = run.comm, run.SphP
+    fdt = SphP.density.dtype
+
+    def make_payload(k):
+        rec = np.zeros(k.shape[0], export_dtype(fdt))
+        for name in HydroTargets._fields:
+            rec[name] = getattr(local, name)[k]
+        return rec
+
+    def evaluate_imported(records):
+        t1 = time.perf_counter()
+        imported = HydroTargets(*(np.ascontiguousarray(records[name]) for name in HydroTargets._fields))
+        res = hydro_sums(records.shape[0], comm.size, fdt)
+        hydro_kernel(imported, tree, parts, sph, nb, kern, config, res)
+        rec = np.zeros(records.shape[0], result_dtype(fdt))
+        rec["acc"], rec["dt_entropy"], rec["max_signal_vel"] = res.acc, res.dt_entropy, res.max_signal_vel
+        evaluated[0] += time.perf_counter() - t1
+        return rec
+
+    def add_result(k, res):
+        i = targets[k]
+        SphP.hydro_accel[i] = SphP.hydro_accel[i] + res["acc"]
+        SphP.dt_entropy[i] = SphP.dt_entropy[i] + res["dt_entropy"]
+        SphP.max_signal_vel[i] = np.maximum(SphP.max_signal_vel[i], res["max_signal_vel"])
+
+    evaluated = [0.0]
+    t0 = time.perf_counter()
+    export_rounds(comm, out.export_flags, run.bunch_sizes.hydro, make_payload, evaluate_imported, add_result)
+    elapsed = time.perf_counter() - t0
+    times.comp += evaluated[0]
+    times.comm += elapsed - evaluated[0]
