@@ -32,7 +32,7 @@ from .allvars import MAXITER, gamma_of
 from .comm import export_rounds
 from .endrun import EndRun
 from .logs import c_g, c_int32, d09, print_root
-from .ngb import nearest, next_in_box
+from .ngb import nearest, next_in_box, next_in_box_periodic
 
 # GADGET-2's spline kernel constants (allvars.h), 3D
 KERNEL_COEFF_1 = 2.546479089470
@@ -116,78 +116,101 @@ def density_sums(m, ntask, fdt) -> DensitySums:
                        np.zeros((m, 3), fdt), np.zeros((m, max(1, ntask)), np.uint8))
 
 
-@numba.njit(cache=True, parallel=True)
-def density_kernel(targets, tree, vel_pred, mass, k, out):
-    """`density_evaluate` for every target q (independent of each other: the same bits at any
-    thread count).  `tree` is an ngb.NgbTree, `vel_pred` / `mass` the local gas VelPred and
-    masses, `k` the SphKernel; results go to the DensitySums `out`."""
-    for q in numba.prange(targets.pos.shape[0]):
-        _density_one(q, targets, tree, vel_pred, mass, k, out)
+_DENSITY_KERNELS = {}
 
 
-@numba.njit(cache=True)
-def _density_one(q, targets, tree, vel_pred, mass, k, out):
-    px = targets.pos[q, 0]
-    py = targets.pos[q, 1]
-    pz = targets.pos[q, 2]
-    vx = targets.vel[q, 0]
-    vy = targets.vel[q, 1]
-    vz = targets.vel[q, 2]
-    hf = targets.hsml[q]
-    h = np.float64(hf)
-    h2 = h * h
-    hinv = 1.0 / h
-    if k.twodims:
-        hinv3 = hinv * hinv / k.box_z
-    else:
-        hinv3 = hinv * hinv * hinv
-    hinv4 = hinv3 * hinv
-    rho = 0.0
-    divv = 0.0
-    rot0 = 0.0
-    rot1 = 0.0
-    rot2 = 0.0
-    weighted_numngb = 0.0
-    dhsmlrho = 0.0
-    box, half = tree.box, tree.boxhalf
-    export_row = out.export_flags[q]
-    no = tree.npart
-    while True:
-        j, no = next_in_box(tree, no, px, py, pz, hf, export_row)
-        if j < 0:
-            break
-        dx = np.float64(px - tree.pos[j, 0])
-        dy = np.float64(py - tree.pos[j, 1])
-        dz = np.float64(pz - tree.pos[j, 2])
-        if tree.periodic:
-            dx = nearest(dx, box[0], half[0])  # density.c's two ifs give the same image
-            dy = nearest(dy, box[1], half[1])
-            dz = nearest(dz, box[2], half[2])
-        r2 = dx * dx + dy * dy + dz * dz
-        if r2 < h2:
-            r = math.sqrt(r2)
-            u = r * hinv
-            wk, dwk = kernel_w_dw(u, hinv3, hinv4, k)
-            mass_j = np.float64(mass[j])
-            rho += mass_j * wk
-            weighted_numngb += k.norm * wk / hinv3
-            dhsmlrho += -mass_j * (k.numdims * hinv * wk + u * dwk)
-            if r > 0:
-                fac = mass_j * dwk / r
-                dvx = np.float64(vx - vel_pred[j, 0])
-                dvy = np.float64(vy - vel_pred[j, 1])
-                dvz = np.float64(vz - vel_pred[j, 2])
-                divv -= fac * (dx * dvx + dy * dvy + dz * dvz)
-                rot0 += fac * (dz * dvy - dy * dvz)
-                rot1 += fac * (dx * dvz - dz * dvx)
-                rot2 += fac * (dy * dvx - dx * dvy)
-    out.ngb[q] = weighted_numngb
-    out.rho[q] = rho
-    out.div[q] = divv
-    out.dhsml[q] = dhsmlrho
-    out.rot[q, 0] = rot0
-    out.rot[q, 1] = rot1
-    out.rot[q, 2] = rot2
+def density_kernel(periodic):
+    """The compiled density walk for PERIODIC on or off (made on first use, cached on disk)."""
+    kernel = _DENSITY_KERNELS.get(bool(periodic))
+    if kernel is None:
+        kernel = _DENSITY_KERNELS[bool(periodic)] = _make_density_kernel(bool(periodic))
+    return kernel
+
+
+def _make_density_kernel(periodic):
+    """`periodic` is a compile-time constant of the closure (it captures nothing else, so that
+    numba's disk cache finds the kernel again in the next process)."""
+
+    @numba.njit(cache=True, parallel=True)
+    def kernel(targets, tree, vel_pred, mass, k, out):
+        """`density_evaluate` for every target q (independent of each other: the same bits at
+        any thread count).  `tree` is an ngb.NgbTree, `vel_pred` / `mass` the local gas
+        VelPred and masses, `k` the SphKernel; results go to the DensitySums `out`."""
+        # the output arrays are taken out of the tuple one by one before the parallel loop:
+        # numba 0.68 drops prange stores through `out.field[q]` and through arrays unpacked
+        # with `a, b = out` (tests/test_sph_kernels.py checks that every output is written)
+        ngb_out = out.ngb
+        rho_out = out.rho
+        div_out = out.div
+        dhsml_out = out.dhsml
+        rot_out = out.rot
+        export_flags = out.export_flags
+        for q in numba.prange(targets.pos.shape[0]):
+            px = targets.pos[q, 0]
+            py = targets.pos[q, 1]
+            pz = targets.pos[q, 2]
+            vx = targets.vel[q, 0]
+            vy = targets.vel[q, 1]
+            vz = targets.vel[q, 2]
+            hf = targets.hsml[q]
+            h = np.float64(hf)
+            h2 = h * h
+            hinv = 1.0 / h
+            if k.twodims:
+                hinv3 = hinv * hinv / k.box_z
+            else:
+                hinv3 = hinv * hinv * hinv
+            hinv4 = hinv3 * hinv
+            rho = 0.0
+            divv = 0.0
+            rot0 = 0.0
+            rot1 = 0.0
+            rot2 = 0.0
+            weighted_numngb = 0.0
+            dhsmlrho = 0.0
+            export_row = export_flags[q]
+            no = tree.npart
+            while True:
+                if periodic:
+                    j, no = next_in_box_periodic(tree, no, px, py, pz, hf, export_row)
+                else:
+                    j, no = next_in_box(tree, no, px, py, pz, hf, export_row)
+                if j < 0:
+                    break
+                dx = np.float64(px - tree.pos[j, 0])
+                dy = np.float64(py - tree.pos[j, 1])
+                dz = np.float64(pz - tree.pos[j, 2])
+                if periodic:  # density.c's two ifs give the same image as `nearest`
+                    dx = nearest(dx, tree.box[0], tree.boxhalf[0])
+                    dy = nearest(dy, tree.box[1], tree.boxhalf[1])
+                    dz = nearest(dz, tree.box[2], tree.boxhalf[2])
+                r2 = dx * dx + dy * dy + dz * dz
+                if r2 < h2:
+                    r = math.sqrt(r2)
+                    u = r * hinv
+                    wk, dwk = kernel_w_dw(u, hinv3, hinv4, k)
+                    mass_j = np.float64(mass[j])
+                    rho += mass_j * wk
+                    weighted_numngb += k.norm * wk / hinv3
+                    dhsmlrho += -mass_j * (k.numdims * hinv * wk + u * dwk)
+                    if r > 0:
+                        fac = mass_j * dwk / r
+                        dvx = np.float64(vx - vel_pred[j, 0])
+                        dvy = np.float64(vy - vel_pred[j, 1])
+                        dvz = np.float64(vz - vel_pred[j, 2])
+                        divv -= fac * (dx * dvx + dy * dvy + dz * dvz)
+                        rot0 += fac * (dz * dvy - dy * dvz)
+                        rot1 += fac * (dx * dvz - dz * dvx)
+                        rot2 += fac * (dy * dvx - dx * dvy)
+            ngb_out[q] = weighted_numngb
+            rho_out[q] = rho
+            div_out[q] = divv
+            dhsml_out[q] = dhsmlrho
+            rot_out[q, 0] = rot0
+            rot_out[q, 1] = rot1
+            rot_out[q, 2] = rot2
+
+    return kernel
 
 
 class IterationConfig(NamedTuple):
@@ -366,7 +389,7 @@ def _evaluate(run, targets, tree, kern, times):
     t0 = time.perf_counter()
     local = DensityTargets(P.pos[targets], SphP.vel_pred[targets], SphP.hsml[targets])
     out = density_sums(targets.shape[0], comm.size, fdt)
-    density_kernel(local, tree, SphP.vel_pred, P.mass, kern, out)
+    density_kernel(tree.periodic)(local, tree, SphP.vel_pred, P.mass, kern, out)
     SphP.num_ngb[targets] = out.ngb
     SphP.density[targets] = out.rho
     SphP.div_vel[targets] = out.div
@@ -388,7 +411,7 @@ def _evaluate(run, targets, tree, kern, times):
         imported = DensityTargets(np.ascontiguousarray(records["pos"]), np.ascontiguousarray(records["vel"]),
                                   np.ascontiguousarray(records["hsml"]))
         res = density_sums(records.shape[0], comm.size, fdt)
-        density_kernel(imported, tree, SphP.vel_pred, P.mass, kern, res)
+        density_kernel(tree.periodic)(imported, tree, SphP.vel_pred, P.mass, kern, res)
         rec = np.zeros(records.shape[0], result_dtype(fdt))
         rec["rho"], rec["div"], rec["rot"], rec["dhsml"], rec["ngb"] = res.rho, res.div, res.rot, res.dhsml, res.ngb
         evaluated[0] += time.perf_counter() - t1

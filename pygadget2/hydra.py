@@ -32,7 +32,7 @@ import numpy as np
 from .allvars import gamma_of
 from .comm import export_rounds
 from .density import LoopTimes, kernel_dw, sph_kernel, sph_tree
-from .ngb import nearest, next_pair
+from .ngb import nearest, next_pair, next_pair_periodic
 
 
 class HydroConfig(NamedTuple):
@@ -128,107 +128,125 @@ def local_f1(targets, s, c, out):
         out[k] = d / (d + np.float64(s.curl_vel[i]) + 0.0001 * cs / np.float64(s.hsml[i]) / c.fac_mu)
 
 
-@numba.njit(cache=True, parallel=True)
-def hydro_kernel(targets, tree, p, s, nb, k, c, out):
-    """`hydro_evaluate` for every target (independent: the same bits at any thread count);
-    `tree` an ngb.NgbTree, `p` / `s` the particle and SPH bundles of the local particles,
-    `nb` their HydroNeighbours, `k` the SphKernel, `c` the HydroConfig."""
-    for q in numba.prange(targets.pos.shape[0]):
-        _hydro_one(q, targets, tree, p, s, nb, k, c, out)
+_HYDRO_KERNELS = {}
 
 
-@numba.njit(cache=True)
-def _hydro_one(q, t, tree, p, s, nb, k, c, out):
-    px = t.pos[q, 0]
-    py = t.pos[q, 1]
-    pz = t.pos[q, 2]
-    vx = t.vel[q, 0]
-    vy = t.vel[q, 1]
-    vz = t.vel[q, 2]
-    h_i = t.hsml[q]
-    mass = t.mass[q]
-    rho = t.density[q]
-    pressure = t.pressure[q]
-    f1 = t.f1[q]
-    timestep = t.timestep[q]
-    soundspeed_i = math.sqrt(c.gamma * np.float64(pressure) / np.float64(rho))
-    p_over_rho2_i = np.float64(pressure / (rho * rho) * t.dhsml[q])
-    h_i2 = np.float64(h_i * h_i)
-    hinv_i = 1.0 / np.float64(h_i)
-    hinv4_i = _hinv4(hinv_i, k)
-    ax = 0.0
-    ay = 0.0
-    az = 0.0
-    dt_entropy = 0.0
-    max_signal_vel = 0.0
-    box, half = tree.box, tree.boxhalf
-    export_row = out.export_flags[q]
-    no = tree.npart
-    while True:
-        j, no = next_pair(tree, no, px, py, pz, h_i, export_row)
-        if j < 0:
-            break
-        dx = np.float64(px - tree.pos[j, 0])
-        dy = np.float64(py - tree.pos[j, 1])
-        dz = np.float64(pz - tree.pos[j, 2])
-        if tree.periodic:
-            dx = nearest(dx, box[0], half[0])
-            dy = nearest(dy, box[1], half[1])
-            dz = nearest(dz, box[2], half[2])
-        r2 = dx * dx + dy * dy + dz * dz
-        h_j = np.float64(s.hsml[j])
-        if not (r2 < h_i2 or r2 < h_j * h_j):
-            continue
-        r = math.sqrt(r2)
-        if not r > 0:
-            continue
-        p_over_rho2_j = nb.p_over_rho2[j]
-        soundspeed_j = nb.soundspeed[j]
-        dvx = np.float64(vx - s.vel_pred[j, 0])
-        dvy = np.float64(vy - s.vel_pred[j, 1])
-        dvz = np.float64(vz - s.vel_pred[j, 2])
-        vdotr = dx * dvx + dy * dvy + dz * dvz
-        if c.comoving:
-            vdotr2 = vdotr + c.hubble_a2 * r2
-        else:
-            vdotr2 = vdotr
-        dwk_i = 0.0
-        if r2 < h_i2:
-            dwk_i = kernel_dw(r * hinv_i, hinv4_i, k)
-        dwk_j = 0.0
-        if r2 < h_j * h_j:
-            hinv = 1.0 / h_j
-            dwk_j = kernel_dw(r * hinv, _hinv4(hinv, k), k)
-        if soundspeed_i + soundspeed_j > max_signal_vel:
-            max_signal_vel = soundspeed_i + soundspeed_j
-        visc = 0.0
-        if vdotr2 < 0:  # artificial viscosity
-            mu_ij = c.fac_mu * vdotr2 / r  # negative
-            vsig = soundspeed_i + soundspeed_j - 3 * mu_ij
-            if vsig > max_signal_vel:
-                max_signal_vel = vsig
-            rho_ij = 0.5 * np.float64(rho + s.density[j])
-            visc = 0.25 * c.art_bulk_visc * vsig * (-mu_ij) / rho_ij * np.float64(f1 + nb.f2[j])
-            if c.limiter:  # the viscous acceleration must not reverse the approach in one step
-                dt = max(timestep, p.ti_endstep[j] - p.ti_begstep[j]) * c.interval
-                if dt > 0 and (dwk_i + dwk_j) < 0:
-                    limit = (0.5 * c.fac_vsic_fix * vdotr2
-                             / (0.5 * np.float64(mass + p.mass[j]) * (dwk_i + dwk_j) * r * dt))
-                    if not visc < limit:
-                        visc = limit
-        p_over_rho2_j *= np.float64(s.dhsml_density_factor[j])
-        mass_j = np.float64(p.mass[j])
-        hfc_visc = 0.5 * mass_j * visc * (dwk_i + dwk_j) / r
-        hfc = hfc_visc + mass_j * (p_over_rho2_i * dwk_i + p_over_rho2_j * dwk_j) / r
-        ax -= hfc * dx
-        ay -= hfc * dy
-        az -= hfc * dz
-        dt_entropy += 0.5 * hfc_visc * vdotr2
-    out.acc[q, 0] = ax
-    out.acc[q, 1] = ay
-    out.acc[q, 2] = az
-    out.dt_entropy[q] = dt_entropy
-    out.max_signal_vel[q] = max_signal_vel
+def hydro_kernel(periodic):
+    """The compiled hydro walk for PERIODIC on or off (made on first use, cached on disk)."""
+    kernel = _HYDRO_KERNELS.get(bool(periodic))
+    if kernel is None:
+        kernel = _HYDRO_KERNELS[bool(periodic)] = _make_hydro_kernel(bool(periodic))
+    return kernel
+
+
+def _make_hydro_kernel(periodic):
+    """`periodic` is a compile-time constant of the closure (it captures nothing else)."""
+
+    @numba.njit(cache=True, parallel=True)
+    def kernel(targets, tree, p, s, nb, k, c, out):
+        """`hydro_evaluate` for every target (independent: the same bits at any thread count);
+        `tree` an ngb.NgbTree, `p` / `s` the particle and SPH bundles of the local particles,
+        `nb` their HydroNeighbours, `k` the SphKernel, `c` the HydroConfig."""
+        acc_out = out.acc  # one by one, outside the prange loop (see density_kernel)
+        dt_entropy_out = out.dt_entropy
+        max_signal_vel_out = out.max_signal_vel
+        export_flags = out.export_flags
+        for q in numba.prange(targets.pos.shape[0]):
+            px = targets.pos[q, 0]
+            py = targets.pos[q, 1]
+            pz = targets.pos[q, 2]
+            vx = targets.vel[q, 0]
+            vy = targets.vel[q, 1]
+            vz = targets.vel[q, 2]
+            h_i = targets.hsml[q]
+            mass = targets.mass[q]
+            rho = targets.density[q]
+            pressure = targets.pressure[q]
+            f1 = targets.f1[q]
+            timestep = targets.timestep[q]
+            soundspeed_i = math.sqrt(c.gamma * np.float64(pressure) / np.float64(rho))
+            p_over_rho2_i = np.float64(pressure / (rho * rho) * targets.dhsml[q])
+            h_i2 = np.float64(h_i * h_i)
+            hinv_i = 1.0 / np.float64(h_i)
+            hinv4_i = _hinv4(hinv_i, k)
+            ax = 0.0
+            ay = 0.0
+            az = 0.0
+            dt_entropy = 0.0
+            max_signal_vel = 0.0
+            box, half = tree.box, tree.boxhalf
+            export_row = export_flags[q]
+            no = tree.npart
+            while True:
+                if periodic:
+                    j, no = next_pair_periodic(tree, no, px, py, pz, h_i, export_row)
+                else:
+                    j, no = next_pair(tree, no, px, py, pz, h_i, export_row)
+                if j < 0:
+                    break
+                dx = np.float64(px - tree.pos[j, 0])
+                dy = np.float64(py - tree.pos[j, 1])
+                dz = np.float64(pz - tree.pos[j, 2])
+                if periodic:
+                    dx = nearest(dx, box[0], half[0])
+                    dy = nearest(dy, box[1], half[1])
+                    dz = nearest(dz, box[2], half[2])
+                r2 = dx * dx + dy * dy + dz * dz
+                h_j = np.float64(s.hsml[j])
+                if not (r2 < h_i2 or r2 < h_j * h_j):
+                    continue
+                r = math.sqrt(r2)
+                if not r > 0:
+                    continue
+                p_over_rho2_j = nb.p_over_rho2[j]
+                soundspeed_j = nb.soundspeed[j]
+                dvx = np.float64(vx - s.vel_pred[j, 0])
+                dvy = np.float64(vy - s.vel_pred[j, 1])
+                dvz = np.float64(vz - s.vel_pred[j, 2])
+                vdotr = dx * dvx + dy * dvy + dz * dvz
+                if c.comoving:
+                    vdotr2 = vdotr + c.hubble_a2 * r2
+                else:
+                    vdotr2 = vdotr
+                dwk_i = 0.0
+                if r2 < h_i2:
+                    dwk_i = kernel_dw(r * hinv_i, hinv4_i, k)
+                dwk_j = 0.0
+                if r2 < h_j * h_j:
+                    hinv = 1.0 / h_j
+                    dwk_j = kernel_dw(r * hinv, _hinv4(hinv, k), k)
+                if soundspeed_i + soundspeed_j > max_signal_vel:
+                    max_signal_vel = soundspeed_i + soundspeed_j
+                visc = 0.0
+                if vdotr2 < 0:  # artificial viscosity
+                    mu_ij = c.fac_mu * vdotr2 / r  # negative
+                    vsig = soundspeed_i + soundspeed_j - 3 * mu_ij
+                    if vsig > max_signal_vel:
+                        max_signal_vel = vsig
+                    rho_ij = 0.5 * np.float64(rho + s.density[j])
+                    visc = 0.25 * c.art_bulk_visc * vsig * (-mu_ij) / rho_ij * np.float64(f1 + nb.f2[j])
+                    if c.limiter:  # the viscous acceleration must not reverse the approach in one step
+                        dt = max(timestep, p.ti_endstep[j] - p.ti_begstep[j]) * c.interval
+                        if dt > 0 and (dwk_i + dwk_j) < 0:
+                            limit = (0.5 * c.fac_vsic_fix * vdotr2
+                                     / (0.5 * np.float64(mass + p.mass[j]) * (dwk_i + dwk_j) * r * dt))
+                            if not visc < limit:
+                                visc = limit
+                p_over_rho2_j *= np.float64(s.dhsml_density_factor[j])
+                mass_j = np.float64(p.mass[j])
+                hfc_visc = 0.5 * mass_j * visc * (dwk_i + dwk_j) / r
+                hfc = hfc_visc + mass_j * (p_over_rho2_i * dwk_i + p_over_rho2_j * dwk_j) / r
+                ax -= hfc * dx
+                ay -= hfc * dy
+                az -= hfc * dz
+                dt_entropy += 0.5 * hfc_visc * vdotr2
+            acc_out[q, 0] = ax
+            acc_out[q, 1] = ay
+            acc_out[q, 2] = az
+            dt_entropy_out[q] = dt_entropy
+            max_signal_vel_out[q] = max_signal_vel
+
+    return kernel
 
 
 @numba.njit(cache=True, inline="always")
@@ -299,7 +317,7 @@ def hydro_force(run) -> None:
     nb = neighbour_data(run, config)
     out = hydro_sums(targets.shape[0], comm.size, fdt)
     if ntot > 0:
-        hydro_kernel(local, tree, parts, sph, nb, kern, config, out)
+        hydro_kernel(tree.periodic)(local, tree, parts, sph, nb, kern, config, out)
     SphP.hydro_accel[targets] = out.acc
     SphP.dt_entropy[targets] = out.dt_entropy
     SphP.max_signal_vel[targets] = out.max_signal_vel
@@ -327,7 +345,7 @@ def _exchange(run, targets, local, out, tree, parts, sph, nb, kern, config, time
         t1 = time.perf_counter()
         imported = HydroTargets(*(np.ascontiguousarray(records[name]) for name in HydroTargets._fields))
         res = hydro_sums(records.shape[0], comm.size, fdt)
-        hydro_kernel(imported, tree, parts, sph, nb, kern, config, res)
+        hydro_kernel(tree.periodic)(imported, tree, parts, sph, nb, kern, config, res)
         rec = np.zeros(records.shape[0], result_dtype(fdt))
         rec["acc"], rec["dt_entropy"], rec["max_signal_vel"] = res.acc, res.dt_entropy, res.max_signal_vel
         evaluated[0] += time.perf_counter() - t1

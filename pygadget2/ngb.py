@@ -73,112 +73,117 @@ def nearest(d, box, half):
     return d
 
 
-@numba.njit(cache=True)
-def next_in_box(t, no, cx, cy, cz, hsml, export_row):
-    """`ngb_treefind_variable` as an iterator: from tree item `no` on, the next gas particle
-    inside the cube of half side `hsml` (FLOAT) around (cx, cy, cz) (FLOAT).  Returns
-    (particle or -1, where to continue).  Pseudo-particles reached set `export_row[task]`."""
-    npart = t.npart
-    first_pseudo = npart + t.max_nodes
-    smin0 = cx - hsml
-    smin1 = cy - hsml
-    smin2 = cz - hsml
-    smax0 = cx + hsml
-    smax1 = cy + hsml
-    smax2 = cz + hsml
-    while no >= 0:
-        if no < npart:
-            p = no
-            no = t.nextnode[p]
-            if t.ptype[p] > 0:
+def _make_iterators(periodic):
+    """The two range searches for one setting of PERIODIC (a compile-time constant of the
+    closures: a run-time branch on it slows the walk down several times)."""
+
+    @numba.njit(cache=True, inline="always")
+    def next_in_box(t, no, cx, cy, cz, hsml, export_row):
+        """`ngb_treefind_variable` as an iterator: from tree item `no` on, the next gas particle
+        inside the cube of half side `hsml` (FLOAT) around (cx, cy, cz) (FLOAT).  Returns
+        (particle or -1, where to continue).  Pseudo-particles reached set `export_row[task]`."""
+        npart = t.npart
+        first_pseudo = npart + t.max_nodes
+        smin0 = cx - hsml
+        smin1 = cy - hsml
+        smin2 = cz - hsml
+        smax0 = cx + hsml
+        smax1 = cy + hsml
+        smax2 = cz + hsml
+        while no >= 0:
+            if no < npart:
+                p = no
+                no = t.nextnode[p]
+                if t.ptype[p] > 0:
+                    continue
+                if periodic:
+                    if not _inside_periodic(t, p, cx, cy, cz, hsml):
+                        continue
+                else:
+                    if t.pos[p, 0] < smin0 or t.pos[p, 0] > smax0:
+                        continue
+                    if t.pos[p, 1] < smin1 or t.pos[p, 1] > smax1:
+                        continue
+                    if t.pos[p, 2] < smin2 or t.pos[p, 2] > smax2:
+                        continue
+                return p, no
+            if no >= first_pseudo:
+                export_row[t.domain_task[no - first_pseudo]] = 1
+                no = t.nextnode[no - t.max_nodes]
                 continue
-            if t.periodic:
-                if not _inside_periodic(t, p, cx, cy, cz, hsml):
+            k = no - npart
+            no = t.ni[k, SIBLING]
+            if periodic:
+                if not _node_overlaps_periodic(t, k, cx, cy, cz, hsml):
                     continue
             else:
-                if t.pos[p, 0] < smin0 or t.pos[p, 0] > smax0:
+                half = 0.5 * t.nf[k, LEN]
+                if t.nf[k, C0] + half < smin0 or t.nf[k, C0] - half > smax0:
                     continue
-                if t.pos[p, 1] < smin1 or t.pos[p, 1] > smax1:
+                if t.nf[k, C1] + half < smin1 or t.nf[k, C1] - half > smax1:
                     continue
-                if t.pos[p, 2] < smin2 or t.pos[p, 2] > smax2:
+                if t.nf[k, C2] + half < smin2 or t.nf[k, C2] - half > smax2:
                     continue
-            return p, no
-        if no >= first_pseudo:
-            export_row[t.domain_task[no - first_pseudo]] = 1
-            no = t.nextnode[no - t.max_nodes]
-            continue
-        k = no - npart
-        no = t.ni[k, SIBLING]
-        if t.periodic:
-            if not _node_overlaps_periodic(t, k, cx, cy, cz, hsml):
-                continue
-        else:
-            half = 0.5 * t.nf[k, LEN]
-            if t.nf[k, C0] + half < smin0 or t.nf[k, C0] - half > smax0:
-                continue
-            if t.nf[k, C1] + half < smin1 or t.nf[k, C1] - half > smax1:
-                continue
-            if t.nf[k, C2] + half < smin2 or t.nf[k, C2] - half > smax2:
-                continue
-        no = t.ni[k, NEXTNODE]
-    return -1, no
+            no = t.ni[k, NEXTNODE]
+        return -1, no
 
-
-@numba.njit(cache=True)
-def next_pair(t, no, cx, cy, cz, hsml, export_row):
-    """`ngb_treefind_pairs` as an iterator: the next gas particle p whose cube, widened by
-    max(Hsml_p - hsml, 0), reaches the target; nodes are widened by max(hmax - hsml, 0)."""
-    npart = t.npart
-    first_pseudo = npart + t.max_nodes
-    zero = hsml - hsml
-    smin0 = cx - hsml
-    smin1 = cy - hsml
-    smin2 = cz - hsml
-    smax0 = cx + hsml
-    smax1 = cy + hsml
-    smax2 = cz + hsml
-    while no >= 0:
-        if no < npart:
-            p = no
-            no = t.nextnode[p]
-            if t.ptype[p] > 0:
+    @numba.njit(cache=True, inline="always")
+    def next_pair(t, no, cx, cy, cz, hsml, export_row):
+        """`ngb_treefind_pairs` as an iterator: the next gas particle p whose cube, widened by
+        max(Hsml_p - hsml, 0), reaches the target; nodes are widened by max(hmax - hsml, 0)."""
+        npart = t.npart
+        first_pseudo = npart + t.max_nodes
+        zero = hsml - hsml
+        smin0 = cx - hsml
+        smin1 = cy - hsml
+        smin2 = cz - hsml
+        smax0 = cx + hsml
+        smax1 = cy + hsml
+        smax2 = cz + hsml
+        while no >= 0:
+            if no < npart:
+                p = no
+                no = t.nextnode[p]
+                if t.ptype[p] > 0:
+                    continue
+                hdiff = t.hsml[p] - hsml
+                if hdiff < 0:
+                    hdiff = zero
+                if periodic:
+                    if not _inside_periodic(t, p, cx, cy, cz, hsml + hdiff):
+                        continue
+                else:
+                    if t.pos[p, 0] < smin0 - hdiff or t.pos[p, 0] > smax0 + hdiff:
+                        continue
+                    if t.pos[p, 1] < smin1 - hdiff or t.pos[p, 1] > smax1 + hdiff:
+                        continue
+                    if t.pos[p, 2] < smin2 - hdiff or t.pos[p, 2] > smax2 + hdiff:
+                        continue
+                return p, no
+            if no >= first_pseudo:
+                export_row[t.domain_task[no - first_pseudo]] = 1
+                no = t.nextnode[no - t.max_nodes]
                 continue
-            hdiff = t.hsml[p] - hsml
+            k = no - npart
+            hdiff = t.hmax[k] - hsml
             if hdiff < 0:
                 hdiff = zero
-            if t.periodic:
-                if not _inside_periodic(t, p, cx, cy, cz, hsml + hdiff):
+            no = t.ni[k, SIBLING]
+            if periodic:
+                if not _node_overlaps_periodic(t, k, cx, cy, cz, hsml + hdiff):
                     continue
             else:
-                if t.pos[p, 0] < smin0 - hdiff or t.pos[p, 0] > smax0 + hdiff:
+                half = 0.5 * t.nf[k, LEN]
+                if t.nf[k, C0] + half < smin0 - hdiff or t.nf[k, C0] - half > smax0 + hdiff:
                     continue
-                if t.pos[p, 1] < smin1 - hdiff or t.pos[p, 1] > smax1 + hdiff:
+                if t.nf[k, C1] + half < smin1 - hdiff or t.nf[k, C1] - half > smax1 + hdiff:
                     continue
-                if t.pos[p, 2] < smin2 - hdiff or t.pos[p, 2] > smax2 + hdiff:
+                if t.nf[k, C2] + half < smin2 - hdiff or t.nf[k, C2] - half > smax2 + hdiff:
                     continue
-            return p, no
-        if no >= first_pseudo:
-            export_row[t.domain_task[no - first_pseudo]] = 1
-            no = t.nextnode[no - t.max_nodes]
-            continue
-        k = no - npart
-        hdiff = t.hmax[k] - hsml
-        if hdiff < 0:
-            hdiff = zero
-        no = t.ni[k, SIBLING]
-        if t.periodic:
-            if not _node_overlaps_periodic(t, k, cx, cy, cz, hsml + hdiff):
-                continue
-        else:
-            half = 0.5 * t.nf[k, LEN]
-            if t.nf[k, C0] + half < smin0 - hdiff or t.nf[k, C0] - half > smax0 + hdiff:
-                continue
-            if t.nf[k, C1] + half < smin1 - hdiff or t.nf[k, C1] - half > smax1 + hdiff:
-                continue
-            if t.nf[k, C2] + half < smin2 - hdiff or t.nf[k, C2] - half > smax2 + hdiff:
-                continue
-        no = t.ni[k, NEXTNODE]
-    return -1, no
+            no = t.ni[k, NEXTNODE]
+        return -1, no
+
+    return next_in_box, next_pair
 
 
 @numba.njit(cache=True, inline="always")
@@ -206,3 +211,7 @@ def _node_overlaps_periodic(t, k, cx, cy, cz, reach):
         return False
     d = nearest(np.float64(t.nf[k, C2] - cz), t.box[2], t.boxhalf[2])
     return not (d + half < -reach or d - half > reach)
+
+
+next_in_box, next_pair = _make_iterators(False)
+next_in_box_periodic, next_pair_periodic = _make_iterators(True)
