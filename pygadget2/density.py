@@ -4,7 +4,7 @@ Hydro, HydCompWalk, HydCommSumm, HydImbalance, EnsureNgb)).
 
 For each active gas particle: the density, the weighted neighbour number, the dρ/dh term, the
 velocity divergence and curl, summed over the gas particles within Hsml in the order of the
-tree walk (:func:`pygadget2.ngb.next_in_box`), with the cubic-spline kernel and GADGET-2's
+tree walk (:func:`pygadget2.ngb.packet_in_box`), with the cubic-spline kernel and GADGET-2's
 constants.  Then the final operations (the correction factor DhsmlDensityFactor, CurlVel,
 DivVel / ρ, the pressure from the predicted entropy) and the smoothing-length iteration:
 particles outside DesNumNgb ± MaxNumNgbDeviation get a new Hsml from GADGET-2's Left/Right
@@ -32,7 +32,7 @@ from .allvars import MAXITER, gamma_of
 from .comm import export_rounds
 from .endrun import EndRun
 from .logs import c_g, c_int32, d09, print_root
-from .ngb import nearest, next_in_box, next_in_box_periodic
+from .ngb import PACKET, nearest, packet_in_box, packet_in_box_periodic
 
 # GADGET-2's spline kernel constants (allvars.h), 3D
 KERNEL_COEFF_1 = 2.546479089470
@@ -133,9 +133,10 @@ def _make_density_kernel(periodic):
 
     @numba.njit(cache=True, parallel=True)
     def kernel(targets, tree, vel_pred, mass, k, out):
-        """`density_evaluate` for every target q (independent of each other: the same bits at
-        any thread count).  `tree` is an ngb.NgbTree, `vel_pred` / `mass` the local gas
-        VelPred and masses, `k` the SphKernel; results go to the DensitySums `out`."""
+        """`density_evaluate` for every target q, PACKET targets per walk (independent of each
+        other: the same bits at any thread count).  `tree` is an ngb.NgbTree, `vel_pred` /
+        `mass` the local gas VelPred and masses, `k` the SphKernel; results go to the
+        DensitySums `out`."""
         # the output arrays are taken out of the tuple one by one before the parallel loop:
         # numba 0.68 drops prange stores through `out.field[q]` and through arrays unpacked
         # with `a, b = out` (tests/test_sph_kernels.py checks that every output is written)
@@ -145,70 +146,74 @@ def _make_density_kernel(periodic):
         dhsml_out = out.dhsml
         rot_out = out.rot
         export_flags = out.export_flags
-        for q in numba.prange(targets.pos.shape[0]):
-            px = targets.pos[q, 0]
-            py = targets.pos[q, 1]
-            pz = targets.pos[q, 2]
-            vx = targets.vel[q, 0]
-            vy = targets.vel[q, 1]
-            vz = targets.vel[q, 2]
-            hf = targets.hsml[q]
-            h = np.float64(hf)
-            h2 = h * h
-            hinv = 1.0 / h
-            if k.twodims:
-                hinv3 = hinv * hinv / k.box_z
+        tpos = targets.pos
+        nt = tpos.shape[0]
+        for b in numba.prange((nt + PACKET - 1) // PACKET):
+            q0 = b * PACKET
+            m = min(PACKET, nt - q0)
+            lists = np.empty((PACKET, 128), np.int32)
+            counts = np.zeros(PACKET, np.int64)
+            if periodic:
+                lists = packet_in_box_periodic(tree, tpos, targets.hsml, q0, m, lists, counts, export_flags)
             else:
-                hinv3 = hinv * hinv * hinv
-            hinv4 = hinv3 * hinv
-            rho = 0.0
-            divv = 0.0
-            rot0 = 0.0
-            rot1 = 0.0
-            rot2 = 0.0
-            weighted_numngb = 0.0
-            dhsmlrho = 0.0
-            export_row = export_flags[q]
-            no = tree.npart
-            while True:
-                if periodic:
-                    j, no = next_in_box_periodic(tree, no, px, py, pz, hf, export_row)
+                lists = packet_in_box(tree, tpos, targets.hsml, q0, m, lists, counts, export_flags)
+            for i in range(m):
+                q = q0 + i
+                px = tpos[q, 0]
+                py = tpos[q, 1]
+                pz = tpos[q, 2]
+                vx = targets.vel[q, 0]
+                vy = targets.vel[q, 1]
+                vz = targets.vel[q, 2]
+                h = np.float64(targets.hsml[q])
+                h2 = h * h
+                hinv = 1.0 / h
+                if k.twodims:
+                    hinv3 = hinv * hinv / k.box_z
                 else:
-                    j, no = next_in_box(tree, no, px, py, pz, hf, export_row)
-                if j < 0:
-                    break
-                dx = np.float64(px - tree.pos[j, 0])
-                dy = np.float64(py - tree.pos[j, 1])
-                dz = np.float64(pz - tree.pos[j, 2])
-                if periodic:  # density.c's two ifs give the same image as `nearest`
-                    dx = nearest(dx, tree.box[0], tree.boxhalf[0])
-                    dy = nearest(dy, tree.box[1], tree.boxhalf[1])
-                    dz = nearest(dz, tree.box[2], tree.boxhalf[2])
-                r2 = dx * dx + dy * dy + dz * dz
-                if r2 < h2:
-                    r = math.sqrt(r2)
-                    u = r * hinv
-                    wk, dwk = kernel_w_dw(u, hinv3, hinv4, k)
-                    mass_j = np.float64(mass[j])
-                    rho += mass_j * wk
-                    weighted_numngb += k.norm * wk / hinv3
-                    dhsmlrho += -mass_j * (k.numdims * hinv * wk + u * dwk)
-                    if r > 0:
-                        fac = mass_j * dwk / r
-                        dvx = np.float64(vx - vel_pred[j, 0])
-                        dvy = np.float64(vy - vel_pred[j, 1])
-                        dvz = np.float64(vz - vel_pred[j, 2])
-                        divv -= fac * (dx * dvx + dy * dvy + dz * dvz)
-                        rot0 += fac * (dz * dvy - dy * dvz)
-                        rot1 += fac * (dx * dvz - dz * dvx)
-                        rot2 += fac * (dy * dvx - dx * dvy)
-            ngb_out[q] = weighted_numngb
-            rho_out[q] = rho
-            div_out[q] = divv
-            dhsml_out[q] = dhsmlrho
-            rot_out[q, 0] = rot0
-            rot_out[q, 1] = rot1
-            rot_out[q, 2] = rot2
+                    hinv3 = hinv * hinv * hinv
+                hinv4 = hinv3 * hinv
+                rho = 0.0
+                divv = 0.0
+                rot0 = 0.0
+                rot1 = 0.0
+                rot2 = 0.0
+                weighted_numngb = 0.0
+                dhsmlrho = 0.0
+                for n in range(counts[i]):
+                    j = lists[i, n]
+                    dx = np.float64(px - tree.pos[j, 0])
+                    dy = np.float64(py - tree.pos[j, 1])
+                    dz = np.float64(pz - tree.pos[j, 2])
+                    if periodic:  # density.c's two ifs give the same image as `nearest`
+                        dx = nearest(dx, tree.box[0], tree.boxhalf[0])
+                        dy = nearest(dy, tree.box[1], tree.boxhalf[1])
+                        dz = nearest(dz, tree.box[2], tree.boxhalf[2])
+                    r2 = dx * dx + dy * dy + dz * dz
+                    if r2 < h2:
+                        r = math.sqrt(r2)
+                        u = r * hinv
+                        wk, dwk = kernel_w_dw(u, hinv3, hinv4, k)
+                        mass_j = np.float64(mass[j])
+                        rho += mass_j * wk
+                        weighted_numngb += k.norm * wk / hinv3
+                        dhsmlrho += -mass_j * (k.numdims * hinv * wk + u * dwk)
+                        if r > 0:
+                            fac = mass_j * dwk / r
+                            dvx = np.float64(vx - vel_pred[j, 0])
+                            dvy = np.float64(vy - vel_pred[j, 1])
+                            dvz = np.float64(vz - vel_pred[j, 2])
+                            divv -= fac * (dx * dvx + dy * dvy + dz * dvz)
+                            rot0 += fac * (dz * dvy - dy * dvz)
+                            rot1 += fac * (dx * dvz - dz * dvx)
+                            rot2 += fac * (dy * dvx - dx * dvy)
+                ngb_out[q] = weighted_numngb
+                rho_out[q] = rho
+                div_out[q] = divv
+                dhsml_out[q] = dhsmlrho
+                rot_out[q, 0] = rot0
+                rot_out[q, 1] = rot1
+                rot_out[q, 2] = rot2
 
     return kernel
 

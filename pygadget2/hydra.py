@@ -2,7 +2,7 @@
 algorithms.md SPH section; options.md NOVISCOSITYLIMITER, SPH_BND_PARTICLES, ISOTHERM_EQS).
 
 For each active gas particle i, summed over the gas particles j with r_ij < max(h_i, h_j) in
-the order of the pairwise tree search (:func:`pygadget2.ngb.next_pair`): the pressure force of
+the order of the pairwise tree search (:func:`pygadget2.ngb.packet_pairs`): the pressure force of
 the entropy formulation with the correction factors f_i = DhsmlDensityFactor,
 
     a_i -= m_j [f_i P_i/ρ_i² ∇W(h_i) + f_j P_j/ρ_j² ∇W(h_j) + Π_ij ∇W̄],
@@ -32,7 +32,7 @@ import numpy as np
 from .allvars import gamma_of
 from .comm import export_rounds
 from .density import LoopTimes, kernel_dw, sph_kernel, sph_tree
-from .ngb import nearest, next_pair, next_pair_periodic
+from .ngb import PACKET, nearest, packet_pairs, packet_pairs_periodic
 
 
 class HydroConfig(NamedTuple):
@@ -151,100 +151,105 @@ def _make_hydro_kernel(periodic):
         dt_entropy_out = out.dt_entropy
         max_signal_vel_out = out.max_signal_vel
         export_flags = out.export_flags
-        for q in numba.prange(targets.pos.shape[0]):
-            px = targets.pos[q, 0]
-            py = targets.pos[q, 1]
-            pz = targets.pos[q, 2]
-            vx = targets.vel[q, 0]
-            vy = targets.vel[q, 1]
-            vz = targets.vel[q, 2]
-            h_i = targets.hsml[q]
-            mass = targets.mass[q]
-            rho = targets.density[q]
-            pressure = targets.pressure[q]
-            f1 = targets.f1[q]
-            timestep = targets.timestep[q]
-            soundspeed_i = math.sqrt(c.gamma * np.float64(pressure) / np.float64(rho))
-            p_over_rho2_i = np.float64(pressure / (rho * rho) * targets.dhsml[q])
-            h_i2 = np.float64(h_i * h_i)
-            hinv_i = 1.0 / np.float64(h_i)
-            hinv4_i = _hinv4(hinv_i, k)
-            ax = 0.0
-            ay = 0.0
-            az = 0.0
-            dt_entropy = 0.0
-            max_signal_vel = 0.0
-            box, half = tree.box, tree.boxhalf
-            export_row = export_flags[q]
-            no = tree.npart
-            while True:
-                if periodic:
-                    j, no = next_pair_periodic(tree, no, px, py, pz, h_i, export_row)
-                else:
-                    j, no = next_pair(tree, no, px, py, pz, h_i, export_row)
-                if j < 0:
-                    break
-                dx = np.float64(px - tree.pos[j, 0])
-                dy = np.float64(py - tree.pos[j, 1])
-                dz = np.float64(pz - tree.pos[j, 2])
-                if periodic:
-                    dx = nearest(dx, box[0], half[0])
-                    dy = nearest(dy, box[1], half[1])
-                    dz = nearest(dz, box[2], half[2])
-                r2 = dx * dx + dy * dy + dz * dz
-                h_j = np.float64(s.hsml[j])
-                if not (r2 < h_i2 or r2 < h_j * h_j):
-                    continue
-                r = math.sqrt(r2)
-                if not r > 0:
-                    continue
-                p_over_rho2_j = nb.p_over_rho2[j]
-                soundspeed_j = nb.soundspeed[j]
-                dvx = np.float64(vx - s.vel_pred[j, 0])
-                dvy = np.float64(vy - s.vel_pred[j, 1])
-                dvz = np.float64(vz - s.vel_pred[j, 2])
-                vdotr = dx * dvx + dy * dvy + dz * dvz
-                if c.comoving:
-                    vdotr2 = vdotr + c.hubble_a2 * r2
-                else:
-                    vdotr2 = vdotr
-                dwk_i = 0.0
-                if r2 < h_i2:
-                    dwk_i = kernel_dw(r * hinv_i, hinv4_i, k)
-                dwk_j = 0.0
-                if r2 < h_j * h_j:
-                    hinv = 1.0 / h_j
-                    dwk_j = kernel_dw(r * hinv, _hinv4(hinv, k), k)
-                if soundspeed_i + soundspeed_j > max_signal_vel:
-                    max_signal_vel = soundspeed_i + soundspeed_j
-                visc = 0.0
-                if vdotr2 < 0:  # artificial viscosity
-                    mu_ij = c.fac_mu * vdotr2 / r  # negative
-                    vsig = soundspeed_i + soundspeed_j - 3 * mu_ij
-                    if vsig > max_signal_vel:
-                        max_signal_vel = vsig
-                    rho_ij = 0.5 * np.float64(rho + s.density[j])
-                    visc = 0.25 * c.art_bulk_visc * vsig * (-mu_ij) / rho_ij * np.float64(f1 + nb.f2[j])
-                    if c.limiter:  # the viscous acceleration must not reverse the approach in one step
-                        dt = max(timestep, p.ti_endstep[j] - p.ti_begstep[j]) * c.interval
-                        if dt > 0 and (dwk_i + dwk_j) < 0:
-                            limit = (0.5 * c.fac_vsic_fix * vdotr2
-                                     / (0.5 * np.float64(mass + p.mass[j]) * (dwk_i + dwk_j) * r * dt))
-                            if not visc < limit:
-                                visc = limit
-                p_over_rho2_j *= np.float64(s.dhsml_density_factor[j])
-                mass_j = np.float64(p.mass[j])
-                hfc_visc = 0.5 * mass_j * visc * (dwk_i + dwk_j) / r
-                hfc = hfc_visc + mass_j * (p_over_rho2_i * dwk_i + p_over_rho2_j * dwk_j) / r
-                ax -= hfc * dx
-                ay -= hfc * dy
-                az -= hfc * dz
-                dt_entropy += 0.5 * hfc_visc * vdotr2
-            acc_out[q, 0] = ax
-            acc_out[q, 1] = ay
-            acc_out[q, 2] = az
-            dt_entropy_out[q] = dt_entropy
-            max_signal_vel_out[q] = max_signal_vel
+        tpos = targets.pos
+        nt = tpos.shape[0]
+        for b in numba.prange((nt + PACKET - 1) // PACKET):
+            q0 = b * PACKET
+            m = min(PACKET, nt - q0)
+            lists = np.empty((PACKET, 128), np.int32)
+            counts = np.zeros(PACKET, np.int64)
+            if periodic:
+                lists = packet_pairs_periodic(tree, tpos, targets.hsml, q0, m, lists, counts, export_flags)
+            else:
+                lists = packet_pairs(tree, tpos, targets.hsml, q0, m, lists, counts, export_flags)
+            for i in range(m):
+                q = q0 + i
+                px = targets.pos[q, 0]
+                py = targets.pos[q, 1]
+                pz = targets.pos[q, 2]
+                vx = targets.vel[q, 0]
+                vy = targets.vel[q, 1]
+                vz = targets.vel[q, 2]
+                h_i = targets.hsml[q]
+                mass = targets.mass[q]
+                rho = targets.density[q]
+                pressure = targets.pressure[q]
+                f1 = targets.f1[q]
+                timestep = targets.timestep[q]
+                soundspeed_i = math.sqrt(c.gamma * np.float64(pressure) / np.float64(rho))
+                p_over_rho2_i = np.float64(pressure / (rho * rho) * targets.dhsml[q])
+                h_i2 = np.float64(h_i * h_i)
+                hinv_i = 1.0 / np.float64(h_i)
+                hinv4_i = _hinv4(hinv_i, k)
+                ax = 0.0
+                ay = 0.0
+                az = 0.0
+                dt_entropy = 0.0
+                max_signal_vel = 0.0
+                box, half = tree.box, tree.boxhalf
+                for n in range(counts[i]):
+                    j = lists[i, n]
+                    dx = np.float64(px - tree.pos[j, 0])
+                    dy = np.float64(py - tree.pos[j, 1])
+                    dz = np.float64(pz - tree.pos[j, 2])
+                    if periodic:
+                        dx = nearest(dx, box[0], half[0])
+                        dy = nearest(dy, box[1], half[1])
+                        dz = nearest(dz, box[2], half[2])
+                    r2 = dx * dx + dy * dy + dz * dz
+                    h_j = np.float64(s.hsml[j])
+                    if not (r2 < h_i2 or r2 < h_j * h_j):
+                        continue
+                    r = math.sqrt(r2)
+                    if not r > 0:
+                        continue
+                    p_over_rho2_j = nb.p_over_rho2[j]
+                    soundspeed_j = nb.soundspeed[j]
+                    dvx = np.float64(vx - s.vel_pred[j, 0])
+                    dvy = np.float64(vy - s.vel_pred[j, 1])
+                    dvz = np.float64(vz - s.vel_pred[j, 2])
+                    vdotr = dx * dvx + dy * dvy + dz * dvz
+                    if c.comoving:
+                        vdotr2 = vdotr + c.hubble_a2 * r2
+                    else:
+                        vdotr2 = vdotr
+                    dwk_i = 0.0
+                    if r2 < h_i2:
+                        dwk_i = kernel_dw(r * hinv_i, hinv4_i, k)
+                    dwk_j = 0.0
+                    if r2 < h_j * h_j:
+                        hinv = 1.0 / h_j
+                        dwk_j = kernel_dw(r * hinv, _hinv4(hinv, k), k)
+                    if soundspeed_i + soundspeed_j > max_signal_vel:
+                        max_signal_vel = soundspeed_i + soundspeed_j
+                    visc = 0.0
+                    if vdotr2 < 0:  # artificial viscosity
+                        mu_ij = c.fac_mu * vdotr2 / r  # negative
+                        vsig = soundspeed_i + soundspeed_j - 3 * mu_ij
+                        if vsig > max_signal_vel:
+                            max_signal_vel = vsig
+                        rho_ij = 0.5 * np.float64(rho + s.density[j])
+                        visc = 0.25 * c.art_bulk_visc * vsig * (-mu_ij) / rho_ij * np.float64(f1 + nb.f2[j])
+                        if c.limiter:  # the viscous acceleration must not reverse the approach in one step
+                            dt = max(timestep, p.ti_endstep[j] - p.ti_begstep[j]) * c.interval
+                            if dt > 0 and (dwk_i + dwk_j) < 0:
+                                limit = (0.5 * c.fac_vsic_fix * vdotr2
+                                         / (0.5 * np.float64(mass + p.mass[j]) * (dwk_i + dwk_j) * r * dt))
+                                if not visc < limit:
+                                    visc = limit
+                    p_over_rho2_j *= np.float64(s.dhsml_density_factor[j])
+                    mass_j = np.float64(p.mass[j])
+                    hfc_visc = 0.5 * mass_j * visc * (dwk_i + dwk_j) / r
+                    hfc = hfc_visc + mass_j * (p_over_rho2_i * dwk_i + p_over_rho2_j * dwk_j) / r
+                    ax -= hfc * dx
+                    ay -= hfc * dy
+                    az -= hfc * dz
+                    dt_entropy += 0.5 * hfc_visc * vdotr2
+                acc_out[q, 0] = ax
+                acc_out[q, 1] = ay
+                acc_out[q, 2] = az
+                dt_entropy_out[q] = dt_entropy
+                max_signal_vel_out[q] = max_signal_vel
 
     return kernel
 

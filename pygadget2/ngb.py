@@ -6,17 +6,21 @@ when their cube does not overlap the search cube (the pairwise search widens the
 by the node's largest smoothing length `hmax` beyond the target's, and that of a particle by its
 own Hsml), particles of type > 0 are passed over, and a pseudo-particle (a top-level leaf of
 another rank) marks that rank for export.  The walk follows the tree's `nextnode` / `sibling`
-links, so the neighbours come in the same order as in GADGET-2.
+links, so the neighbours come in the tree's depth-first order, and the sums over them are
+formed in GADGET-2's order.
 
-GADGET-2 copies the candidates into a buffer of MAX_NGB entries and aborts (or walks again) when
-it is full.  Here the walk is an iterator: :func:`next_in_box` / :func:`next_pair` return the
-next candidate and the place to continue from, and the density and hydro kernels accumulate
-while they walk, so there is no buffer and no limit on the number of neighbours.  (Only a
-search whose cube holds more than MAX_NGB = 20000 gas particles would have its candidates
-reordered by GADGET-2's `ngb_clear_buf`; nothing of that is reproduced.)
+Here PACKET consecutive targets walk the tree together: a node is tested for every target
+whose walk would reach it (a bit mask per node: the targets that opened its parent), and
+opened if any of them opens it; a particle is given to the targets that reached it and whose
+cube holds it.  For each target this is exactly its own walk (the same tests on the same
+nodes, the same particles in the same order), but the nodes near the top are visited once per
+packet instead of once per target.  The neighbours of each target go to a list that grows as
+needed: there is no MAX_NGB limit.  (Only a search whose cube holds more than MAX_NGB = 20000
+gas particles would have its candidates reordered by GADGET-2's `ngb_clear_buf`; that is not
+reproduced.)
 
-Arithmetic as in GADGET-2: the search cube `center ± hsml` (and `hsml + hdiff`) is formed in
-FLOAT, the node extent `center ± 0.5·len` in double; periodic distances are mapped to the
+Arithmetic as in GADGET-2: the search cube `center ± hsml` (and `± (hsml + hdiff)`) is formed
+in FLOAT, the node extent `center ± 0.5·len` in double; periodic distances are mapped to the
 nearest image in double.
 """
 
@@ -25,16 +29,19 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from .forcetree import C0, C1, C2, LEN, NEXTNODE, SIBLING
+from .forcetree import C0, C1, C2, FATHER, LEN, NEXTNODE, SIBLING
 
 
 class NgbTree(NamedTuple):
-    """What the neighbour search reads of a tree and of the local particles (no copies)."""
+    """What the neighbour search reads of a tree and of the local particles."""
 
+    extent: np.ndarray  # double (numnodes, 6): centre -/+ 0.5 len per dimension (`node_extent`)
     nf: np.ndarray  # FLOAT (max_nodes, 8): node centre C0..C2 and LEN (forcetree layout)
-    ni: np.ndarray  # int32 (max_nodes, 4): SIBLING, NEXTNODE
+    ni: np.ndarray  # int32 (max_nodes, 4): SIBLING, NEXTNODE, FATHER
     hmax: np.ndarray  # FLOAT (max_nodes,): largest Hsml below each node
     nextnode: np.ndarray  # int32: Nextnode of the particles, then of the pseudo-particles
+    father: np.ndarray  # int32 (npart,): the node holding each particle
+    leaf_node: np.ndarray  # int64: the node of each top-level leaf (a pseudo-particle's father)
     domain_task: np.ndarray  # int64: rank of each top-level leaf
     pos: np.ndarray  # FLOAT (npart, 3)
     ptype: np.ndarray  # int32 (npart,)
@@ -52,9 +59,22 @@ def ngb_tree(tree, P, hsml, domain_task, periodic=False, box=(0.0, 0.0, 0.0)) ->
         domain_task = np.zeros(max(1, tree.domain_node_index.shape[0]), np.int64)
     box = np.asarray(box, np.float64)
     npart = tree.npart
-    return NgbTree(tree.nf, tree.ni, tree.hmax, tree.nextnode_p, np.asarray(domain_task, np.int64),
+    extent = np.empty((max(tree.numnodes, 1), 6))
+    node_extent(tree.nf, tree.numnodes, extent)
+    return NgbTree(extent, tree.nf, tree.ni, tree.hmax, tree.nextnode_p, tree.father_p,
+                   np.asarray(tree.domain_node_index, np.int64), np.asarray(domain_task, np.int64),
                    P.pos[:npart], P.type[:npart], hsml, box, 0.5 * box, npart, tree.max_nodes,
                    bool(periodic))
+
+
+@numba.njit(cache=True)
+def node_extent(nf, numnodes, out):
+    """The double values GADGET-2's tests form of a node: centre - 0.5 len, centre + 0.5 len."""
+    for k in range(numnodes):
+        half = 0.5 * nf[k, LEN]
+        for d in range(3):
+            out[k, 2 * d] = nf[k, C0 + d] - half
+            out[k, 2 * d + 1] = nf[k, C0 + d] + half
 
 
 def periodic_box(cfg, boxsize):
@@ -73,145 +93,180 @@ def nearest(d, box, half):
     return d
 
 
-def _make_iterators(periodic):
-    """The two range searches for one setting of PERIODIC (a compile-time constant of the
-    closures: a run-time branch on it slows the walk down several times)."""
+PACKET = 32  # targets that walk together (the bits of a uint32 mask)
+_DEBRUIJN = np.array([0, 1, 28, 2, 29, 14, 24, 3, 30, 22, 20, 15, 25, 17, 4, 8,
+                      31, 27, 13, 23, 21, 19, 16, 7, 26, 12, 18, 6, 11, 5, 10, 9], np.int64)
+
+
+@numba.njit(cache=True, inline="always")
+def lowest_bit(bits):
+    """Index of the lowest set bit of a non-zero uint32."""
+    low = bits & (~bits + np.uint32(1))
+    return _DEBRUIJN[np.uint32(low * np.uint32(0x077CB531)) >> np.uint32(27)]
+
+
+def new_lists(capacity=128):
+    """Empty neighbour lists of one packet: (lists (PACKET, capacity) int32, counts)."""
+    return np.empty((PACKET, capacity), np.int32), np.zeros(PACKET, np.int64)
+
+
+def _make_packet_walk(periodic, pairs):
+    """The range search of one packet for one setting of PERIODIC and of the search kind
+    (compile-time constants of the closure: a run-time branch on them slows the walk down
+    several times).  `pairs`: GADGET-2's `ngb_treefind_pairs`, else `ngb_treefind_variable`."""
 
     @numba.njit(cache=True, inline="always")
-    def next_in_box(t, no, cx, cy, cz, hsml, export_row):
-        """`ngb_treefind_variable` as an iterator: from tree item `no` on, the next gas particle
-        inside the cube of half side `hsml` (FLOAT) around (cx, cy, cz) (FLOAT).  Returns
-        (particle or -1, where to continue).  Pseudo-particles reached set `export_row[task]`."""
+    def walk(t, tpos, th, q0, m, lists, counts, export_flags):
+        """The neighbours of targets q0 .. q0+m-1 (m <= PACKET; centres `tpos`, half sides
+        `th`, FLOAT) in tree order: target q0+i gets lists[i, :counts[i]].  Pseudo-particles
+        reached by target q set export_flags[q, task].  Returns the lists (grown if needed)."""
         npart = t.npart
         first_pseudo = npart + t.max_nodes
-        smin0 = cx - hsml
-        smin1 = cy - hsml
-        smin2 = cz - hsml
-        smax0 = cx + hsml
-        smax1 = cy + hsml
-        smax2 = cz + hsml
+        cx = np.empty(PACKET, tpos.dtype)
+        cy = np.empty(PACKET, tpos.dtype)
+        cz = np.empty(PACKET, tpos.dtype)
+        h = np.empty(PACKET, tpos.dtype)
+        for i in range(PACKET):
+            q = q0 + (i if i < m else 0)  # unused lanes copy the first target; masked out
+            cx[i] = tpos[q, 0]
+            cy[i] = tpos[q, 1]
+            cz[i] = tpos[q, 2]
+            h[i] = th[q]
+        zero = h[0] - h[0]
+        smin0 = cx - h
+        smin1 = cy - h
+        smin2 = cz - h
+        smax0 = cx + h
+        smax1 = cy + h
+        smax2 = cz + h
+        # the cube as doubles for the node tests of the fixed-size search (exact conversions)
+        dmin0 = smin0.astype(np.float64)
+        dmin1 = smin1.astype(np.float64)
+        dmin2 = smin2.astype(np.float64)
+        dmax0 = smax0.astype(np.float64)
+        dmax1 = smax1.astype(np.float64)
+        dmax2 = smax2.astype(np.float64)
+        valid = np.uint32((1 << m) - 1)
+        opened = np.empty(max(t.extent.shape[0], 1), np.uint32)  # targets that opened each node
+        for i in range(PACKET):
+            counts[i] = 0
+        longest = 0  # no list is longer than this
+        no = npart
         while no >= 0:
-            if no < npart:
+            if no < npart:  # a particle
                 p = no
                 no = t.nextnode[p]
                 if t.ptype[p] > 0:
                     continue
-                if periodic:
-                    if not _inside_periodic(t, p, cx, cy, cz, hsml):
-                        continue
-                else:
-                    if t.pos[p, 0] < smin0 or t.pos[p, 0] > smax0:
-                        continue
-                    if t.pos[p, 1] < smin1 or t.pos[p, 1] > smax1:
-                        continue
-                    if t.pos[p, 2] < smin2 or t.pos[p, 2] > smax2:
-                        continue
-                return p, no
-            if no >= first_pseudo:
-                export_row[t.domain_task[no - first_pseudo]] = 1
-                no = t.nextnode[no - t.max_nodes]
-                continue
-            k = no - npart
-            no = t.ni[k, SIBLING]
-            if periodic:
-                if not _node_overlaps_periodic(t, k, cx, cy, cz, hsml):
-                    continue
-            else:
-                half = 0.5 * t.nf[k, LEN]
-                if t.nf[k, C0] + half < smin0 or t.nf[k, C0] - half > smax0:
-                    continue
-                if t.nf[k, C1] + half < smin1 or t.nf[k, C1] - half > smax1:
-                    continue
-                if t.nf[k, C2] + half < smin2 or t.nf[k, C2] - half > smax2:
-                    continue
-            no = t.ni[k, NEXTNODE]
-        return -1, no
-
-    @numba.njit(cache=True, inline="always")
-    def next_pair(t, no, cx, cy, cz, hsml, export_row):
-        """`ngb_treefind_pairs` as an iterator: the next gas particle p whose cube, widened by
-        max(Hsml_p - hsml, 0), reaches the target; nodes are widened by max(hmax - hsml, 0)."""
-        npart = t.npart
-        first_pseudo = npart + t.max_nodes
-        zero = hsml - hsml
-        smin0 = cx - hsml
-        smin1 = cy - hsml
-        smin2 = cz - hsml
-        smax0 = cx + hsml
-        smax1 = cy + hsml
-        smax2 = cz + hsml
-        while no >= 0:
-            if no < npart:
-                p = no
-                no = t.nextnode[p]
-                if t.ptype[p] > 0:
-                    continue
-                hdiff = t.hsml[p] - hsml
-                if hdiff < 0:
+                bits = np.uint32(0)
+                x = t.pos[p, 0]
+                y = t.pos[p, 1]
+                z = t.pos[p, 2]
+                hp = t.hsml[p] if pairs else zero
+                for i in range(PACKET):
                     hdiff = zero
-                if periodic:
-                    if not _inside_periodic(t, p, cx, cy, cz, hsml + hdiff):
-                        continue
-                else:
-                    if t.pos[p, 0] < smin0 - hdiff or t.pos[p, 0] > smax0 + hdiff:
-                        continue
-                    if t.pos[p, 1] < smin1 - hdiff or t.pos[p, 1] > smax1 + hdiff:
-                        continue
-                    if t.pos[p, 2] < smin2 - hdiff or t.pos[p, 2] > smax2 + hdiff:
-                        continue
-                return p, no
-            if no >= first_pseudo:
-                export_row[t.domain_task[no - first_pseudo]] = 1
+                    if pairs:
+                        hdiff = hp - h[i]
+                        if hdiff < 0:
+                            hdiff = zero
+                    if periodic:
+                        reach = h[i] + hdiff
+                        fail = (_outside(np.float64(x - cx[i]), t.box[0], t.boxhalf[0], 0.0, reach)
+                                | _outside(np.float64(y - cy[i]), t.box[1], t.boxhalf[1], 0.0, reach)
+                                | _outside(np.float64(z - cz[i]), t.box[2], t.boxhalf[2], 0.0, reach))
+                    elif pairs:
+                        fail = ((x < smin0[i] - hdiff) | (x > smax0[i] + hdiff) | (y < smin1[i] - hdiff)
+                                | (y > smax1[i] + hdiff) | (z < smin2[i] - hdiff) | (z > smax2[i] + hdiff))
+                    else:
+                        fail = ((x < smin0[i]) | (x > smax0[i]) | (y < smin1[i])
+                                | (y > smax1[i]) | (z < smin2[i]) | (z > smax2[i]))
+                    bits |= np.uint32(1 - np.uint32(fail)) << np.uint32(i)
+                bits &= opened[t.father[p] - npart]
+                if bits:
+                    if longest == lists.shape[1]:  # a list may be full: grow them all
+                        lists, longest = _grown(lists, counts)
+                    for i in range(PACKET):  # branch-free: store in every list, count where set
+                        lists[i, counts[i]] = p
+                        counts[i] += (bits >> np.uint32(i)) & np.uint32(1)
+                    longest += 1
+                continue
+            if no >= first_pseudo:  # another rank's top-level leaf
+                leaf = no - first_pseudo
+                bits = opened[t.leaf_node[leaf] - npart]
+                while bits:
+                    i = lowest_bit(bits)
+                    bits ^= np.uint32(1) << np.uint32(i)
+                    export_flags[q0 + i, t.domain_task[leaf]] = 1
                 no = t.nextnode[no - t.max_nodes]
                 continue
             k = no - npart
-            hdiff = t.hmax[k] - hsml
-            if hdiff < 0:
+            father = t.ni[k, FATHER]
+            reached = valid if father < 0 else opened[father - npart]
+            hm = t.hmax[k] if pairs else zero
+            e0 = t.extent[k, 0]
+            e1 = t.extent[k, 1]
+            e2 = t.extent[k, 2]
+            e3 = t.extent[k, 3]
+            e4 = t.extent[k, 4]
+            e5 = t.extent[k, 5]
+            half = 0.5 * t.nf[k, LEN]
+            bits = np.uint32(0)
+            for i in range(PACKET):
                 hdiff = zero
-            no = t.ni[k, SIBLING]
-            if periodic:
-                if not _node_overlaps_periodic(t, k, cx, cy, cz, hsml + hdiff):
-                    continue
+                if pairs:
+                    hdiff = hm - h[i]
+                    if hdiff < 0:
+                        hdiff = zero
+                if periodic:
+                    reach = h[i] + hdiff
+                    fail = (_outside(np.float64(t.nf[k, C0] - cx[i]), t.box[0], t.boxhalf[0], half, reach)
+                            | _outside(np.float64(t.nf[k, C1] - cy[i]), t.box[1], t.boxhalf[1], half, reach)
+                            | _outside(np.float64(t.nf[k, C2] - cz[i]), t.box[2], t.boxhalf[2], half, reach))
+                elif pairs:
+                    fail = ((e1 < smin0[i] - hdiff) | (e0 > smax0[i] + hdiff) | (e3 < smin1[i] - hdiff)
+                            | (e2 > smax1[i] + hdiff) | (e5 < smin2[i] - hdiff) | (e4 > smax2[i] + hdiff))
+                else:
+                    fail = ((e1 < dmin0[i]) | (e0 > dmax0[i]) | (e3 < dmin1[i])
+                            | (e2 > dmax1[i]) | (e5 < dmin2[i]) | (e4 > dmax2[i]))
+                bits |= np.uint32(1 - np.uint32(fail)) << np.uint32(i)
+            bits &= reached
+            opened[k] = bits
+            if bits:
+                no = t.ni[k, NEXTNODE]
             else:
-                half = 0.5 * t.nf[k, LEN]
-                if t.nf[k, C0] + half < smin0 - hdiff or t.nf[k, C0] - half > smax0 + hdiff:
-                    continue
-                if t.nf[k, C1] + half < smin1 - hdiff or t.nf[k, C1] - half > smax1 + hdiff:
-                    continue
-                if t.nf[k, C2] + half < smin2 - hdiff or t.nf[k, C2] - half > smax2 + hdiff:
-                    continue
-            no = t.ni[k, NEXTNODE]
-        return -1, no
+                no = t.ni[k, SIBLING]
+        return lists
 
-    return next_in_box, next_pair
+    return walk
 
 
-@numba.njit(cache=True, inline="always")
-def _inside_periodic(t, p, cx, cy, cz, reach):
-    """Particle p within `reach` (FLOAT) of the centre in every dimension, nearest image
-    (`-hsml - hdiff` is formed in FLOAT by GADGET-2, as `-reach` is here)."""
-    d = nearest(np.float64(t.pos[p, 0] - cx), t.box[0], t.boxhalf[0])
-    if d < -reach or d > reach:
-        return False
-    d = nearest(np.float64(t.pos[p, 1] - cy), t.box[1], t.boxhalf[1])
-    if d < -reach or d > reach:
-        return False
-    d = nearest(np.float64(t.pos[p, 2] - cz), t.box[2], t.boxhalf[2])
-    return not (d < -reach or d > reach)
+@numba.njit(cache=True)
+def _grown(lists, counts):
+    """(lists, longest): the lists with twice the room if the longest is full.  Explicit loops:
+    numba's parfor pass turns array expressions here into checks that fail."""
+    longest = 0
+    for i in range(counts.shape[0]):
+        if counts[i] > longest:
+            longest = counts[i]
+    if longest < lists.shape[1]:
+        return lists, longest
+    grown = np.empty((lists.shape[0], 2 * lists.shape[1]), np.int32)
+    for i in range(lists.shape[0]):
+        for n in range(longest):
+            grown[i, n] = lists[i, n]
+    return grown, longest
 
 
 @numba.njit(cache=True, inline="always")
-def _node_overlaps_periodic(t, k, cx, cy, cz, reach):
-    half = 0.5 * t.nf[k, LEN]
-    d = nearest(np.float64(t.nf[k, C0] - cx), t.box[0], t.boxhalf[0])
-    if d + half < -reach or d - half > reach:
-        return False
-    d = nearest(np.float64(t.nf[k, C1] - cy), t.box[1], t.boxhalf[1])
-    if d + half < -reach or d - half > reach:
-        return False
-    d = nearest(np.float64(t.nf[k, C2] - cz), t.box[2], t.boxhalf[2])
-    return not (d + half < -reach or d - half > reach)
+def _outside(d, box, boxhalf, half, reach):
+    """The periodic test of one dimension: the nearest image of the (double) difference `d`
+    of an item of half extent `half` lies beyond `reach` (FLOAT, `-reach` formed in FLOAT as
+    GADGET-2's `-hsml - hdiff`)."""
+    d = nearest(d, box, boxhalf)
+    return (d + half < -reach) | (d - half > reach)
 
 
-next_in_box, next_pair = _make_iterators(False)
-next_in_box_periodic, next_pair_periodic = _make_iterators(True)
+packet_in_box = _make_packet_walk(False, False)
+packet_in_box_periodic = _make_packet_walk(True, False)
+packet_pairs = _make_packet_walk(False, True)
+packet_pairs_periodic = _make_packet_walk(True, True)
