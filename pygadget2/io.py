@@ -16,6 +16,7 @@ import re
 import sys
 import time
 
+import numba
 import numpy as np
 
 from . import snapformat as sf
@@ -175,9 +176,18 @@ def _internal_energy(run, a3inv):
     SphP = run.SphP
     if _flag(run.cfg, "ISOTHERM_EQS"):
         return _f32(SphP.entropy)
-    gm1 = gamma_of(False) - 1
-    u = SphP.entropy.astype(np.float64) / gm1 * np.power(SphP.density.astype(np.float64) * a3inv, gm1)
-    return _f32(np.maximum(float(run.units.MinEgySpec), u))
+    out = np.empty(SphP.n, np.float32)
+    specific_energy(SphP.entropy, SphP.density, float(a3inv), gamma_of(False) - 1, float(run.units.MinEgySpec), out)
+    return out
+
+
+@numba.njit(cache=True)
+def specific_energy(entropy, density, a3inv, gamma_minus1, min_egy_spec, out):
+    """The U block: max(MinEgySpec, A/(γ-1)·(ρ/a³)^(γ-1)) with C's pow (numpy's power may
+    differ from it in the last bit)."""
+    for i in range(entropy.shape[0]):
+        u = entropy[i] / gamma_minus1 * math.pow(density[i] * a3inv, gamma_minus1)
+        out[i] = min_egy_spec if min_egy_spec > u else u  # dmax(MinEgySpec, u), NaN passes as in C
 
 
 def _header(run, counts, totals, fmt):

@@ -16,8 +16,8 @@ and endrun code first, followed by a line `pygadget2: ...` naming file, block an
 Before anything is allocated, every file is scanned and its header totals checked against the
 particles the files hold (:func:`check_ic_files`), and the time span checked
 (:func:`check_time_span`); after reading, ICs GADGET-2 would integrate into nonsense are refused
-(:func:`check_particles`, non-finite values in `_read_chunk`).  Unknown blocks and trailing
-bytes, which GADGET-2 ignores, are named in a warning on stderr.
+(:func:`check_particles`; non-finite values and negative U in `_read_chunk`).  Unknown blocks
+and trailing bytes, which GADGET-2 ignores, are named in a warning on stderr.
 """
 
 import math
@@ -304,12 +304,22 @@ def _read_chunk(layout, name, ptype, start, count):
                             "values (NaN or inf), the first of them particle %d of type %d in the file: %s\n"
                          % (layout.path, name, int(bad.sum()), ptype, start + first, ptype, data[first]),
                          collective=False)
+    if name == "U":
+        negative = data < 0
+        if negative.any():
+            first = int(np.argmax(negative))
+            raise EndRun(1, "pygadget2: file '%s', block U: %d of the gas particles have negative values (specific "
+                            "energy, or entropy if the header's flag_entropy_instead_u is set), the first of them "
+                            "gas particle %d in the file: %s; GADGET-2 would run on with them or with the "
+                            "MinGasTemp floor\n" % (layout.path, int(negative.sum()), start + first, data[first]),
+                         collective=False)
     return data
 
 
 def check_particles(run, fname) -> None:
     """pygadget2 addition: ICs GADGET-2 would integrate into nonsense or divide by zero on end
-    the run here, at read time: all masses zero, all particles at one point (zero extent)."""
+    the run here, at read time: all masses zero, all gas masses zero, all particles at one point
+    (zero extent)."""
     P, comm = run.P, run.comm
     total_mass = comm.allreduce_sum(float(np.sum(P.mass, dtype=np.float64)))
     total = run.state.tot_num_part
@@ -317,6 +327,12 @@ def check_particles(run, fname) -> None:
         raise EndRun(1, "pygadget2: initial conditions '%s': all %d particle masses are zero (mass table %s "
                         "and MASS block): there is nothing to gravitate.\n"
                      % (fname, total, " ".join(_g(m) for m in run.state.mass_table)), collective=True)
+    n_gas = run.state.tot_n_gas
+    if n_gas and comm.allreduce_sum(float(np.sum(P.mass[P.type == 0], dtype=np.float64))) == 0:
+        raise EndRun(1, "pygadget2: initial conditions '%s': all %d gas particles have zero mass (mass table %s "
+                        "and MASS block): their SPH densities would be zero, and the entropies GADGET-2 computes "
+                        "from them infinite.\n" % (fname, n_gas, " ".join(_g(m) for m in run.state.mass_table)),
+                     collective=True)
     pos = P.pos.astype(np.float64)
     low = comm.allreduce_min(pos.min(axis=0) if P.n else np.full(3, np.inf))
     high = comm.allreduce_max(pos.max(axis=0) if P.n else np.full(3, -np.inf))
