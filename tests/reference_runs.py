@@ -18,6 +18,7 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 REFERENCE_RUNS = SHARED / "reference" / "runs"
 REFERENCE_ICS = SHARED / "reference" / "ICs"
+MPIEXEC = str(Path(sys.executable).parent / "mpiexec")
 
 
 @dataclass
@@ -41,9 +42,10 @@ class CaseRun:
         return [line for line in self.stdout.splitlines() if not line.startswith("pygadget2:")]
 
 
-def run_case(case: str, tmp_root: Path, extra_env=None, timeout=1200, prepare=None) -> CaseRun:
+def run_case(case: str, tmp_root: Path, extra_env=None, timeout=1200, prepare=None, ranks=1) -> CaseRun:
     """Copy the case's inputs to tmp_root/runs/<case>/ and run pygadget2 there (`prepare(workdir)`,
-    if given, is called just before the start)."""
+    if given, is called just before the start), on `ranks` MPI ranks (the venv's mpiexec for
+    more than one; NUMBA_NUM_THREADS=1 then, as the reference runs had one core per rank)."""
     source = REFERENCE_RUNS / case
     workdir = tmp_root / "runs" / case
     workdir.mkdir(parents=True)
@@ -61,6 +63,9 @@ def run_case(case: str, tmp_root: Path, extra_env=None, timeout=1200, prepare=No
     env.setdefault("PYGADGET2_CACHE_DIR", str(REPO / ".pygadget2-cache"))
     if extra_env:
         env.update(extra_env)
-    proc = subprocess.run([sys.executable, "-m", "pygadget2", "--options", "Makefile.options", case + ".param"],
-                          cwd=workdir, env=env, capture_output=True, text=True, timeout=timeout)
+    command = [sys.executable, "-m", "pygadget2", "--options", "Makefile.options", case + ".param"]
+    if ranks > 1:
+        command = [MPIEXEC, "-n", str(ranks)] + command
+        env.setdefault("NUMBA_NUM_THREADS", "1")
+    proc = subprocess.run(command, cwd=workdir, env=env, capture_output=True, text=True, timeout=timeout)
     return CaseRun(case, workdir, proc.returncode, proc.stdout, proc.stderr)
