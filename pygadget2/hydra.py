@@ -95,16 +95,25 @@ def hydro_config(run) -> HydroConfig:
 
 class HydroNeighbours(NamedTuple):
     """What hydro_evaluate computes of a neighbour j from j's data alone, once per particle
-    (the same values, in the same arithmetic): P_j/ρ_j² (FLOAT, as a double), c_j and the
-    Balsara factor F_j (FLOAT)."""
+    (the same values, in the same arithmetic)."""
 
-    p_over_rho2: np.ndarray  # double
-    soundspeed: np.ndarray  # double
-    f2: np.ndarray  # FLOAT
+    pressure_term: np.ndarray  # P_j/ρ_j² (formed in FLOAT) · DhsmlDensityFactor_j
+    soundspeed: np.ndarray  # c_j = sqrt(γ P_j/ρ_j² ρ_j)
+    f2: np.ndarray  # FLOAT: the Balsara factor F_j
+    h2: np.ndarray  # h_j²
+    hinv: np.ndarray  # 1/h_j
+    hinv4: np.ndarray  # 1/h_j^4 (TWODIMS: 1/(h_j^3 boxSize_Z))
+    mass: np.ndarray  # m_j
+    timestep: np.ndarray  # int: Ti_endstep - Ti_begstep
+
+
+def hydro_neighbours(n, fdt) -> HydroNeighbours:
+    return HydroNeighbours(np.zeros(n), np.zeros(n), np.zeros(n, fdt), np.zeros(n), np.zeros(n), np.zeros(n),
+                           np.zeros(n), np.zeros(n, np.int64))
 
 
 @numba.njit(cache=True)
-def neighbour_terms(s, c, out):
+def neighbour_terms(p, s, k, c, out):
     """HydroNeighbours of every local gas particle: `P/(ρ·ρ)` in FLOAT, c = sqrt(γ P/ρ² ρ),
     F = |div| / (|div| + curl + 0.0001 c / fac_mu / h) (hydra.c's f2, in this order)."""
     for j in range(out.f2.shape[0]):
@@ -112,9 +121,16 @@ def neighbour_terms(s, c, out):
         por2 = np.float64(s.pressure[j] / (rho * rho))
         cs = math.sqrt(c.gamma * por2 * np.float64(rho))
         d = abs(np.float64(s.div_vel[j]))
-        out.p_over_rho2[j] = por2
+        h = np.float64(s.hsml[j])
+        hinv = 1.0 / h
+        out.pressure_term[j] = por2 * np.float64(s.dhsml_density_factor[j])
         out.soundspeed[j] = cs
-        out.f2[j] = d / (d + np.float64(s.curl_vel[j]) + 0.0001 * cs / c.fac_mu / np.float64(s.hsml[j]))
+        out.f2[j] = d / (d + np.float64(s.curl_vel[j]) + 0.0001 * cs / c.fac_mu / h)
+        out.h2[j] = h * h
+        out.hinv[j] = hinv
+        out.hinv4[j] = _hinv4(hinv, k)
+        out.mass[j] = p.mass[j]
+        out.timestep[j] = p.ti_endstep[j] - p.ti_begstep[j]
 
 
 @numba.njit(cache=True)
@@ -197,13 +213,12 @@ def _make_hydro_kernel(periodic):
                         dy = nearest(dy, box[1], half[1])
                         dz = nearest(dz, box[2], half[2])
                     r2 = dx * dx + dy * dy + dz * dz
-                    h_j = np.float64(s.hsml[j])
-                    if not (r2 < h_i2 or r2 < h_j * h_j):
+                    h_j2 = nb.h2[j]
+                    if not (r2 < h_i2 or r2 < h_j2):
                         continue
                     r = math.sqrt(r2)
                     if not r > 0:
                         continue
-                    p_over_rho2_j = nb.p_over_rho2[j]
                     soundspeed_j = nb.soundspeed[j]
                     dvx = np.float64(vx - s.vel_pred[j, 0])
                     dvy = np.float64(vy - s.vel_pred[j, 1])
@@ -217,9 +232,8 @@ def _make_hydro_kernel(periodic):
                     if r2 < h_i2:
                         dwk_i = kernel_dw(r * hinv_i, hinv4_i, k)
                     dwk_j = 0.0
-                    if r2 < h_j * h_j:
-                        hinv = 1.0 / h_j
-                        dwk_j = kernel_dw(r * hinv, _hinv4(hinv, k), k)
+                    if r2 < h_j2:
+                        dwk_j = kernel_dw(r * nb.hinv[j], nb.hinv4[j], k)
                     if soundspeed_i + soundspeed_j > max_signal_vel:
                         max_signal_vel = soundspeed_i + soundspeed_j
                     visc = 0.0
@@ -231,16 +245,15 @@ def _make_hydro_kernel(periodic):
                         rho_ij = 0.5 * np.float64(rho + s.density[j])
                         visc = 0.25 * c.art_bulk_visc * vsig * (-mu_ij) / rho_ij * np.float64(f1 + nb.f2[j])
                         if c.limiter:  # the viscous acceleration must not reverse the approach in one step
-                            dt = max(timestep, p.ti_endstep[j] - p.ti_begstep[j]) * c.interval
+                            dt = max(timestep, nb.timestep[j]) * c.interval
                             if dt > 0 and (dwk_i + dwk_j) < 0:
                                 limit = (0.5 * c.fac_vsic_fix * vdotr2
                                          / (0.5 * np.float64(mass + p.mass[j]) * (dwk_i + dwk_j) * r * dt))
                                 if not visc < limit:
                                     visc = limit
-                    p_over_rho2_j *= np.float64(s.dhsml_density_factor[j])
-                    mass_j = np.float64(p.mass[j])
+                    mass_j = nb.mass[j]
                     hfc_visc = 0.5 * mass_j * visc * (dwk_i + dwk_j) / r
-                    hfc = hfc_visc + mass_j * (p_over_rho2_i * dwk_i + p_over_rho2_j * dwk_j) / r
+                    hfc = hfc_visc + mass_j * (p_over_rho2_i * dwk_i + nb.pressure_term[j] * dwk_j) / r
                     ax -= hfc * dx
                     ay -= hfc * dy
                     az -= hfc * dz
@@ -292,11 +305,9 @@ def result_dtype(fdt):
     return np.dtype([("acc", fdt, (3,)), ("dt_entropy", fdt), ("max_signal_vel", fdt)])
 
 
-def neighbour_data(run, config) -> HydroNeighbours:
-    fdt = run.SphP.density.dtype
-    n = run.n_gas
-    nb = HydroNeighbours(np.zeros(n), np.zeros(n), np.zeros(n, fdt))
-    neighbour_terms(run.sph_arrays(), config, nb)
+def neighbour_data(run, config, kern) -> HydroNeighbours:
+    nb = hydro_neighbours(run.n_gas, run.SphP.density.dtype)
+    neighbour_terms(run.P.arrays(), run.sph_arrays(), kern, config, nb)
     return nb
 
 
@@ -319,7 +330,7 @@ def hydro_force(run) -> None:
     local = HydroTargets(P.pos[targets], SphP.vel_pred[targets], SphP.hsml[targets], P.mass[targets],
                          SphP.density[targets], SphP.pressure[targets], SphP.dhsml_density_factor[targets], f1,
                          (P.ti_endstep[targets] - P.ti_begstep[targets]).astype(np.int32))
-    nb = neighbour_data(run, config)
+    nb = neighbour_data(run, config, kern)
     out = hydro_sums(targets.shape[0], comm.size, fdt)
     if ntot > 0:
         hydro_kernel(tree.periodic)(local, tree, parts, sph, nb, kern, config, out)

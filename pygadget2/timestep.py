@@ -236,7 +236,7 @@ def _power_of_two_floor(ti_step):
     return ti_min
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # (bundle arguments: a call per particle is slow)
 def _physical_acceleration(i, p, s, c):
     ax = c.fac1 * p.grav_accel[i, 0]
     ay = c.fac1 * p.grav_accel[i, 1]
@@ -252,7 +252,7 @@ def _physical_acceleration(i, p, s, c):
     return math.sqrt(ax * ax + ay * ay + az * az)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # (bundle arguments: a call per particle is slow)
 def _get_timestep(i, ac, p, s, c, diag):
     """GADGET's `get_timestep(i, &aphys, 0)`: (ti_step, status); diag receives (dt,
     dt_courant*hubble_a, ac, dt0, ti_step) for the error messages."""
@@ -390,7 +390,7 @@ def kick_particles(active, steps, p, s, k, dv_out):
             _kick_gas(i, q, tstart, tend, ti_step, p, s, k, dv_out)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # (bundle arguments: a call per particle is slow)
 def _kick_gas(i, q, tstart, tend, ti_step, p, s, k, dv_out):
     tl = k.timeline
     dt_hydrokick = hydrokick_factor(tl, tstart, tend)

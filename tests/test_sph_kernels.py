@@ -167,7 +167,7 @@ def test_same_bits_at_any_thread_count(clouds):
     S, P = run.SphP, run.P
     k = density.sph_kernel(run.cfg)
     config = hydra.hydro_config(run)
-    nb = hydra.neighbour_data(run, config)
+    nb = hydra.neighbour_data(run, config, density.sph_kernel(run.cfg))
     targets = density.DensityTargets(P.pos, S.vel_pred, S.hsml)
     f1 = np.zeros(S.n, np.float32)
     hydra.local_f1(np.arange(S.n), S.arrays(), config, f1)
