@@ -32,7 +32,7 @@ from .allvars import MAXITER, gamma_of
 from .comm import export_rounds
 from .endrun import EndRun
 from .logs import c_g, c_int32, d09, print_root
-from .ngb import PACKET, nearest, packet_in_box, packet_in_box_periodic
+from .ngb import PACKET, nearest, packet_in_box, packet_in_box_periodic, run_packets
 
 # GADGET-2's spline kernel constants (allvars.h), 3D
 KERNEL_COEFF_1 = 2.546479089470
@@ -317,19 +317,18 @@ class LoopTimes:
         self.comm = 0.0
         self.imbalance = 0.0
 
-    def add_to_cpu(self, run, extra=None):
-        comm = run.comm
-        sums = [comm.reduce_sum(v) for v in (self.comp, self.comm, self.imbalance)]
-        extra_sum = comm.reduce_sum(extra) if extra is not None else None
-        if comm.rank != 0:
+    def add_to_cpu(self, run, ensure_ngb=0.0):
+        """Add the sums over the ranks (per rank) to cpu.txt's counters (`ensure_ngb`: the time
+        of density()'s repeated iterations, EnsureNgb)."""
+        sums = run.comm.reduce_sum(np.array([self.comp, self.comm, self.imbalance, ensure_ngb]))
+        if run.comm.rank != 0:
             return
         cpu = run.state.cpu
-        ntask = comm.size
-        cpu["HydCompWalk"] += sums[0] / ntask
-        cpu["HydCommSumm"] += sums[1] / ntask
-        cpu["HydImbalance"] += sums[2] / ntask
-        if extra_sum is not None:
-            cpu["EnsureNgb"] += extra_sum / ntask
+        comp, comm_time, imbalance, ngb_time = sums / run.comm.size
+        cpu["HydCompWalk"] += comp
+        cpu["HydCommSumm"] += comm_time
+        cpu["HydImbalance"] += imbalance
+        cpu["EnsureNgb"] += ngb_time
 
 
 def sph_tree(run):
@@ -394,7 +393,7 @@ def _evaluate(run, targets, tree, kern, times):
     t0 = time.perf_counter()
     local = DensityTargets(P.pos[targets], SphP.vel_pred[targets], SphP.hsml[targets])
     out = density_sums(targets.shape[0], comm.size, fdt)
-    density_kernel(tree.periodic)(local, tree, SphP.vel_pred, P.mass, kern, out)
+    run_packets(density_kernel(tree.periodic), local, tree, SphP.vel_pred, P.mass, kern, out)
     SphP.num_ngb[targets] = out.ngb
     SphP.density[targets] = out.rho
     SphP.div_vel[targets] = out.div
@@ -416,7 +415,7 @@ def _evaluate(run, targets, tree, kern, times):
         imported = DensityTargets(np.ascontiguousarray(records["pos"]), np.ascontiguousarray(records["vel"]),
                                   np.ascontiguousarray(records["hsml"]))
         res = density_sums(records.shape[0], comm.size, fdt)
-        density_kernel(tree.periodic)(imported, tree, SphP.vel_pred, P.mass, kern, res)
+        run_packets(density_kernel(tree.periodic), imported, tree, SphP.vel_pred, P.mass, kern, res)
         rec = np.zeros(records.shape[0], result_dtype(fdt))
         rec["rho"], rec["div"], rec["rot"], rec["dhsml"], rec["ngb"] = res.rho, res.div, res.rot, res.dhsml, res.ngb
         evaluated[0] += time.perf_counter() - t1

@@ -32,7 +32,7 @@ import numpy as np
 from .allvars import gamma_of
 from .comm import export_rounds
 from .density import LoopTimes, kernel_dw, sph_kernel, sph_tree
-from .ngb import PACKET, nearest, packet_pairs, packet_pairs_periodic
+from .ngb import PACKET, nearest, packet_pairs, packet_pairs_periodic, run_packets
 
 
 class HydroConfig(NamedTuple):
@@ -333,7 +333,7 @@ def hydro_force(run) -> None:
     nb = neighbour_data(run, config, kern)
     out = hydro_sums(targets.shape[0], comm.size, fdt)
     if ntot > 0:
-        hydro_kernel(tree.periodic)(local, tree, parts, sph, nb, kern, config, out)
+        run_packets(hydro_kernel(tree.periodic), local, tree, parts, sph, nb, kern, config, out)
     SphP.hydro_accel[targets] = out.acc
     SphP.dt_entropy[targets] = out.dt_entropy
     SphP.max_signal_vel[targets] = out.max_signal_vel
@@ -361,7 +361,7 @@ def _exchange(run, targets, local, out, tree, parts, sph, nb, kern, config, time
         t1 = time.perf_counter()
         imported = HydroTargets(*(np.ascontiguousarray(records[name]) for name in HydroTargets._fields))
         res = hydro_sums(records.shape[0], comm.size, fdt)
-        hydro_kernel(tree.periodic)(imported, tree, parts, sph, nb, kern, config, res)
+        run_packets(hydro_kernel(tree.periodic), imported, tree, parts, sph, nb, kern, config, res)
         rec = np.zeros(records.shape[0], result_dtype(fdt))
         rec["acc"], rec["dt_entropy"], rec["max_signal_vel"] = res.acc, res.dt_entropy, res.max_signal_vel
         evaluated[0] += time.perf_counter() - t1

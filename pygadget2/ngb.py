@@ -105,6 +105,16 @@ def lowest_bit(bits):
     return _DEBRUIJN[np.uint32(low * np.uint32(0x077CB531)) >> np.uint32(27)]
 
 
+def run_packets(kernel, *args):
+    """Call a prange-over-packets kernel with numba's dynamic scheduling, one packet at a time
+    (the work per packet varies a lot, as in the gravity walk)."""
+    old = numba.set_parallel_chunksize(1)
+    try:
+        kernel(*args)
+    finally:
+        numba.set_parallel_chunksize(old)
+
+
 def new_lists(capacity=128):
     """Empty neighbour lists of one packet: (lists (PACKET, capacity) int32, counts)."""
     return np.empty((PACKET, capacity), np.int32), np.zeros(PACKET, np.int64)

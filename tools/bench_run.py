@@ -8,16 +8,21 @@ the case's `run.json` (GADGET-2.0.7 built with mpicc -O3 on the same kind of mac
 * wall time of the whole run, and the ratio to GADGET-2's;
 * peak resident memory, and the memory per particle above the interpreter's fixed cost (the
   fixed cost is measured by the same run on a 1000-particle subset of the ICs, 1 step);
-* warm start: seconds from process start to the `Begin Step 0` line with numba's cache filled.
+* warm start: seconds from process start to the `Begin Step 0` line with numba's cache filled;
+* with `--gadget BINARY`: GADGET-2 itself run in another copy of the case directory just before,
+  so that both are timed on the same machine in the same conditions (wall and CPU seconds);
+* the time per step, and the part of it outside the tree-walk and SPH kernels (cpu.txt's
+  Total minus TreeWalk and HydCompWalk).
 
 Not a test: it measures, it does not judge.  Run it on a quiet machine:
 
-    .venv/bin/python tools/bench_run.py [--case galaxy_np1] [--threads N]
+    .venv/bin/python tools/bench_run.py [--case galaxy_np1] [--threads N] [--gadget PATH/Gadget2]
 """
 
 import argparse
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -61,8 +66,33 @@ def prepare(case: str, root: Path, ic_override=None, param_changes=None) -> Path
     return work
 
 
+def children_cpu():
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def run_gadget(binary: str, work: Path, case: str):
+    """Run GADGET-2 in `work` (mpirun -np 1); returns (wall seconds, CPU seconds)."""
+    mpirun = shutil.which("mpirun") or "mpirun"
+    cpu0, start = children_cpu(), time.perf_counter()
+    proc = subprocess.run([mpirun, "--allow-run-as-root", "-np", "1", binary, case + ".param"], cwd=work,
+                          capture_output=True, text=True)
+    wall, cpu = time.perf_counter() - start, children_cpu() - cpu0
+    if proc.returncode != 0:
+        raise SystemExit("GADGET-2 failed (%d):\n%s" % (proc.returncode, proc.stdout[-2000:]))
+    return wall, cpu
+
+
+def cpu_columns(work: Path):
+    """The last record of pygadget2's cpu.txt as {column: seconds} and the number of steps."""
+    from pygadget2.allvars import CPU_COUNTERS
+
+    lines = (work / "output" / "cpu.txt").read_text().splitlines()
+    return dict(zip(CPU_COUNTERS, (float(x) for x in lines[-1].split()))), int(lines[-2].split()[1].rstrip(",")) + 1
+
+
 def run_timed(work: Path, case: str, threads):
-    """Run pygadget2; returns (wall seconds, seconds to 'Begin Step 0', peak RSS in kB)."""
+    """Run pygadget2; returns (wall seconds, seconds to 'Begin Step 0', peak RSS in kB, CPU seconds)."""
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     env.setdefault("PYGADGET2_CACHE_DIR", str(REPO / ".pygadget2-cache"))
@@ -70,7 +100,7 @@ def run_timed(work: Path, case: str, threads):
         env["NUMBA_NUM_THREADS"] = str(threads)
     cmd = ["/usr/bin/time", "-f", "%M", sys.executable, "-u", "-m", "pygadget2",
            "--options", "Makefile.options", case + ".param"]
-    start = time.perf_counter()
+    cpu0, start = children_cpu(), time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     first_step = None
     for line in proc.stdout:
@@ -82,7 +112,7 @@ def run_timed(work: Path, case: str, threads):
     if proc.returncode != 0:
         raise SystemExit("pygadget2 failed (%d):\n%s" % (proc.returncode, stderr[-2000:]))
     rss_kb = int(stderr.strip().splitlines()[-1])
-    return wall, first_step, rss_kb
+    return wall, first_step, rss_kb, children_cpu() - cpu0
 
 
 def small_ics(case: str, n: int, dest: Path):
@@ -111,6 +141,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--case", default="galaxy_np1")
     parser.add_argument("--threads", type=int, default=None, help="numba threads (default: all cores)")
+    parser.add_argument("--gadget", default=None, help="a GADGET-2 binary to time side by side")
     args = parser.parse_args(argv)
     ref = json.loads((RUNS / args.case / "run.json").read_text())
     with tempfile.TemporaryDirectory() as tmp:
@@ -118,21 +149,30 @@ def main(argv=None):
         work = prepare(args.case, tmp / "full")
         run_timed(work, args.case, args.threads)  # fills numba's cache (if needed)
         shutil.rmtree(tmp / "full")
+        gadget = run_gadget(args.gadget, prepare(args.case, tmp / "gadget"), args.case) if args.gadget else None
         work = prepare(args.case, tmp / "full")
-        wall, first_step, rss = run_timed(work, args.case, args.threads)
+        wall, first_step, rss, cpu = run_timed(work, args.case, args.threads)
+        columns, steps = cpu_columns(work)
         n_full = int(sum(int(x) for x in _npart_of(work, args.case)))
         ic_rel, small_file, n_small = small_ics(args.case, 1000, tmp / "small.dat")
         work_small = prepare(args.case, tmp / "small", ic_override=(ic_rel, small_file),
                              param_changes={"TimeMax": "0.00390625", "MaxSizeTimestep": "0.001",
                                                                "TimeBetSnapshot": "1"})
-        _, _, rss_small = run_timed(work_small, args.case, args.threads)
+        _, _, rss_small, _ = run_timed(work_small, args.case, args.threads)
     per_particle = (rss - rss_small) * 1024.0 / (n_full - n_small)
     gadget_per_particle = ref["max_rss_kb_one_rank"] * 1024.0 / n_full
     print("pygadget2 whole-run benchmark, case %s (%d particles, %s steps in GADGET-2)"
           % (args.case, n_full, ref.get("steps")))
     print("machine: %s, %d cores, numba threads: %s" % (_cpu_name(), os.cpu_count(), args.threads or "default"))
     print("%-34s %12s %12s %8s" % ("", "pygadget2", "GADGET-2", "ratio"))
-    print("%-34s %12.1f %12.1f %8.2f" % ("wall time [s]", wall, ref["wall_s"], wall / ref["wall_s"]))
+    print("%-34s %12.1f %12.1f %8.2f" % ("wall time [s] (run.json)", wall, ref["wall_s"], wall / ref["wall_s"]))
+    if gadget:
+        print("%-34s %12.1f %12.1f %8.2f" % ("wall time [s] (side by side)", wall, gadget[0], wall / gadget[0]))
+        print("%-34s %12.1f %12.1f %8.2f" % ("CPU time [s] (side by side)", cpu, gadget[1], cpu / gadget[1]))
+    kernels = columns["TreeWalk"] + columns["HydCompWalk"]
+    print("%-34s %12.2f" % ("time per step [ms]", 1e3 * columns["Total"] / steps))
+    print("%-34s %12.2f" % ("  in tree walk + SPH loops [ms]", 1e3 * kernels / steps))
+    print("%-34s %12.2f" % ("  outside them [ms]", 1e3 * (columns["Total"] - kernels) / steps))
     print("%-34s %12.1f %12.1f %8.2f" % ("peak RSS [MB]", rss / 1024, ref["max_rss_kb_one_rank"] / 1024,
                                           rss / ref["max_rss_kb_one_rank"]))
     print("%-34s %12.1f %12s" % ("fixed cost (1000-particle run) [MB]", rss_small / 1024, "-"))
