@@ -21,6 +21,7 @@ differences formed in FLOAT; the final operations in FLOAT where GADGET-2's oper
 FLOAT (e.g. `1 / (1 + Hsml·DhsmlDensityFactor / (3·ρ))`) and in double where C promotes.
 """
 
+import functools
 import math
 import time
 from typing import NamedTuple
@@ -32,7 +33,7 @@ from .allvars import MAXITER, gamma_of
 from .comm import export_rounds
 from .endrun import EndRun
 from .logs import c_g, c_int32, d09, print_root
-from .ngb import PACKET, nearest, packet_in_box, packet_in_box_periodic, run_packets
+from .ngb import in_box, in_box_periodic, n_packets, nearest, run_packets
 
 # GADGET-2's spline kernel constants (allvars.h), 3D
 KERNEL_COEFF_1 = 2.546479089470
@@ -116,15 +117,10 @@ def density_sums(m, ntask, fdt) -> DensitySums:
                        np.zeros((m, 3), fdt), np.zeros((m, max(1, ntask)), np.uint8))
 
 
-_DENSITY_KERNELS = {}
-
-
+@functools.lru_cache(maxsize=None)
 def density_kernel(periodic):
     """The compiled density walk for PERIODIC on or off (made on first use, cached on disk)."""
-    kernel = _DENSITY_KERNELS.get(bool(periodic))
-    if kernel is None:
-        kernel = _DENSITY_KERNELS[bool(periodic)] = _make_density_kernel(bool(periodic))
-    return kernel
+    return _make_density_kernel(bool(periodic))
 
 
 def _make_density_kernel(periodic):
@@ -147,16 +143,11 @@ def _make_density_kernel(periodic):
         rot_out = out.rot
         export_flags = out.export_flags
         tpos = targets.pos
-        nt = tpos.shape[0]
-        for b in numba.prange((nt + PACKET - 1) // PACKET):
-            q0 = b * PACKET
-            m = min(PACKET, nt - q0)
-            lists = np.empty((PACKET, 128), np.int32)
-            counts = np.zeros(PACKET, np.int64)
+        for b in numba.prange(n_packets(tpos.shape[0])):
             if periodic:
-                lists = packet_in_box_periodic(tree, tpos, targets.hsml, q0, m, lists, counts, export_flags)
+                q0, m, lists, counts = in_box_periodic(tree, tpos, targets.hsml, b, export_flags)
             else:
-                lists = packet_in_box(tree, tpos, targets.hsml, q0, m, lists, counts, export_flags)
+                q0, m, lists, counts = in_box(tree, tpos, targets.hsml, b, export_flags)
             for i in range(m):
                 q = q0 + i
                 px = tpos[q, 0]

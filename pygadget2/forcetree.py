@@ -1023,15 +1023,22 @@ def update_hmax_kernel(npart, ni, hmax, father_p, hsml):
         t = no - npart
         if hsml[i] > hmax[t]:
             hmax[t] = hsml[i]
-            p = ni[t, FATHER]
-            while p >= 0:
-                tp = p - npart
-                if hmax[t] > hmax[tp]:
-                    hmax[tp] = hmax[t]
-                    t = tp
-                    p = ni[tp, FATHER]
-                else:
-                    break
+            _raise_hmax_above(npart, ni, hmax, t)
+
+
+@numba.njit(cache=True, inline="always")
+def _raise_hmax_above(npart, ni, hmax, t):
+    """The ancestors of node t take its hmax where it is larger (stopping at the first that
+    does not grow, as GADGET-2's loops do)."""
+    p = ni[t, FATHER]
+    while p >= 0:
+        tp = p - npart
+        if hmax[t] > hmax[tp]:
+            hmax[tp] = hmax[t]
+            t = tp
+            p = ni[tp, FATHER]
+        else:
+            break
 
 
 def update_hmax(tree, hsml):
@@ -1177,15 +1184,7 @@ def update_hmax_toptree_kernel(npart, ni, hmax, dni, my_start, my_last, leaf_hma
         t = dni[i] - npart
         if hmax[t] < leaf_hmax[i]:
             hmax[t] = leaf_hmax[i]
-        p = ni[t, FATHER]
-        while p >= 0:
-            tp = p - npart
-            if hmax[t] > hmax[tp]:
-                hmax[tp] = hmax[t]
-                t = tp
-                p = ni[tp, FATHER]
-            else:
-                break
+        _raise_hmax_above(npart, ni, hmax, t)
 
 
 def update_hmax_all(tree, hsml, comm) -> None:

@@ -22,6 +22,7 @@ Arithmetic as GADGET-2's (`FLOAT` locals for the target's data, sums in double):
 velocities in FLOAT.
 """
 
+import functools
 import math
 import time
 from typing import NamedTuple
@@ -32,7 +33,7 @@ import numpy as np
 from .allvars import gamma_of
 from .comm import export_rounds
 from .density import LoopTimes, kernel_dw, sph_kernel, sph_tree
-from .ngb import PACKET, nearest, packet_pairs, packet_pairs_periodic, run_packets
+from .ngb import n_packets, nearest, pairs, pairs_periodic, run_packets
 
 
 class HydroConfig(NamedTuple):
@@ -144,15 +145,10 @@ def local_f1(targets, s, c, out):
         out[k] = d / (d + np.float64(s.curl_vel[i]) + 0.0001 * cs / np.float64(s.hsml[i]) / c.fac_mu)
 
 
-_HYDRO_KERNELS = {}
-
-
+@functools.lru_cache(maxsize=None)
 def hydro_kernel(periodic):
     """The compiled hydro walk for PERIODIC on or off (made on first use, cached on disk)."""
-    kernel = _HYDRO_KERNELS.get(bool(periodic))
-    if kernel is None:
-        kernel = _HYDRO_KERNELS[bool(periodic)] = _make_hydro_kernel(bool(periodic))
-    return kernel
+    return _make_hydro_kernel(bool(periodic))
 
 
 def _make_hydro_kernel(periodic):
@@ -168,16 +164,11 @@ def _make_hydro_kernel(periodic):
         max_signal_vel_out = out.max_signal_vel
         export_flags = out.export_flags
         tpos = targets.pos
-        nt = tpos.shape[0]
-        for b in numba.prange((nt + PACKET - 1) // PACKET):
-            q0 = b * PACKET
-            m = min(PACKET, nt - q0)
-            lists = np.empty((PACKET, 128), np.int32)
-            counts = np.zeros(PACKET, np.int64)
+        for b in numba.prange(n_packets(tpos.shape[0])):
             if periodic:
-                lists = packet_pairs_periodic(tree, tpos, targets.hsml, q0, m, lists, counts, export_flags)
+                q0, m, lists, counts = pairs_periodic(tree, tpos, targets.hsml, b, export_flags)
             else:
-                lists = packet_pairs(tree, tpos, targets.hsml, q0, m, lists, counts, export_flags)
+                q0, m, lists, counts = pairs(tree, tpos, targets.hsml, b, export_flags)
             for i in range(m):
                 q = q0 + i
                 px = targets.pos[q, 0]

@@ -247,7 +247,17 @@ def _make_packet_walk(periodic, pairs):
                 no = t.ni[k, SIBLING]
         return lists
 
-    return walk
+    @numba.njit(cache=True, inline="always")
+    def packet(t, tpos, th, b, export_flags):
+        """The neighbour lists of packet b of the targets: (first target q0, targets m,
+        lists, counts), target q0+i's list being lists[i, :counts[i]]."""
+        q0 = b * PACKET
+        m = min(PACKET, tpos.shape[0] - q0)
+        counts = np.zeros(PACKET, np.int64)
+        lists = walk(t, tpos, th, q0, m, np.empty((PACKET, 128), np.int32), counts, export_flags)
+        return q0, m, lists, counts
+
+    return walk, packet
 
 
 @numba.njit(cache=True)
@@ -276,7 +286,12 @@ def _outside(d, box, boxhalf, half, reach):
     return (d + half < -reach) | (d - half > reach)
 
 
-packet_in_box = _make_packet_walk(False, False)
-packet_in_box_periodic = _make_packet_walk(True, False)
-packet_pairs = _make_packet_walk(False, True)
-packet_pairs_periodic = _make_packet_walk(True, True)
+packet_in_box, in_box = _make_packet_walk(False, False)
+packet_in_box_periodic, in_box_periodic = _make_packet_walk(True, False)
+packet_pairs, pairs = _make_packet_walk(False, True)
+packet_pairs_periodic, pairs_periodic = _make_packet_walk(True, True)
+
+
+@numba.njit(cache=True, inline="always")
+def n_packets(n_targets):
+    return (n_targets + PACKET - 1) // PACKET
