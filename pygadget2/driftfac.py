@@ -392,26 +392,26 @@ def timeline_of(run) -> Timeline:
                     tables.log_time_begin, tables.log_time_max)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _timeline_factor(tl, table, ti0, ti1):
     if tl.comoving:
         return table_factor(table, tl.log_time_begin, tl.log_time_max, tl.interval, ti0, ti1)
     return (ti1 - ti0) * tl.interval
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def drift_factor(tl, ti0, ti1):
     """`get_drift_factor(ti0, ti1)` (comoving) or the time difference (numba-callable)."""
     return _timeline_factor(tl, tl.drift, ti0, ti1)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def gravkick_factor(tl, ti0, ti1):
     """`get_gravkick_factor(ti0, ti1)` (comoving) or the time difference (numba-callable)."""
     return _timeline_factor(tl, tl.gravkick, ti0, ti1)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def hydrokick_factor(tl, ti0, ti1):
     """`get_hydrokick_factor(ti0, ti1)` (comoving) or the time difference (numba-callable)."""
     return _timeline_factor(tl, tl.hydrokick, ti0, ti1)

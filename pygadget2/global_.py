@@ -32,7 +32,7 @@ class EnergyConfig(NamedTuple):
     use_pm: bool
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _synchronised_kicks(i, p, e):
     """(gravity kick, hydro kick, entropy time) from the step midpoint of particle i to Ti_Current."""
     tl = e.timeline

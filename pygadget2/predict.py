@@ -39,7 +39,7 @@ def drift_kernel(p, s, d):
             _predict_gas(i, p, s, d)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _predict_gas(i, p, s, d):
     for k in range(3):
         if d.use_pm:
