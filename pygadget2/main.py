@@ -63,6 +63,9 @@ def main(argv=None) -> int:
         sys.stdout.write(USAGE)
         return 0
     options_file, args = split_arguments(argv)
+    # numba's OpenMP threads would otherwise spin between the parallel kernels and take the
+    # CPU from the serial parts of the step (on a busy machine the run is several times slower)
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from .comm import MPIComm
     from .system import pin_malloc_mmap_threshold
 
