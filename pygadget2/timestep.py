@@ -236,39 +236,39 @@ def _power_of_two_floor(ti_step):
     return ti_min
 
 
-@njit(cache=True, inline="always")  # (bundle arguments: a call per particle is slow)
-def _physical_acceleration(i, p, s, c):
-    ax = c.fac1 * p.grav_accel[i, 0]
-    ay = c.fac1 * p.grav_accel[i, 1]
-    az = c.fac1 * p.grav_accel[i, 2]
+@njit(cache=True, inline="always")
+def _physical_acceleration(i, grav, grav_pm, ptype, hydro, c):
+    ax = c.fac1 * grav[i, 0]
+    ay = c.fac1 * grav[i, 1]
+    az = c.fac1 * grav[i, 2]
     if c.use_pm:
-        ax += c.fac1 * p.grav_pm[i, 0]
-        ay += c.fac1 * p.grav_pm[i, 1]
-        az += c.fac1 * p.grav_pm[i, 2]
-    if p.type[i] == 0:
-        ax += c.fac2 * s.hydro_accel[i, 0]
-        ay += c.fac2 * s.hydro_accel[i, 1]
-        az += c.fac2 * s.hydro_accel[i, 2]
+        ax += c.fac1 * grav_pm[i, 0]
+        ay += c.fac1 * grav_pm[i, 1]
+        az += c.fac1 * grav_pm[i, 2]
+    if ptype[i] == 0:
+        ax += c.fac2 * hydro[i, 0]
+        ay += c.fac2 * hydro[i, 1]
+        az += c.fac2 * hydro[i, 2]
     return math.sqrt(ax * ax + ay * ay + az * az)
 
 
-@njit(cache=True, inline="always")  # (bundle arguments: a call per particle is slow)
-def _get_timestep(i, ac, p, s, c, diag):
+@njit(cache=True, inline="always")
+def _get_timestep(i, ac, ptypes, hsml, max_signal_vel, softening, c, diag):
     """GADGET's `get_timestep(i, &aphys, 0)`: (ti_step, status); diag receives (dt,
     dt_courant*hubble_a, ac, dt0, ti_step) for the error messages."""
     if ac == 0:
         ac = 1.0e-30
-    ptype = p.type[i]
+    ptype = ptypes[i]
     if c.adaptive_gas_soft and ptype == 0:
-        dt = math.sqrt(2 * c.err_tol_int * c.atime * s.hsml[i] / 2.8 / ac)
+        dt = math.sqrt(2 * c.err_tol_int * c.atime * hsml[i] / 2.8 / ac)
     else:
-        dt = math.sqrt(2 * c.err_tol_int * c.atime * c.softening_table[ptype] / ac)
+        dt = math.sqrt(2 * c.err_tol_int * c.atime * softening[ptype] / ac)
     dt_courant = 0.0
     if ptype == 0:
         if c.comoving:
-            dt_courant = 2 * c.courant_fac * c.time * s.hsml[i] / (c.fac3 * s.max_signal_vel[i])
+            dt_courant = 2 * c.courant_fac * c.time * hsml[i] / (c.fac3 * max_signal_vel[i])
         else:
-            dt_courant = 2 * c.courant_fac * s.hsml[i] / s.max_signal_vel[i]
+            dt_courant = 2 * c.courant_fac * hsml[i] / max_signal_vel[i]
         if dt_courant < dt:
             dt = dt_courant
     dt *= c.hubble_a
@@ -279,7 +279,7 @@ def _get_timestep(i, ac, p, s, c, diag):
     diag[0] = dt
     diag[1] = dt_courant * c.hubble_a
     diag[2] = ac
-    diag[3] = math.sqrt(2 * c.err_tol_int * c.atime * c.softening_table[ptype] / ac) * c.hubble_a
+    diag[3] = math.sqrt(2 * c.err_tol_int * c.atime * softening[ptype] / ac) * c.hubble_a
     if dt < c.min_size:
         if not c.nostop:
             return 0, _BELOW_MIN
@@ -307,26 +307,30 @@ def assign_new_steps(active, p, s, c, out_steps, diag):
 
     Returns (status, index of the failing particle).  out_steps[k] is the step of active[k].
     """
+    # the arrays are taken out of the bundles first (read through them in the loop, they cost
+    # numba ~0.4 us per particle, 15 times the whole step selection)
+    grav, grav_pm, ptype, hydro, hsml, msv = p.grav_accel, p.grav_pm, p.type, s.hydro_accel, s.hsml, s.max_signal_vel
+    beg, end, flex_grp, aphys_old = p.ti_begstep, p.ti_endstep, p.flex_step_grp, p.aphys_old
+    softening = c.softening_table
     for k in range(active.shape[0]):
         i = active[k]
-        aphys = _physical_acceleration(i, p, s, c)
-        ti_step, status = _get_timestep(i, aphys, p, s, c, diag)
+        aphys = _physical_acceleration(i, grav, grav_pm, ptype, hydro, c)
+        ti_step, status = _get_timestep(i, aphys, ptype, hsml, msv, softening, c, diag)
         if status != _OK:
             return status, i
         ti_step = _power_of_two_floor(ti_step)
-        old_step = p.ti_endstep[i] - p.ti_begstep[i]
+        old_step = end[i] - beg[i]
         if c.flexsteps:
-            ti_grp = p.flex_step_grp[i] % c.present_max_step
+            ti_grp = flex_grp[i] % c.present_max_step
             ti_grp = (ti_grp // c.present_min_step) * c.present_min_step
-            ti_step = (((p.ti_endstep[i] + ti_grp + ti_step) // ti_step) * ti_step
-                       - (p.ti_endstep[i] + ti_grp))
+            ti_step = ((end[i] + ti_grp + ti_step) // ti_step) * ti_step - (end[i] + ti_grp)
         else:
-            if c.pseudosymmetric and p.type[i] != 0:
-                if p.ti_endstep[i] > p.ti_begstep[i]:
+            if c.pseudosymmetric and ptype[i] != 0:
+                if end[i] > beg[i]:
                     ti_step = _pseudosymmetric_step(i, ti_step, aphys, old_step, p, s, c, diag)
-                p.aphys_old[i] = aphys
+                aphys_old[i] = aphys
             if c.synchronization:
-                if ti_step > old_step and ((1 << 28) - p.ti_endstep[i]) % ti_step > 0:
+                if ti_step > old_step and ((1 << 28) - end[i]) % ti_step > 0:
                     ti_step = old_step
         if c.ti_current == (1 << 28):
             ti_step = 0
@@ -340,7 +344,7 @@ def assign_new_steps(active, p, s, c, out_steps, diag):
 def _pseudosymmetric_step(i, ti_step, aphys, old_step, p, s, c, diag):
     apred = aphys + ((aphys - p.aphys_old[i]) / old_step) * ti_step
     if abs(apred - aphys) < 0.5 * aphys:
-        ti_step2, _ = _get_timestep(i, apred, p, s, c, diag)
+        ti_step2, _ = _get_timestep(i, apred, p.type, s.hsml, s.max_signal_vel, c.softening_table, c, diag)
         ti_step2 = _power_of_two_floor(ti_step2)
         if ti_step2 < ti_step:
             apred = _aphys_for_step(ti_step, p.type[i], c)
@@ -375,47 +379,46 @@ def kick_particles(active, steps, p, s, k, dv_out):
     update, and the FLOAT `dv` is what is added to the FLOAT velocity, as in GADGET-2.
     """
     tl = k.timeline
+    # the arrays are taken out of the bundles first: read through the bundles inside the gas
+    # branch they cost numba ~0.6 us per particle (17 times the whole kick)
+    beg, end, vel, grav, grav_pm, ptype = p.ti_begstep, p.ti_endstep, p.vel, p.grav_accel, p.grav_pm, p.type
+    hydro, vel_pred, entropy, dt_entropy, density = s.hydro_accel, s.vel_pred, s.entropy, s.dt_entropy, s.density
     for q in range(active.shape[0]):
         i = active[q]
         ti_step = steps[q]
-        tstart = (p.ti_begstep[i] + p.ti_endstep[i]) // 2
-        tend = p.ti_endstep[i] + ti_step // 2
+        tstart = (beg[i] + end[i]) // 2
+        tend = end[i] + ti_step // 2
         dt_gravkick = gravkick_factor(tl, tstart, tend)
-        p.ti_begstep[i] = p.ti_endstep[i]
-        p.ti_endstep[i] = p.ti_begstep[i] + ti_step
+        beg[i] = end[i]
+        end[i] = beg[i] + ti_step
         for d in range(3):
-            dv_out[q, d] = p.grav_accel[i, d] * dt_gravkick
-            p.vel[i, d] = p.vel[i, d] + dv_out[q, d]
-        if p.type[i] == 0:
-            _kick_gas(i, q, tstart, tend, ti_step, p, s, k, dv_out)
-
-
-@njit(cache=True, inline="always")  # (bundle arguments: a call per particle is slow)
-def _kick_gas(i, q, tstart, tend, ti_step, p, s, k, dv_out):
-    tl = k.timeline
-    dt_hydrokick = hydrokick_factor(tl, tstart, tend)
-    dt_gravkick2 = gravkick_factor(tl, p.ti_begstep[i], tend)
-    dt_hydrokick2 = hydrokick_factor(tl, p.ti_begstep[i], tend)
-    for d in range(3):
-        dv_out[q, d] = dv_out[q, d] + s.hydro_accel[i, d] * dt_hydrokick
-        p.vel[i, d] = p.vel[i, d] + s.hydro_accel[i, d] * dt_hydrokick
-        s.vel_pred[i, d] = (p.vel[i, d] - dt_gravkick2 * p.grav_accel[i, d]
-                            - dt_hydrokick2 * s.hydro_accel[i, d])
-        if k.use_pm:
-            s.vel_pred[i, d] = s.vel_pred[i, d] + p.grav_pm[i, d] * k.dt_gravkick_b
-    dt_entr = (tend - tstart) * tl.interval
-    if s.dt_entropy[i] * dt_entr > -0.5 * s.entropy[i]:
-        s.entropy[i] = s.entropy[i] + s.dt_entropy[i] * dt_entr
-    else:
-        s.entropy[i] = s.entropy[i] * 0.5
-    if k.min_egy_spec != 0:
-        minentropy = k.min_egy_spec * k.gamma_minus1 / (s.density[i] * k.a3inv) ** k.gamma_minus1
-        if s.entropy[i] < minentropy:
-            s.entropy[i] = minentropy
-            s.dt_entropy[i] = 0
-    dt_entr = (ti_step // 2) * tl.interval
-    if s.entropy[i] + s.dt_entropy[i] * dt_entr < 0.5 * s.entropy[i]:
-        s.dt_entropy[i] = -0.5 * s.entropy[i] / dt_entr
+            dv_out[q, d] = grav[i, d] * dt_gravkick
+            vel[i, d] = vel[i, d] + dv_out[q, d]
+        if ptype[i] != 0:
+            continue
+        # SPH: the hydro kick, VelPred at the new step's start, the entropy
+        dt_hydrokick = hydrokick_factor(tl, tstart, tend)
+        dt_gravkick2 = gravkick_factor(tl, beg[i], tend)
+        dt_hydrokick2 = hydrokick_factor(tl, beg[i], tend)
+        for d in range(3):
+            dv_out[q, d] = dv_out[q, d] + hydro[i, d] * dt_hydrokick
+            vel[i, d] = vel[i, d] + hydro[i, d] * dt_hydrokick
+            vel_pred[i, d] = vel[i, d] - dt_gravkick2 * grav[i, d] - dt_hydrokick2 * hydro[i, d]
+            if k.use_pm:
+                vel_pred[i, d] = vel_pred[i, d] + grav_pm[i, d] * k.dt_gravkick_b
+        dt_entr = (tend - tstart) * tl.interval
+        if dt_entropy[i] * dt_entr > -0.5 * entropy[i]:
+            entropy[i] = entropy[i] + dt_entropy[i] * dt_entr
+        else:
+            entropy[i] = entropy[i] * 0.5
+        if k.min_egy_spec != 0:
+            minentropy = k.min_egy_spec * k.gamma_minus1 / math.pow(density[i] * k.a3inv, k.gamma_minus1)
+            if entropy[i] < minentropy:
+                entropy[i] = minentropy
+                dt_entropy[i] = 0
+        dt_entr = (ti_step // 2) * tl.interval  # no overcooling in the prediction to the step's end
+        if entropy[i] + dt_entropy[i] * dt_entr < 0.5 * entropy[i]:
+            dt_entropy[i] = -0.5 * entropy[i] / dt_entr
 
 
 # --------------------------------------------------------------------------------------
