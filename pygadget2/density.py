@@ -324,9 +324,9 @@ class LoopTimes:
 
 def sph_tree(run):
     """The NgbTree of the current tree and particles."""
-    from . import ngb
+    from . import domain, ngb
 
-    box = ngb.periodic_box(run.cfg, run.params.BoxSize) if run.cfg.PERIODIC else (0.0, 0.0, 0.0)
+    box = domain.periodic_box(run) if run.cfg.PERIODIC else (0.0, 0.0, 0.0)
     domain_task = run.domain.domain_task if run.domain is not None else None
     return ngb.ngb_tree(run.tree, run.P, run.SphP.hsml, domain_task, bool(run.cfg.PERIODIC), box)
 
@@ -371,8 +371,7 @@ def density(run) -> None:
         iteration += 1
         print_root(run, "ngb iteration %d: need to repeat for %s particles.\n" % (iteration, d09(ntot)))
         if iteration > MAXITER:
-            sys_print = "failed to converge in neighbour iteration in density()\n"
-            raise EndRun(1155, sys_print, collective=False)
+            raise EndRun(1155, "failed to converge in neighbour iteration in density()\n", collective=False)
     times.add_to_cpu(run, (t_ngb1 - t_ngb0) if iteration > 0 else 0.0)
 
 

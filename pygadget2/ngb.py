@@ -77,12 +77,6 @@ def node_extent(nf, numnodes, out):
             out[k, 2 * d + 1] = nf[k, C0 + d] + half
 
 
-def periodic_box(cfg, boxsize):
-    """GADGET's boxSize_X/Y/Z: BoxSize, times LONG_X/Y/Z where set."""
-    factors = (cfg.LONG_X, cfg.LONG_Y, cfg.LONG_Z)
-    return tuple(float(boxsize) * float(f) if f else float(boxsize) for f in factors)
-
-
 @numba.njit(cache=True, inline="always")
 def nearest(d, box, half):
     """NGB_PERIODIC_X: the nearest periodic image of a (double) coordinate difference."""
@@ -113,11 +107,6 @@ def run_packets(kernel, *args):
         kernel(*args)
     finally:
         numba.set_parallel_chunksize(old)
-
-
-def new_lists(capacity=128):
-    """Empty neighbour lists of one packet: (lists (PACKET, capacity) int32, counts)."""
-    return np.empty((PACKET, capacity), np.int32), np.zeros(PACKET, np.int64)
 
 
 def _make_packet_walk(periodic, pairs):
