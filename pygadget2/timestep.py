@@ -422,7 +422,7 @@ def kick_particles(active, steps, p, s, k, dv_out):
         else:
             entropy[i] = entropy[i] * 0.5
         if k.min_egy_spec != 0:
-            minentropy = k.min_egy_spec * k.gamma_minus1 / (density[i] * k.a3inv) ** k.gamma_minus1
+            minentropy = k.min_egy_spec * k.gamma_minus1 / math.pow(density[i] * k.a3inv, k.gamma_minus1)
             if entropy[i] < minentropy:
                 entropy[i] = minentropy
                 dt_entropy[i] = 0

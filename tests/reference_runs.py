@@ -18,6 +18,7 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 REFERENCE_RUNS = SHARED / "reference" / "runs"
 REFERENCE_ICS = SHARED / "reference" / "ICs"
+MPIEXEC = str(Path(sys.executable).parent / "mpiexec")
 
 
 @dataclass
@@ -81,7 +82,7 @@ def run_in(case: str, workdir: Path, args, extra_env=None, timeout=1200, ranks=1
     head = ["-m", "pygadget2"] if script is None else list(script)
     command = [sys.executable] + head + ["--options", "Makefile.options"] + [str(a) for a in args]
     if ranks > 1:
-        command = [str(Path(sys.executable).parent / "mpiexec"), "-n", str(ranks)] + command
+        command = [MPIEXEC, "-n", str(ranks)] + command
         env.setdefault("NUMBA_NUM_THREADS", "1")
     proc = subprocess.run(command, cwd=workdir, env=env, capture_output=True, text=True, timeout=timeout)
     return CaseRun(case, workdir, proc.returncode, proc.stdout, proc.stderr)

@@ -1,0 +1,286 @@
+"""Neighbour search on the gravity tree: GADGET-2's `ngb.c` (`ngb_treefind_variable`,
+`ngb_treefind_pairs`) (spec: algorithms.md SPH section; options.md PERIODIC, LONG_X/Y/Z).
+
+GADGET-2 finds SPH neighbours with a range search on the gravity tree itself: nodes are skipped
+when their cube does not overlap the search cube (the pairwise search widens the cube of a node
+by the node's largest smoothing length `hmax` beyond the target's, and that of a particle by its
+own Hsml), particles of type > 0 are passed over, and a pseudo-particle (a top-level leaf of
+another rank) marks that rank for export.  The walk follows the tree's `nextnode` / `sibling`
+links, so the neighbours come in the tree's depth-first order, and the sums over them are
+formed in GADGET-2's order.
+
+Here PACKET consecutive targets walk the tree together: a node is tested for every target
+whose walk would reach it (a bit mask per node: the targets that opened its parent), and
+opened if any of them opens it; a particle is given to the targets that reached it and whose
+cube holds it.  For each target this is exactly its own walk (the same tests on the same
+nodes, the same particles in the same order), but the nodes near the top are visited once per
+packet instead of once per target.  The neighbours of each target go to a list that grows as
+needed: there is no MAX_NGB limit.  (Only a search whose cube holds more than MAX_NGB = 20000
+gas particles would have its candidates reordered by GADGET-2's `ngb_clear_buf`; that is not
+reproduced.)
+
+Arithmetic as in GADGET-2: the search cube `center ± hsml` (and `± (hsml + hdiff)`) is formed
+in FLOAT, the node extent `center ± 0.5·len` in double; periodic distances are mapped to the
+nearest image in double.
+"""
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from .forcetree import C0, C1, C2, FATHER, LEN, NEXTNODE, SIBLING
+
+
+class NgbTree(NamedTuple):
+    """What the neighbour search reads of a tree and of the local particles."""
+
+    extent: np.ndarray  # double (numnodes, 6): centre -/+ 0.5 len per dimension (`node_extent`)
+    nf: np.ndarray  # FLOAT (max_nodes, 8): node centre C0..C2 and LEN (forcetree layout)
+    ni: np.ndarray  # int32 (max_nodes, 4): SIBLING, NEXTNODE, FATHER
+    hmax: np.ndarray  # FLOAT (max_nodes,): largest Hsml below each node
+    nextnode: np.ndarray  # int32: Nextnode of the particles, then of the pseudo-particles
+    father: np.ndarray  # int32 (npart,): the node holding each particle
+    leaf_node: np.ndarray  # int64: the node of each top-level leaf (a pseudo-particle's father)
+    domain_task: np.ndarray  # int64: rank of each top-level leaf
+    pos: np.ndarray  # FLOAT (npart, 3)
+    ptype: np.ndarray  # int32 (npart,)
+    hsml: np.ndarray  # FLOAT (n_gas,): Hsml of the local gas
+    box: np.ndarray  # double (3,): periodic box per dimension (LONG_X/Y/Z applied)
+    boxhalf: np.ndarray  # double (3,)
+    npart: int
+    max_nodes: int
+    periodic: bool
+
+
+def ngb_tree(tree, P, hsml, domain_task, periodic=False, box=(0.0, 0.0, 0.0)) -> NgbTree:
+    """The NgbTree of `tree` (a forcetree.Tree on the particles `P`), Hsml `hsml`."""
+    if domain_task is None:
+        domain_task = np.zeros(max(1, tree.domain_node_index.shape[0]), np.int64)
+    box = np.asarray(box, np.float64)
+    npart = tree.npart
+    extent = np.empty((max(tree.numnodes, 1), 6))
+    node_extent(tree.nf, tree.numnodes, extent)
+    return NgbTree(extent, tree.nf, tree.ni, tree.hmax, tree.nextnode_p, tree.father_p,
+                   np.asarray(tree.domain_node_index, np.int64), np.asarray(domain_task, np.int64),
+                   P.pos[:npart], P.type[:npart], hsml, box, 0.5 * box, npart, tree.max_nodes,
+                   bool(periodic))
+
+
+@numba.njit(cache=True)
+def node_extent(nf, numnodes, out):
+    """The double values GADGET-2's tests form of a node: centre - 0.5 len, centre + 0.5 len."""
+    for k in range(numnodes):
+        half = 0.5 * nf[k, LEN]
+        for d in range(3):
+            out[k, 2 * d] = nf[k, C0 + d] - half
+            out[k, 2 * d + 1] = nf[k, C0 + d] + half
+
+
+@numba.njit(cache=True, inline="always")
+def nearest(d, box, half):
+    """NGB_PERIODIC_X: the nearest periodic image of a (double) coordinate difference."""
+    if d > half:
+        return d - box
+    if d < -half:
+        return d + box
+    return d
+
+
+PACKET = 32  # targets that walk together (the bits of a uint32 mask)
+_DEBRUIJN = np.array([0, 1, 28, 2, 29, 14, 24, 3, 30, 22, 20, 15, 25, 17, 4, 8,
+                      31, 27, 13, 23, 21, 19, 16, 7, 26, 12, 18, 6, 11, 5, 10, 9], np.int64)
+
+
+@numba.njit(cache=True, inline="always")
+def lowest_bit(bits):
+    """Index of the lowest set bit of a non-zero uint32."""
+    low = bits & (~bits + np.uint32(1))
+    return _DEBRUIJN[np.uint32(low * np.uint32(0x077CB531)) >> np.uint32(27)]
+
+
+def run_packets(kernel, *args):
+    """Call a prange-over-packets kernel with numba's dynamic scheduling, one packet at a time
+    (the work per packet varies a lot, as in the gravity walk)."""
+    old = numba.set_parallel_chunksize(1)
+    try:
+        kernel(*args)
+    finally:
+        numba.set_parallel_chunksize(old)
+
+
+def _make_packet_walk(periodic, pairs):
+    """The range search of one packet for one setting of PERIODIC and of the search kind
+    (compile-time constants of the closure: a run-time branch on them slows the walk down
+    several times).  `pairs`: GADGET-2's `ngb_treefind_pairs`, else `ngb_treefind_variable`."""
+
+    @numba.njit(cache=True, inline="always")
+    def walk(t, tpos, th, q0, m, lists, counts, export_flags):
+        """The neighbours of targets q0 .. q0+m-1 (m <= PACKET; centres `tpos`, half sides
+        `th`, FLOAT) in tree order: target q0+i gets lists[i, :counts[i]].  Pseudo-particles
+        reached by target q set export_flags[q, task].  Returns the lists (grown if needed)."""
+        npart = t.npart
+        first_pseudo = npart + t.max_nodes
+        cx = np.empty(PACKET, tpos.dtype)
+        cy = np.empty(PACKET, tpos.dtype)
+        cz = np.empty(PACKET, tpos.dtype)
+        h = np.empty(PACKET, tpos.dtype)
+        for i in range(PACKET):
+            q = q0 + (i if i < m else 0)  # unused lanes copy the first target; masked out
+            cx[i] = tpos[q, 0]
+            cy[i] = tpos[q, 1]
+            cz[i] = tpos[q, 2]
+            h[i] = th[q]
+        zero = h[0] - h[0]
+        smin0 = cx - h
+        smin1 = cy - h
+        smin2 = cz - h
+        smax0 = cx + h
+        smax1 = cy + h
+        smax2 = cz + h
+        # the cube as doubles for the node tests of the fixed-size search (exact conversions)
+        dmin0 = smin0.astype(np.float64)
+        dmin1 = smin1.astype(np.float64)
+        dmin2 = smin2.astype(np.float64)
+        dmax0 = smax0.astype(np.float64)
+        dmax1 = smax1.astype(np.float64)
+        dmax2 = smax2.astype(np.float64)
+        valid = np.uint32((1 << m) - 1)
+        opened = np.empty(max(t.extent.shape[0], 1), np.uint32)  # targets that opened each node
+        for i in range(PACKET):
+            counts[i] = 0
+        longest = 0  # no list is longer than this
+        no = npart
+        while no >= 0:
+            if no < npart:  # a particle
+                p = no
+                no = t.nextnode[p]
+                if t.ptype[p] > 0:
+                    continue
+                bits = np.uint32(0)
+                x = t.pos[p, 0]
+                y = t.pos[p, 1]
+                z = t.pos[p, 2]
+                hp = t.hsml[p] if pairs else zero
+                for i in range(PACKET):
+                    hdiff = zero
+                    if pairs:
+                        hdiff = hp - h[i]
+                        if hdiff < 0:
+                            hdiff = zero
+                    if periodic:
+                        reach = h[i] + hdiff
+                        fail = (_outside(np.float64(x - cx[i]), t.box[0], t.boxhalf[0], 0.0, reach)
+                                | _outside(np.float64(y - cy[i]), t.box[1], t.boxhalf[1], 0.0, reach)
+                                | _outside(np.float64(z - cz[i]), t.box[2], t.boxhalf[2], 0.0, reach))
+                    elif pairs:
+                        fail = ((x < smin0[i] - hdiff) | (x > smax0[i] + hdiff) | (y < smin1[i] - hdiff)
+                                | (y > smax1[i] + hdiff) | (z < smin2[i] - hdiff) | (z > smax2[i] + hdiff))
+                    else:
+                        fail = ((x < smin0[i]) | (x > smax0[i]) | (y < smin1[i])
+                                | (y > smax1[i]) | (z < smin2[i]) | (z > smax2[i]))
+                    bits |= np.uint32(1 - np.uint32(fail)) << np.uint32(i)
+                bits &= opened[t.father[p] - npart]
+                if bits:
+                    if longest == lists.shape[1]:  # a list may be full: grow them all
+                        lists, longest = _grown(lists, counts)
+                    for i in range(PACKET):  # branch-free: store in every list, count where set
+                        lists[i, counts[i]] = p
+                        counts[i] += (bits >> np.uint32(i)) & np.uint32(1)
+                    longest += 1
+                continue
+            if no >= first_pseudo:  # another rank's top-level leaf
+                leaf = no - first_pseudo
+                bits = opened[t.leaf_node[leaf] - npart]
+                while bits:
+                    i = lowest_bit(bits)
+                    bits ^= np.uint32(1) << np.uint32(i)
+                    export_flags[q0 + i, t.domain_task[leaf]] = 1
+                no = t.nextnode[no - t.max_nodes]
+                continue
+            k = no - npart
+            father = t.ni[k, FATHER]
+            reached = valid if father < 0 else opened[father - npart]
+            hm = t.hmax[k] if pairs else zero
+            e0 = t.extent[k, 0]
+            e1 = t.extent[k, 1]
+            e2 = t.extent[k, 2]
+            e3 = t.extent[k, 3]
+            e4 = t.extent[k, 4]
+            e5 = t.extent[k, 5]
+            half = 0.5 * t.nf[k, LEN]
+            bits = np.uint32(0)
+            for i in range(PACKET):
+                hdiff = zero
+                if pairs:
+                    hdiff = hm - h[i]
+                    if hdiff < 0:
+                        hdiff = zero
+                if periodic:
+                    reach = h[i] + hdiff
+                    fail = (_outside(np.float64(t.nf[k, C0] - cx[i]), t.box[0], t.boxhalf[0], half, reach)
+                            | _outside(np.float64(t.nf[k, C1] - cy[i]), t.box[1], t.boxhalf[1], half, reach)
+                            | _outside(np.float64(t.nf[k, C2] - cz[i]), t.box[2], t.boxhalf[2], half, reach))
+                elif pairs:
+                    fail = ((e1 < smin0[i] - hdiff) | (e0 > smax0[i] + hdiff) | (e3 < smin1[i] - hdiff)
+                            | (e2 > smax1[i] + hdiff) | (e5 < smin2[i] - hdiff) | (e4 > smax2[i] + hdiff))
+                else:
+                    fail = ((e1 < dmin0[i]) | (e0 > dmax0[i]) | (e3 < dmin1[i])
+                            | (e2 > dmax1[i]) | (e5 < dmin2[i]) | (e4 > dmax2[i]))
+                bits |= np.uint32(1 - np.uint32(fail)) << np.uint32(i)
+            bits &= reached
+            opened[k] = bits
+            if bits:
+                no = t.ni[k, NEXTNODE]
+            else:
+                no = t.ni[k, SIBLING]
+        return lists
+
+    @numba.njit(cache=True, inline="always")
+    def packet(t, tpos, th, b, export_flags):
+        """The neighbour lists of packet b of the targets: (first target q0, targets m,
+        lists, counts), target q0+i's list being lists[i, :counts[i]]."""
+        q0 = b * PACKET
+        m = min(PACKET, tpos.shape[0] - q0)
+        counts = np.zeros(PACKET, np.int64)
+        lists = walk(t, tpos, th, q0, m, np.empty((PACKET, 128), np.int32), counts, export_flags)
+        return q0, m, lists, counts
+
+    return walk, packet
+
+
+@numba.njit(cache=True)
+def _grown(lists, counts):
+    """(lists, longest): the lists with twice the room if the longest is full.  Explicit loops:
+    numba's parfor pass turns array expressions here into checks that fail."""
+    longest = 0
+    for i in range(counts.shape[0]):
+        if counts[i] > longest:
+            longest = counts[i]
+    if longest < lists.shape[1]:
+        return lists, longest
+    grown = np.empty((lists.shape[0], 2 * lists.shape[1]), np.int32)
+    for i in range(lists.shape[0]):
+        for n in range(longest):
+            grown[i, n] = lists[i, n]
+    return grown, longest
+
+
+@numba.njit(cache=True, inline="always")
+def _outside(d, box, boxhalf, half, reach):
+    """The periodic test of one dimension: the nearest image of the (double) difference `d`
+    of an item of half extent `half` lies beyond `reach` (FLOAT, `-reach` formed in FLOAT as
+    GADGET-2's `-hsml - hdiff`)."""
+    d = nearest(d, box, boxhalf)
+    return (d + half < -reach) | (d - half > reach)
+
+
+packet_in_box, in_box = _make_packet_walk(False, False)
+packet_in_box_periodic, in_box_periodic = _make_packet_walk(True, False)
+packet_pairs, pairs = _make_packet_walk(False, True)
+packet_pairs_periodic, pairs_periodic = _make_packet_walk(True, True)
+
+
+@numba.njit(cache=True, inline="always")
+def n_packets(n_targets):
+    return (n_targets + PACKET - 1) // PACKET
