@@ -61,7 +61,7 @@ def build_tree(run):
     cfg = run.cfg
     st = run.state
     run.tree = None  # free the old tree first: GADGET-2 reuses its node storage, so should the peak memory
-    tree = _build_growing(run)
+    tree = build_growing(run, run.P, gas_hsml(run))
     forcetree.update_pseudoparticles(tree, run.comm, st.force_softening, cfg.UNEQUALSOFTENINGS,
                                      cfg.ADAPTIVE_GRAVSOFT_FORGAS)
     forcetree.flag_local(tree)
@@ -73,26 +73,27 @@ def build_tree(run):
 MAX_NODES_PER_ITEM = 20  # beyond this many nodes per particle the tree cannot be a real one
 
 
-def _build_growing(run):
-    """`force_treebuild_single` with MaxNodes raised (by half, on this rank) where GADGET-2
+def build_growing(run, particles, hsml):
+    """`force_treebuild_single` of `particles` (all local ones, or the gas alone for
+    ngb_treebuild) with MaxNodes raised (by half, on this rank) where GADGET-2
     stops with `maximum number of tree-nodes reached`: the same tree, GravCost restored to its
     value before the failed attempt.  A tree that needs more than MAX_NODES_PER_ITEM nodes per
     particle is not growing for lack of room but for particles at identical positions
     (NOTREERND): that keeps GADGET-2's error."""
     cfg = run.cfg
     st = run.state
-    grav_cost = run.P.grav_cost.copy()
-    limit = MAX_NODES_PER_ITEM * (run.P.n + run.domain.n_topnodes) + 1000
+    grav_cost = particles.grav_cost.copy()
+    limit = MAX_NODES_PER_ITEM * (particles.n + run.domain.n_topnodes) + 1000
     while True:
         try:
             return forcetree.force_treebuild(
-                run.P, gas_hsml(run), run.n_gas, run.domain, st.force_softening, run.rnd_table,
+                particles, hsml, run.n_gas, run.domain, st.force_softening, run.rnd_table,
                 run.alloc.max_nodes, cfg.UNEQUALSOFTENINGS, cfg.ADAPTIVE_GRAVSOFT_FORGAS, cfg.NOTREERND,
                 rank=run.comm.rank)
         except forcetree.TreeFull:
             if run.alloc.max_nodes >= limit:
                 raise
-            run.P.grav_cost[:] = grav_cost
+            particles.grav_cost[:] = grav_cost
             old = run.alloc.max_nodes
             run.alloc.max_nodes = min(limit, int(old * 1.5) + 100)
             print("pygadget2: task %d: maximum number %d of tree-nodes reached (TreeAllocFactor %g); "

@@ -117,15 +117,13 @@ def _reset_gas(run) -> None:
 def ngb_treebuild(run) -> None:
     """`ngb_treebuild()`: the gravity tree of the local gas particles alone (GADGET-2's
     `force_treebuild(N_gas)`), for the first smoothing lengths and densities."""
-    from . import forcetree
+    from . import forcetree, gravtree
 
     print_root(run, "Begin Ngb-tree construction.\n")
     cfg = run.cfg
     st = run.state
     gas = run.P.take(slice(0, run.n_gas))  # views: the tiny-node re-routing updates P.grav_cost
-    tree = forcetree.force_treebuild(gas, run.sph_arrays().hsml, run.n_gas, run.domain, st.force_softening,
-                                     run.rnd_table, run.alloc.max_nodes, cfg.UNEQUALSOFTENINGS,
-                                     cfg.ADAPTIVE_GRAVSOFT_FORGAS, cfg.NOTREERND, rank=run.comm.rank)
+    tree = gravtree.build_growing(run, gas, run.sph_arrays().hsml)
     forcetree.update_pseudoparticles(tree, run.comm, st.force_softening, cfg.UNEQUALSOFTENINGS,
                                      cfg.ADAPTIVE_GRAVSOFT_FORGAS)
     forcetree.flag_local(tree)
