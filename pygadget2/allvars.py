@@ -382,6 +382,8 @@ class Run:
     logs: Any = None  # the open log files (energy/info/timings/cpu), rank 0 only
     tree: Any = None  # the current gravity tree (forcetree.Tree), rebuilt when flagged
     domain: Any = None  # the last domain decomposition (domain.DomainState)
+    ewald: Any = None  # ewald.EwaldTables (PERIODIC without PMGRID, or with FORCETEST)
+    pm: Any = None  # longrange.PMState (PMGRID): split scales, mesh regions, Green's functions
 
     @property
     def n_gas(self) -> int:

@@ -210,7 +210,7 @@ def begrun(run) -> None:
 
         refuse_unimplemented(run)  # before any output file is opened (and truncated)
     if cfg.PERIODIC and (not cfg.PMGRID or cfg.FORCETEST):
-        from .forcetree import ewald_init
+        from .ewald import ewald_init
 
         ewald_init(run)
     open_outputfiles(run)

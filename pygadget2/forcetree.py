@@ -36,6 +36,7 @@ Kernels (pure numba functions of arrays):
 The driver :func:`force_treebuild` makes a :class:`Tree` from the Run.
 """
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -44,6 +45,7 @@ import numpy as np
 
 from .allvars import BITS_PER_DIMENSION, MAXTOPNODES, RNDTABLE
 from .endrun import EndRun
+from .ewald import NO_TABLES, ewald_corr, ewald_pot_corr
 from .peano import daughter_shifts, leaf_of_key_shift, peano_hilbert_key
 from .rng import rnd_index
 
@@ -560,6 +562,24 @@ def spline_potential_factor(u):
             + u * u * (10.666666666667 + u * (-16.0 + u * (9.6 - 2.133333333333 * u))))
 
 
+NTAB = 1000  # length of the short-range (erfc) tables of the TreePM walk
+_NO_TYPES = np.zeros(6)
+_NO_TABLE = np.zeros(NTAB, np.float32)
+
+
+@numba.njit(cache=True)
+def shortrange_tables():
+    """`force_treeallocate`'s float tables of the TreePM split: for u = 3/NTAB·(i + ½),
+    erfc(u) + 2u/√π·exp(−u²) (force) and erfc(u) (potential)."""
+    force = np.empty(NTAB, np.float32)
+    potential = np.empty(NTAB, np.float32)
+    for i in range(NTAB):
+        u = 3.0 / NTAB * (i + 0.5)
+        force[i] = math.erfc(u) + 2.0 * u / math.sqrt(math.pi) * math.exp(-u * u)
+        potential[i] = math.erfc(u)
+    return force, potential
+
+
 class WalkTargets(NamedTuple):
     """The targets of a walk: local particles, or particles imported from other ranks."""
 
@@ -589,6 +609,16 @@ class WalkParams(NamedTuple):
     theta: float  # ErrTolTheta (0: the relative criterion)
     boxsize: float
     block: int  # targets per work item of the parallel loop
+    # TreePM (short-range walk): per target type the cut-off Rcut, Rcut² and the table factor
+    # 0.5/Asmth·(NTAB/3.0) (Asmth[1]/Rcut[1] for the PLACEHIGHRESREGION types), the erfc tables
+    rcut: np.ndarray = _NO_TYPES
+    rcut2: np.ndarray = _NO_TYPES
+    asmthfac: np.ndarray = _NO_TYPES
+    shortrange_force: np.ndarray = _NO_TABLE
+    shortrange_pot: np.ndarray = _NO_TABLE
+    # periodic tree without PMGRID: the scaled Ewald tables and 2·EN/BoxSize
+    ewald_table: np.ndarray = NO_TABLES.table
+    fac_intp: float = 0.0
 
 
 class WalkResults(NamedTuple):
@@ -596,6 +626,7 @@ class WalkResults(NamedTuple):
     pot: np.ndarray  # (m,) double
     cost: np.ndarray  # (m,) int64 interactions
     export_flags: np.ndarray  # (m, NTask) uint8
+    ewald_cost: np.ndarray  # (m,) int64 interactions of the Ewald-correction walk
 
 
 class WalkFlags(NamedTuple):
@@ -608,6 +639,8 @@ class WalkFlags(NamedTuple):
     relative: bool = False
     mode: int = 0
     pseudo: bool = True
+    ewald: bool = False  # PERIODIC without PMGRID: the Ewald correction (second walk / potcorr)
+    shortrange: bool = False  # PMGRID: force_treeevaluate(_potential)_shortrange
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -626,13 +659,17 @@ def _nearest(d, periodic, boxsize, boxhalf):
 # data (and the few products the opening tests form from them, computed as the tests compute
 # them), with the links as int32 in the same row.  A particle row has x, y, z, m in the
 # columns of a node's s, mass, so the distance is formed before the particle/node branch.
+# The short-range and Ewald walks also need the node length itself: their rows are wider.
 WS0, WS1, WS2, WMASS, WOPEN_REL, WLIM, WC0, WC1, WC2, WOPEN_BH = range(10)
 WROW = 12  # doubles per row; int32 columns of the int view:
 WBITFLAGS, WSIBLING, WNEXTNODE, WPTYPE = 20, 21, 22, 23  # a particle's next item is in WSIBLING
+WLEN = 12  # len (FLOAT, exact) in the rows of WROW_WIDE doubles
+WROW_WIDE = 14
 
 
 @numba.njit(cache=True, parallel=True)
 def _fill_walk_arrays(npart, numnodes, nf, ni, pos, mass, ptype, nextnode_p, w, wi):
+    wide = w.shape[1] > WLEN
     for t in numba.prange(numnodes):
         ln = nf[t, LEN]
         m = np.float64(nf[t, MASS])
@@ -647,6 +684,8 @@ def _fill_walk_arrays(npart, numnodes, nf, ni, pos, mass, ptype, nextnode_p, w, 
         w[r, WC1] = nf[t, C1]
         w[r, WC2] = nf[t, C2]
         w[r, WOPEN_BH] = ln * ln
+        if wide:
+            w[r, WLEN] = ln
         wi[r, WBITFLAGS] = ni[t, BITFLAGS]
         wi[r, WSIBLING] = ni[t, SIBLING]
         wi[r, WNEXTNODE] = ni[t, NEXTNODE]
@@ -659,36 +698,40 @@ def _fill_walk_arrays(npart, numnodes, nf, ni, pos, mass, ptype, nextnode_p, w, 
         wi[i, WPTYPE] = ptype[i]
 
 
-def walk_arrays(tree, P):
+def walk_arrays(tree, P, wide=False):
     """(w, wi): the rows the walk reads (see above) and their int32 view, from the current
-    tree and particle positions (the tree may have been drifted since it was built)."""
+    tree and particle positions (the tree may have been drifted since it was built); `wide`
+    rows also hold the node length (short-range and Ewald walks)."""
     if tree.npart + tree.max_nodes + tree.domain_node_index.shape[0] >= 2 ** 31:
         raise EndRun(1, "pygadget2: more than 2^31 tree items (particles + nodes) are not "
                         "supported by the tree walk\n", collective=False)
-    w = aligned_zeros((tree.npart + max(tree.numnodes, 1), WROW), np.float64)
+    w = aligned_zeros((tree.npart + max(tree.numnodes, 1), WROW_WIDE if wide else WROW), np.float64)
     wi = w.view(np.int32)
     _fill_walk_arrays(tree.npart, tree.numnodes, tree.nf, tree.ni, P.pos, P.mass, P.type,
                       tree.nextnode_p, w, wi)
     return w, wi
 
 
-def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True):
+def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True, ewald=False,
+                      shortrange=False):
     """The parallel walk over a list of targets, compiled for one option set: the flags are
     compile-time constants of the closure, so their branches vanish (numba caches each option
     set separately; the closure must capture nothing but these plain flags, or its cache key
     would change from one process to the next).  `pseudo`: the tree may hold pseudo-particles
-    (top-level leaves of other ranks)."""
+    (top-level leaves of other ranks).  `shortrange`: the TreePM walk (Rcut box test, erfc
+    table factor, interactions beyond the table dropped); `ewald`: the Ewald correction (the
+    correction walk after each force walk, `m·potcorr` per potential interaction)."""
 
     @numba.njit(cache=True, parallel=True, error_model="numpy")
     def walk_kernel(targets, tree, params, results):
         """For each target q of the WalkTargets `targets` (position, type, gas softening `soft`
         (ADAPTIVE_GRAVSOFT_FORGAS), OldAcc): one walk of the WalkTree `tree`, GADGET's
-        `force_treeevaluate` (or `force_treeevaluate_potential` if `want_pot`) with
-        `aold = ErrTolForceAcc·OldAcc` and `theta` = ErrTolTheta (BH criterion unless
-        `relative`).  `mode` 0 = local targets (pseudo-particles set
-        `export_flags[q, task] = 1`), 1 = imported targets.  Results go to the WalkResults
-        `results`: acc / pot / cost (the number of interactions, -1 signals the
-        endrun(986/988) of a massive node without softening type)."""
+        `force_treeevaluate` (or `force_treeevaluate_potential` if `want_pot`; the
+        `_shortrange` variants with `shortrange`) with `aold = ErrTolForceAcc·OldAcc` and
+        `theta` = ErrTolTheta (BH criterion unless `relative`).  `mode` 0 = local targets
+        (pseudo-particles set `export_flags[q, task] = 1`), 1 = imported targets.  Results go
+        to the WalkResults `results`: acc / pot / cost (the number of interactions, -1 signals
+        the endrun(986/988) of a massive node without softening type) / ewald_cost."""
         tpos, ttype, tsoft, toldacc = targets.pos, targets.type, targets.soft, targets.old_acc
         w, wi, maxsoft, hsml, fsoft = tree.w, tree.wi, tree.maxsoft, tree.hsml, tree.fsoft
         nextnode_pseudo, domain_task = tree.nextnode_pseudo, tree.domain_task
@@ -696,6 +739,7 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
         errtolforceacc, theta, boxsize, block = (params.err_tol_force_acc, params.theta,
                                                  params.boxsize, params.block)
         acc, pot, cost, export_flags = results.acc, results.pot, results.cost, results.export_flags
+        ewald_cost = results.ewald_cost
         m = tpos.shape[0]
         nblocks = (m + block - 1) // block
         hpair_t, hraise_t, hinv_t, h3inv_t = _softening_tables(fsoft)
@@ -717,6 +761,13 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                 h3inv = h3inv_t[ptype]
                 export_row = export_flags[q]
                 boxhalf = 0.5 * boxsize
+                rcut = 0.0
+                rcut2 = 0.0
+                asmthfac = 0.0
+                if shortrange:
+                    rcut = params.rcut[ptype]
+                    rcut2 = params.rcut2[ptype]
+                    asmthfac = params.asmthfac[ptype]
                 ax = 0.0
                 ay = 0.0
                 az = 0.0
@@ -766,6 +817,12 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                             if (bf & 3) == 1:
                                 no = wi[t, WSIBLING]
                                 continue
+                        if shortrange:
+                            if want_pot or r2 > rcut2:  # the potential walk tests every node
+                                if _outside_rcut(w[t, WC0] - px, w[t, WC1] - py, w[t, WC2] - pz,
+                                                 rcut + 0.5 * w[t, WLEN], periodic, boxsize, boxhalf):
+                                    no = wi[t, WSIBLING]
+                                    continue
                         if not relative:
                             if w[t, WOPEN_BH] > r2 * theta * theta:
                                 no = wi[t, WNEXTNODE]
@@ -810,12 +867,24 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                                 continue
                     r = np.sqrt(r2)
                     if want_pot:
-                        if r >= h:
+                        if shortrange:
+                            tabindex = np.int64(r * asmthfac)
+                            if tabindex < NTAB:
+                                fac = np.float64(params.shortrange_pot[tabindex])
+                                if r >= h:
+                                    pot_ -= fac * mass / r
+                                else:
+                                    if unequal and adaptive:
+                                        h_inv = 1.0 / h
+                                    pot_ += fac * mass * h_inv * spline_potential_factor(r * h_inv)
+                        elif r >= h:
                             pot_ -= mass / r
                         else:
                             if unequal and adaptive:
                                 h_inv = 1.0 / h
                             pot_ += mass * h_inv * spline_potential_factor(r * h_inv)
+                        if ewald:
+                            pot_ += mass * ewald_pot_corr(dx, dy, dz, params.ewald_table, params.fac_intp)
                     else:
                         if r >= h:
                             fac = mass / (r2 * r)
@@ -824,6 +893,11 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                                 h_inv = 1.0 / h
                                 h3_inv = h_inv * h_inv * h_inv
                             fac = mass * h3_inv * spline_force_factor(r * h_inv)
+                        if shortrange:
+                            tabindex = np.int64(asmthfac * r)
+                            if tabindex >= NTAB:
+                                continue
+                            fac *= np.float64(params.shortrange_force[tabindex])
                         ax += dx * fac
                         ay += dy * fac
                         az += dz * fac
@@ -834,9 +908,104 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                     acc[q, 0] = ax
                     acc[q, 1] = ay
                     acc[q, 2] = az
+                    if ewald and nint >= 0:
+                        ex, ey, ez, ecost = _ewald_walk(px, py, pz, aold, w, wi, nextnode_pseudo,
+                                                        domain_task, export_row, npart, max_nodes, theta,
+                                                        boxsize, params.ewald_table, params.fac_intp,
+                                                        relative, mode, pseudo)
+                        acc[q, 0] = acc[q, 0] + ex  # FLOAT tree sum + double correction, as C
+                        acc[q, 1] = acc[q, 1] + ey
+                        acc[q, 2] = acc[q, 2] + ez
+                        ewald_cost[q] = ecost
                 cost[q] = nint
 
     return walk_kernel
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _outside_rcut(dxx, dyy, dzz, eff_dist, periodic, boxsize, boxhalf):
+    """The short-range walks' test: a node whose (nearest-image) centre is further than
+    `eff_dist` = Rcut + len/2 from the target in some coordinate is skipped."""
+    d = _nearest(dxx, periodic, boxsize, boxhalf)
+    if d < -eff_dist or d > eff_dist:
+        return True
+    d = _nearest(dyy, periodic, boxsize, boxhalf)
+    if d < -eff_dist or d > eff_dist:
+        return True
+    d = _nearest(dzz, periodic, boxsize, boxhalf)
+    return d < -eff_dist or d > eff_dist
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _wrap_once(u, boxsize, boxhalf):
+    if u > boxhalf:
+        u -= boxsize
+    if u < -boxhalf:
+        u += boxsize
+    return u
+
+
+@numba.njit(cache=True, nogil=True)
+def _ewald_walk(px, py, pz, aold, w, wi, nextnode_pseudo, domain_task, export_row, npart, max_nodes,
+                theta, boxsize, table, fac_intp, relative, mode, pseudo):
+    """GADGET's `force_treeevaluate_ewald_correction` for one target: (Σ ax, ay, az, cost).
+    A node the force walk would open is still used when it lies entirely on one side of the
+    periodic boundary (`|nearest(centre − x)| ≤ (BoxSize − len)/2` per coordinate) and is not
+    larger than 0.2·BoxSize."""
+    boxhalf = 0.5 * boxsize
+    ax = 0.0
+    ay = 0.0
+    az = 0.0
+    count = 0
+    no = npart
+    while no >= 0:
+        if pseudo:
+            if no >= npart + max_nodes:
+                if mode == 0:
+                    export_row[domain_task[no - (npart + max_nodes)]] = 1
+                no = nextnode_pseudo[no - (npart + max_nodes)]
+                continue
+        t = np.uint64(no)
+        dx = _nearest(w[t, WS0] - px, True, boxsize, boxhalf)
+        dy = _nearest(w[t, WS1] - py, True, boxsize, boxhalf)
+        dz = _nearest(w[t, WS2] - pz, True, boxsize, boxhalf)
+        mass = w[t, WMASS]
+        if no < npart:
+            no = wi[t, WSIBLING]
+        else:
+            bf = wi[t, WBITFLAGS]
+            r2 = dx * dx + dy * dy + dz * dz
+            openflag = False
+            if not relative:
+                if w[t, WOPEN_BH] > r2 * theta * theta:
+                    openflag = True
+            elif w[t, WOPEN_REL] > r2 * r2 * aold:
+                openflag = True
+            else:
+                lim = w[t, WLIM]
+                if abs(w[t, WC0] - px) < lim:
+                    if abs(w[t, WC1] - py) < lim:
+                        if abs(w[t, WC2] - pz) < lim:
+                            openflag = True
+            if openflag:
+                ln = w[t, WLEN]
+                edge = 0.5 * (boxsize - ln)
+                if (abs(_wrap_once(w[t, WC0] - px, boxsize, boxhalf)) > edge
+                        or abs(_wrap_once(w[t, WC1] - py, boxsize, boxhalf)) > edge
+                        or abs(_wrap_once(w[t, WC2] - pz, boxsize, boxhalf)) > edge
+                        or ln > 0.20 * boxsize):
+                    no = wi[t, WNEXTNODE]
+                    continue
+            no = wi[t, WSIBLING]
+            if mode == 1:
+                if bf & 1:
+                    continue
+        cx, cy, cz = ewald_corr(dx, dy, dz, table, fac_intp)
+        ax += mass * cx
+        ay += mass * cy
+        az += mass * cz
+        count += 1
+    return ax, ay, az, count
 
 
 @numba.njit(cache=True)
@@ -866,10 +1035,11 @@ _WALK_KERNELS = {}
 WALK_BLOCK = 16  # targets per work item of the parallel walk
 
 
-def walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True):
+def walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True, ewald=False,
+                shortrange=False):
     """The compiled walk for these switches (made on first use, cached on disk by numba)."""
     key = (bool(unequal), bool(adaptive), bool(periodic), bool(want_pot), bool(relative),
-           int(mode), bool(pseudo))
+           int(mode), bool(pseudo), bool(ewald), bool(shortrange))
     kernel = _WALK_KERNELS.get(key)
     if kernel is None:
         kernel = _WALK_KERNELS[key] = _make_walk_kernel(*key)
@@ -897,24 +1067,32 @@ def local_targets(P, targets, hsml=None, n_gas=0, adaptive=False) -> WalkTargets
     return WalkTargets(tpos, np.asarray(ttype, np.int32), tsoft, toldacc)
 
 
-def walk_tree(tree, P, fsoft, hsml=None, n_gas=0, domain_task=None) -> WalkTree:
+def walk_tree(tree, P, fsoft, hsml=None, n_gas=0, domain_task=None, wide=False) -> WalkTree:
     """The WalkTree of `tree` for the current particle positions (one per force computation:
-    local and imported targets walk the same copy)."""
+    local and imported targets walk the same copy); `wide` for the short-range and Ewald
+    walks (:func:`needs_wide_rows`)."""
     if hsml is None or n_gas == 0:
         hsml, n_gas = np.zeros(0, P.pos.dtype), 0
     if domain_task is None:
         domain_task = np.zeros(max(1, tree.domain_node_index.shape[0]), np.int64)
-    w, wi = walk_arrays(tree, P)
+    w, wi = walk_arrays(tree, P, wide)
     return WalkTree(w, wi, tree.maxsoft, tree.nextnode_p[tree.npart:], hsml,
                     np.asarray(domain_task, np.int64), np.asarray(fsoft, np.float64),
                     tree.npart, tree.max_nodes, int(n_gas))
 
 
 def walk_flags(cfg, tree, want_pot, theta, mode=0) -> WalkFlags:
-    """The WalkFlags of an option set for a walk with opening angle `theta` (0 = relative)."""
+    """The WalkFlags of an option set for a walk with opening angle `theta` (0 = relative):
+    with PMGRID the short-range walk, PERIODIC without PMGRID the Ewald-corrected one."""
     return WalkFlags(unequal=bool(cfg.UNEQUALSOFTENINGS), adaptive=bool(cfg.ADAPTIVE_GRAVSOFT_FORGAS),
                      periodic=bool(cfg.PERIODIC), want_pot=bool(want_pot), relative=float(theta) == 0.0,
-                     mode=int(mode), pseudo=has_pseudo_particles(tree))
+                     mode=int(mode), pseudo=has_pseudo_particles(tree),
+                     ewald=bool(cfg.PERIODIC) and not cfg.PMGRID, shortrange=bool(cfg.PMGRID))
+
+
+def needs_wide_rows(flags: WalkFlags) -> bool:
+    """Whether the walk reads the node length (short-range and Ewald walks)."""
+    return bool(flags.shortrange or (flags.ewald and not flags.want_pot))
 
 
 def walk(view: WalkTree, targets: WalkTargets, params: WalkParams, flags: WalkFlags, ntask=1,
@@ -924,7 +1102,7 @@ def walk(view: WalkTree, targets: WalkTargets, params: WalkParams, flags: WalkFl
     later astype, half the memory)."""
     m = targets.pos.shape[0]
     results = WalkResults(np.zeros((m, 3), acc_dtype), np.zeros(m, np.float64), np.zeros(m, np.int64),
-                          np.zeros((m, max(1, ntask)), np.uint8))
+                          np.zeros((m, max(1, ntask)), np.uint8), np.zeros(m, np.int64))
     kernel = walk_kernel(*flags)
     old_chunk = numba.set_parallel_chunksize(1)
     try:

@@ -98,10 +98,19 @@ def active_mask(run):
     return mask
 
 
-def check_periodic(run):
-    if run.cfg.PERIODIC and not run.cfg.PMGRID:
-        raise EndRun(1, "pygadget2: PERIODIC without PMGRID needs the Ewald correction, which is "
-                        "not implemented yet.\n", collective=True)
+def walk_params(run, theta) -> forcetree.WalkParams:
+    """The WalkParams of a gravity walk of the Run: accuracy, opening angle, box, and the
+    short-range split (PMGRID) or the Ewald tables (PERIODIC without PMGRID)."""
+    cfg = run.cfg
+    extra = {}
+    if cfg.PMGRID:
+        from .longrange import shortrange_walk_fields
+
+        extra = shortrange_walk_fields(run)
+    elif cfg.PERIODIC:
+        extra = dict(ewald_table=run.ewald.table, fac_intp=float(run.ewald.fac_intp))
+    return forcetree.WalkParams(float(run.params.ErrTolForceAcc), float(theta), float(run.params.BoxSize),
+                                forcetree.WALK_BLOCK, **extra)
 
 
 # --------------------------------------------------------------------------------------------
@@ -126,6 +135,7 @@ class GravityWalk:
         self.timecomm = 0.0
         self.timeimbalance = 0.0
         self.costtotal = 0.0
+        self.ewaldtotal = 0.0  # interactions of the Ewald-correction walks (timings "(...)")
         self.nexport = 0
         self.iterations = 0
 
@@ -141,17 +151,19 @@ def walk_with_exports(run, targets, want_pot, stats: GravityWalk):
     fdt = P.pos.dtype
     hsml = gas_hsml(run)
     theta = st.err_tol_theta
-    view = forcetree.walk_tree(run.tree, P, st.force_softening, hsml, run.n_gas, run.domain.domain_task)
-    params = forcetree.WalkParams(float(run.params.ErrTolForceAcc), float(theta),
-                                  float(run.params.BoxSize), forcetree.WALK_BLOCK)
+    flags = forcetree.walk_flags(cfg, run.tree, want_pot, theta, 0)
+    view = forcetree.walk_tree(run.tree, P, st.force_softening, hsml, run.n_gas, run.domain.domain_task,
+                               wide=forcetree.needs_wide_rows(flags))
+    params = walk_params(run, theta)
     t0 = time.perf_counter()
     local = forcetree.walk(view, forcetree.local_targets(P, targets, hsml, run.n_gas, cfg.ADAPTIVE_GRAVSOFT_FORGAS),
-                           params, forcetree.walk_flags(cfg, run.tree, want_pot, theta, 0), comm.size, fdt)
+                           params, flags, comm.size, fdt)
     stats.timetree += time.perf_counter() - t0
-    values = local.pot.astype(fdt) if want_pot else local.acc
-    cost = local.cost.astype(np.float32)
-    stats.costtotal += float(local.cost.sum())
     _check_cost(local.cost)
+    values = local.pot.astype(fdt) if want_pot else local.acc
+    cost = (local.cost + local.ewald_cost).astype(np.float32)  # GravCost = tree + Ewald interactions
+    stats.costtotal += float(local.cost.sum())
+    stats.ewaldtotal += float(local.ewald_cost.sum())
     if comm.size > 1:
         t0 = time.perf_counter()
         comm.barrier()
@@ -175,14 +187,14 @@ def walk_with_exports(run, targets, want_pot, stats: GravityWalk):
         imported = forcetree.WalkTargets(np.ascontiguousarray(records["pos"]), np.ascontiguousarray(ttype),
                                          np.ascontiguousarray(records["soft"]),
                                          np.ascontiguousarray(records["old_acc"]))
-        res = forcetree.walk(view, imported, params, forcetree.walk_flags(cfg, run.tree, want_pot, theta, 1),
-                             comm.size, fdt)
+        res = forcetree.walk(view, imported, params, flags._replace(mode=1), comm.size, fdt)
         _check_cost(res.cost)
         out = np.zeros(records.shape[0], result_dtype(fdt))
         out["acc"] = res.acc
         out["pot"] = res.pot
-        out["ninteractions"] = res.cost
+        out["ninteractions"] = res.cost + res.ewald_cost
         stats.costtotal += float(res.cost.sum())
+        stats.ewaldtotal += float(res.ewald_cost.sum())
         stats.timetree += time.perf_counter() - t1
         return out
 
@@ -227,7 +239,6 @@ def tree_force_once(run):
     ntot = int(comm.allreduce_sum(int(targets.size)))
     stats = GravityWalk()
     if not cfg.NOGRAVITY:
-        check_periodic(run)
         if root:
             print("Begin tree force.", flush=True)
         acc, cost = walk_with_exports(run, targets, False, stats)
@@ -277,6 +288,7 @@ def _write_timings(run, ntot, stats: GravityWalk):
     times = comm.gather(stats.timetree)
     comms = comm.gather(stats.timecomm)
     costs = comm.gather(stats.costtotal)
+    ewalds = comm.gather(stats.ewaldtotal)
     nodes = comm.gather(run.tree.numnodes if run.tree is not None else 0)
     nparts = comm.gather(run.P.n)
     nexport = comm.reduce_sum(stats.nexport)
@@ -299,7 +311,7 @@ def _write_timings(run, ntot, stats: GravityWalk):
             + "max. nodes: %d, filled: %s\n" % (maxnodes, c_g(filled))
             + "part/sec=%s | %s  ia/part=%s (%s)\n" % (
                 c_g(ntot / (sumt + 1.0e-20)), c_g(c_div(ntot, maxt * ntask)),
-                c_g(c_div(_sequential(costs), ntot)), c_g(c_div(0.0, ntot)))
+                c_g(c_div(_sequential(costs), ntot)), c_g(c_div(_sequential(ewalds), ntot)))
             + "\n")
     if run.logs is not None:
         run.logs.write("timings", text)

@@ -18,7 +18,9 @@ What GADGET-2 does, and is reproduced here:
   `GravAccelDirect`, own rank first, then the other ranks in GADGET's hypercube order
   (`rank ^ 1, rank ^ 2, ...`).  Then [comoving, not PERIODIC] `+= 0.5 H² Ω0 / G · Pos`,
   `*= G`, [non-comoving] `+= ΩΛ H² · Pos`.
-* PERIODIC (nearest image plus Ewald correction) is not implemented yet and is refused.
+* PERIODIC: the nearest image (repeated box shifts) and the Ewald correction `m·ewald_corr(d)`
+  for every pair with `u > 1e-5` (the tables of `ewald.ewald_init`, built in begrun also with
+  PMGRID when FORCETEST is set); the comoving Hubble term is not added.
 * NOGRAVITY: GADGET-2 does not compile with FORCETEST (the direct-sum code uses variables
   declared only without NOGRAVITY); here the test is skipped (options.md: "FORCETEST direct
   sums skipped").
@@ -36,6 +38,7 @@ import numpy as np
 from .comm import hypercube_partners
 from .endrun import EndRun
 from .logs import c_div, c_g
+from .ewald import NO_TABLES, ewald_corr
 from .forcetree import spline_force_factor
 from .rng import random_numbers_for
 
@@ -43,13 +46,17 @@ from .rng import random_numbers_for
 # --- kernel -----------------------------------------------------------------------------
 @numba.njit(parallel=True, cache=True)
 def direct_accelerations(target_pos, target_soft_type, source_pos, source_mass, source_type,
-                         force_softening):
+                         force_softening, boxsize=0.0, ewald_table=NO_TABLES.table, fac_intp=0.0):
     """Softened direct-summation accelerations (without G) of targets due to sources.
 
     `target_soft_type[k]` is the type whose ForceSoftening enters `max(h_source, h_target)`
     for target k.  Arithmetic in double in GADGET's operation order; returns (n_targets, 3)
-    float64.  Pure function of its arrays.
+    float64.  With `boxsize` > 0 (PERIODIC): the nearest image (repeated shifts) and, for
+    `u = r/h > 1e-5`, `m·ewald_corr(d)` added after each pair force, as
+    `force_treeevaluate_direct` does.  Pure function of its arrays.
     """
+    periodic = boxsize > 0
+    boxhalf = 0.5 * boxsize
     ntarget = target_pos.shape[0]
     nsource = source_pos.shape[0]
     acc = np.zeros((ntarget, 3))
@@ -69,6 +76,10 @@ def direct_accelerations(target_pos, target_soft_type, source_pos, source_mass, 
             dx = source_pos[i, 0] - px
             dy = source_pos[i, 1] - py
             dz = source_pos[i, 2] - pz
+            if periodic:
+                dx = _wrap_all(dx, boxsize, boxhalf)
+                dy = _wrap_all(dy, boxsize, boxhalf)
+                dz = _wrap_all(dz, boxsize, boxhalf)
             r2 = dx * dx + dy * dy + dz * dz
             r = np.sqrt(r2)
             u = r * h_inv
@@ -81,10 +92,25 @@ def direct_accelerations(target_pos, target_soft_type, source_pos, source_mass, 
             ax += dx * fac
             ay += dy * fac
             az += dz * fac
+            if periodic and u > 1.0e-5:
+                cx, cy, cz = ewald_corr(dx, dy, dz, ewald_table, fac_intp)
+                ax += m * cx
+                ay += m * cy
+                az += m * cz
         acc[k, 0] = ax
         acc[k, 1] = ay
         acc[k, 2] = az
     return acc
+
+
+@numba.njit(cache=True, inline="always")
+def _wrap_all(d, boxsize, boxhalf):
+    """`while(d > boxhalf) d -= boxsize; while(d < -boxhalf) d += boxsize;`"""
+    while d > boxhalf:
+        d -= boxsize
+    while d < -boxhalf:
+        d += boxsize
+    return d
 
 
 # --- helpers ----------------------------------------------------------------------------
@@ -121,6 +147,13 @@ def _gather_sources(run):
     return parts
 
 
+def _periodic_args(run):
+    """(BoxSize, scaled Ewald table, fac_intp) for the direct sums of PERIODIC runs, else ()."""
+    if not run.cfg.PERIODIC:
+        return ()
+    return float(run.params.BoxSize), run.ewald.table, float(run.ewald.fac_intp)
+
+
 def _direct_sums(run, targets, unequal_softenings):
     """FLOAT GravAccelDirect (before G and vacuum terms) of the local `targets`, and the
     time spent in the summation."""
@@ -141,7 +174,7 @@ def _direct_sums(run, targets, unequal_softenings):
         else:
             soft_type = np.full(targets.size, first_type, np.int32)
         t0 = second()
-        partial = direct_accelerations(target_pos, soft_type, pos, mass, types, soft)
+        partial = direct_accelerations(target_pos, soft_type, pos, mass, types, soft, *_periodic_args(run))
         timetree += second() - t0
         total += partial.astype(float_dtype)  # FLOAT Acc added to FLOAT GravAccelDirect
     return total, timetree
@@ -154,7 +187,7 @@ def _add_background_terms(run, targets, acc):
     params = run.params
     pos = P.pos[targets].astype(np.float64)
     dtype = acc.dtype
-    if params.ComovingIntegrationOn:
+    if params.ComovingIntegrationOn and not run.cfg.PERIODIC:
         fac1 = 0.5 * units.Hubble * units.Hubble * params.Omega0 / units.G
         acc = (acc.astype(np.float64) + fac1 * pos).astype(dtype)
     acc = (acc.astype(np.float64) * units.G).astype(dtype)
@@ -173,8 +206,8 @@ def format_forcetest_lines(run, targets, with_pm: bool) -> str:
     lines = []
     for i in targets:
         values = [*P.pos[i], *P.grav_accel_direct[i], *P.grav_accel[i]]
-        if with_pm:
-            values += [float(P.grav_pm[i, k]) + float(P.grav_accel[i, k]) for k in range(3)]
+        if with_pm:  # GravPM + GravAccel in FLOAT, as the C expression
+            values += [P.grav_pm[i, k] + P.grav_accel[i, k] for k in range(3)]
         lines.append(head % int(P.type[i]) + "".join(" " + c_g(v) for v in values) + "\n")
     return "".join(lines)
 
@@ -216,9 +249,6 @@ def gravity_forcetest(run) -> int:
         return 0
     if cfg.PMGRID and run.state.pm_ti_endstep != run.state.ti_current:
         return 0
-    if cfg.PERIODIC:
-        raise EndRun(1, "pygadget2: FORCETEST with PERIODIC (Ewald-corrected direct sums) is not "
-                        "implemented yet.\n")
     if run.params.ComovingIntegrationOn:
         from . import gravtree
 

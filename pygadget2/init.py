@@ -26,8 +26,6 @@ def refuse_unimplemented(run) -> None:
     missing = []
     if cfg.PMGRID:
         missing.append("PMGRID (TreePM long-range force)")
-    if cfg.PERIODIC and not cfg.PMGRID:
-        missing.append("PERIODIC without PMGRID (Ewald-corrected tree)")
     if cfg.MAKEGLASS:
         missing.append("MAKEGLASS")
     if missing:

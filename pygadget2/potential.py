@@ -2,10 +2,11 @@
 logs.md §7.5).
 
 `compute_potential(run)`: comoving → set_softenings; rebuild the tree if flagged; a potential
-walk (same opening criteria as the force walk, `forcetree.walk` with `want_pot`) for
+walk (same opening criteria as the force walk, `forcetree.walk` with `want_pot`; the
+short-range variant with PMGRID, `m·potcorr` per interaction for PERIODIC without PMGRID) for
 every particle; then, in GADGET's order and with FLOAT rounding at each store:
 `Potential += Mass/SofteningTable[type]` (self term), the comoving periodic constant, `*= G`,
-(PM potentials: later issues), the vacuum terms `−0.5·Ω0·H0²·|x|²` (comoving, not PERIODIC) or
+the PM potentials (`longrange.long_range_potential`), the vacuum terms `−0.5·Ω0·H0²·|x|²` (comoving, not PERIODIC) or
 `−0.5·ΩΛ·H0²·|x|²` (non-comoving, if ΩΛ ≠ 0).  NOGRAVITY: all potentials 0.
 Time goes to the cpu counter Potential (tree construction also to TreeConstruction).
 """
@@ -35,7 +36,6 @@ def compute_potential(run):
     if root:
         print("Start computation of potential for all particles...", flush=True)
     gravtree.rebuild_if_flagged(run)
-    gravtree.check_periodic(run)
     phi, _cost = gravtree.walk_with_exports(run, np.arange(P.n), True, gravtree.GravityWalk())
     G = float(run.units.G)
     hubble = float(run.units.Hubble)
@@ -45,6 +45,12 @@ def compute_potential(run):
         phi = (phi.astype(np.float64)
                - 2.8372975 * np.power(P.mass.astype(np.float64), 2.0 / 3) * const).astype(fdt)
     phi = (phi.astype(np.float64) * G).astype(fdt)
+    if cfg.PMGRID:
+        from .longrange import long_range_potential
+
+        P.potential[:] = phi
+        long_range_potential(run)  # adds the PM potentials (the tree is rebuilt afterwards)
+        phi = P.potential.copy()
     if comoving:
         if not cfg.PERIODIC:
             fac = -0.5 * float(p.Omega0) * hubble * hubble
