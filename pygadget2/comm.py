@@ -13,7 +13,9 @@ Two implementations with the same methods:
 Besides the reductions, the layer offers the two patterns GADGET-2's physics is built from:
 
 * :meth:`Comm.sendrecv_records` – a pairwise exchange with one partner (the domain
-  decomposition's particle exchange, in GADGET-2's partner order);
+  decomposition's particle exchange, in GADGET-2's partner order); :meth:`Comm.sendrecv_array`
+  the same for plain arrays (the PM mesh patches and slabs), :meth:`Comm.alltoallv_array` the
+  all-to-all of array slices (the slab transposes of the parallel FFT);
 * :func:`export_rounds` – GADGET-2's export/import scheme of the tree walks (`gravtree.c`,
   `potential.c`, `density.c`, `hydra.c`): targets whose walk touched another rank's domain
   are sent there in bunches limited by the communication buffer, walked there, and the
@@ -83,6 +85,9 @@ class SerialComm:
         return [np.array(per_rank[0], copy=True)]
 
     def sendrecv_records(self, records, partner, template):
+        raise RuntimeError("SerialComm has no partner to exchange with")
+
+    def sendrecv_array(self, array, partner):
         raise RuntimeError("SerialComm has no partner to exchange with")
 
     def abort(self, code):
@@ -198,6 +203,18 @@ class MPIComm:
         from mpi4py import MPI
 
         self._comm.Sendrecv([_as_bytes(records), MPI.BYTE], dest=partner, recvbuf=[_as_bytes(out), MPI.BYTE],
+                            source=partner)
+        return out
+
+    def sendrecv_array(self, array, partner):
+        """Send the numpy array `array` to `partner` and receive the array it sends (same
+        dtype, flattened): one pairwise exchange of mesh data (the PM slab transfers)."""
+        array = np.ascontiguousarray(array)
+        count = self._comm.sendrecv(int(array.size), dest=partner, source=partner)
+        out = np.empty(count, array.dtype)
+        from mpi4py import MPI
+
+        self._comm.Sendrecv([_as_bytes(array), MPI.BYTE], dest=partner, recvbuf=[_as_bytes(out), MPI.BYTE],
                             source=partner)
         return out
 

@@ -24,8 +24,8 @@ def refuse_unimplemented(run) -> None:
     """Stop with a clear message if the option set needs physics pygadget2 does not have yet."""
     cfg = run.cfg
     missing = []
-    if cfg.PMGRID:
-        missing.append("PMGRID (TreePM long-range force)")
+    if cfg.PMGRID and (not cfg.PERIODIC or cfg.PLACEHIGHRESREGION):
+        missing.append("non-periodic PMGRID / PLACEHIGHRESREGION")
     if cfg.MAKEGLASS:
         missing.append("MAKEGLASS")
     if missing:

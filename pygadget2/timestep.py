@@ -132,7 +132,7 @@ def find_dt_displacement_constraint(run, hfac: float) -> float:
     if not p.ComovingIntegrationOn:
         return dt_displacement
     P = run.P
-    vel = P.vel.astype(np.float64)
+    vel = P.vel  # Vel·Vel summed in FLOAT (C: float products and sums), then added in double
     v2 = vel[:, 0] * vel[:, 0] + vel[:, 1] * vel[:, 1] + vel[:, 2] * vel[:, 2]
     v_local = np.zeros(6)
     count_local = np.zeros(6, np.int64)
@@ -146,13 +146,13 @@ def find_dt_displacement_constraint(run, hfac: float) -> float:
     v_sum = run.comm.allreduce_sum(v_local)
     min_mass = run.comm.allreduce_min(min_local)
     count = run.comm.allreduce_sum(count_local)
-    rho_crit = 3 * run.units.Hubble * run.units.Hubble / (8 * math.pi * run.units.G)
+    hubble = run.units.Hubble
     asmth = 0.0
     for t in range(6):
         if count[t] == 0:
             continue
         omega = p.OmegaBaryon if t == 0 else p.Omega0 - p.OmegaBaryon
-        dmean = (min_mass[t] / (omega * rho_crit)) ** (1.0 / 3)
+        dmean = math.pow(min_mass[t] / (omega * 3 * hubble * hubble / (8 * math.pi * run.units.G)), 1.0 / 3)
         rms = math.sqrt(v_sum[t] / count[t])
         dt = p.MaxRMSDisplacementFac * hfac * dmean / rms
         asmth = _pm_smoothing_scale(run, t)
@@ -169,7 +169,7 @@ def find_dt_displacement_constraint(run, hfac: float) -> float:
 def _pm_smoothing_scale(run, ptype: int) -> float:
     if not run.cfg.PMGRID:
         return 0.0
-    asmth = run.extra.get("asmth", (0.0, 0.0))
+    asmth = run.pm.asmth
     if run.cfg.PLACEHIGHRESREGION and ((1 << ptype) & run.cfg.PLACEHIGHRESREGION):
         return asmth[1]
     return asmth[0]
@@ -435,8 +435,15 @@ def advance_and_find_timesteps(run) -> None:
         st.dt_displacement = p.MaxSizeTimestep
     elif st.flag_full_step or st.dt_displacement == 0:
         st.dt_displacement = find_dt_displacement_constraint(run, hubble_a * atime * atime)
-    if cfg.PMGRID or cfg.MAKEGLASS:
-        raise EndRun(1, "pygadget2: PMGRID/MAKEGLASS kicks are not implemented yet.\n")
+    dt_gravkick_b = 0.0
+    if cfg.PMGRID:
+        dt_gravkick_b = _pm_kick_b_before(run)
+        if st.pm_ti_endstep == st.ti_current:  # no tree-node kicks: the tree is rebuilt next time
+            st.num_forces_since_last_domain_decomp = int(1 + st.tot_num_part * float(p.TreeDomainUpdateFrequency))
+    if cfg.MAKEGLASS:
+        from .glass import glass_displacement
+
+        glass_displacement(run)
 
     active = np.flatnonzero(P.ti_endstep == st.ti_current).astype(np.int64)
     config = step_config(run, (fac1, fac2, fac3, hubble_a, atime))
@@ -445,7 +452,9 @@ def advance_and_find_timesteps(run) -> None:
         config = config._replace(present_min_step=st.present_min_step,
                                  present_max_step=max(st.present_max_step, 1))
     steps = _new_steps(run, active, run.P.arrays(), config)
-    _kick(run, active, steps, gamma, a3inv)
+    _kick(run, active, steps, gamma, a3inv, dt_gravkick_b)
+    if cfg.PMGRID and st.pm_ti_endstep == st.ti_current:
+        pm_kick(run)
     st.cpu["TimeLine"] += run.second() - t0
 
 
@@ -482,9 +491,9 @@ def _new_steps(run, active, parts, config):
     return steps
 
 
-def _kick(run, active, steps, gamma, a3inv):
+def _kick(run, active, steps, gamma, a3inv, dt_gravkick_b):
     P = run.P
-    kick = KickConfig(timeline=timeline_of(run), dt_gravkick_b=0.0,
+    kick = KickConfig(timeline=timeline_of(run), dt_gravkick_b=dt_gravkick_b,
                       min_egy_spec=float(run.units.MinEgySpec), gamma_minus1=gamma - 1,
                       a3inv=a3inv, use_pm=bool(run.cfg.PMGRID))
     dv = np.zeros((active.shape[0], 3), run.cfg.FLOAT_DTYPE)
@@ -493,6 +502,86 @@ def _kick(run, active, steps, gamma, a3inv):
         from . import forcetree
 
         forcetree.kick_nodes(run.tree, active, dv, P.mass)
+
+
+def _kick_factor(run, comoving, ti0, ti1) -> float:
+    """`get_gravkick_factor(ti0, ti1)` (comoving) or `(ti1 - ti0)·Timebase_interval`."""
+    if comoving:
+        from .driftfac import get_gravkick_factor
+
+        return get_gravkick_factor(run, ti0, ti1)
+    return (ti1 - ti0) * run.state.timebase_interval
+
+
+def _pm_kick_b_before(run) -> float:
+    """dt_gravkickB before the particle kicks: the PM kick from the PM step's midpoint to now
+    (it enters the gas particles' predicted velocities)."""
+    st = run.state
+    mid = (st.pm_ti_begstep + st.pm_ti_endstep) // 2
+    if run.params.ComovingIntegrationOn:
+        return _kick_factor(run, True, st.pm_ti_begstep, st.ti_current) - _kick_factor(run, True, st.pm_ti_begstep, mid)
+    return (st.ti_current - mid) * st.timebase_interval
+
+
+def pm_step(st) -> int:
+    """The new PM step: the power of two below dt_displacement/Timebase_interval, the old step
+    kept unless an integer number of new steps reaches TIMEBASE, 0 at TIMEBASE."""
+    ti_step = TIMEBASE
+    while ti_step > (st.dt_displacement / st.timebase_interval):
+        ti_step >>= 1
+    if ti_step > (st.pm_ti_endstep - st.pm_ti_begstep):
+        if ((TIMEBASE - st.pm_ti_endstep) % ti_step) > 0:
+            ti_step = st.pm_ti_endstep - st.pm_ti_begstep
+    if st.ti_current == TIMEBASE:
+        ti_step = 0
+    return ti_step
+
+
+def pm_kick(run) -> None:
+    """The long-range kick of a PM step (all particles): `Vel += GravPM·K(mid_old, mid_new)`,
+    the new PM step, and the gas particles' predicted velocities."""
+    st = run.state
+    P = run.P
+    comoving = bool(run.params.ComovingIntegrationOn)
+    ti_step = pm_step(st)
+    tstart = (st.pm_ti_begstep + st.pm_ti_endstep) // 2
+    tend = st.pm_ti_endstep + ti_step // 2
+    dt_gravkick = _kick_factor(run, comoving, tstart, tend)
+    st.pm_ti_begstep = st.pm_ti_endstep
+    st.pm_ti_endstep = st.pm_ti_begstep + ti_step
+    mid = (st.pm_ti_begstep + st.pm_ti_endstep) // 2
+    if comoving:
+        dt_gravkick_b = -_kick_factor(run, True, st.pm_ti_begstep, mid)
+    else:
+        dt_gravkick_b = -(mid - st.pm_ti_begstep) * st.timebase_interval
+    fdt = P.vel.dtype
+    P.vel[:] = (P.vel.astype(np.float64) + P.grav_pm.astype(np.float64) * dt_gravkick).astype(fdt)
+    n_gas = run.n_gas
+    if n_gas:
+        _pm_gas_velpred(run, comoving, dt_gravkick_b)
+
+
+def _pm_gas_velpred(run, comoving, dt_gravkick_b) -> None:
+    """`VelPred = Vel + GravAccel·ΔkA + HydroAccel·ΔkhA + GravPM·ΔkB` of the gas after a PM
+    kick (ΔkA, ΔkhA: from each particle's step midpoint to now)."""
+    st = run.state
+    P = run.P
+    s = run.SphP
+    g = slice(0, run.n_gas)
+    beg = P.ti_begstep[g].astype(np.int64)
+    mid = (P.ti_begstep[g].astype(np.int64) + P.ti_endstep[g]) // 2
+    now = np.full(beg.shape, st.ti_current, np.int64)
+    if comoving:
+        from .driftfac import factors
+
+        kick_a = factors(run, "gravkick", beg, now) - factors(run, "gravkick", beg, mid)
+        kick_h = factors(run, "hydrokick", beg, now) - factors(run, "hydrokick", beg, mid)
+    else:
+        kick_a = kick_h = (st.ti_current - mid) * st.timebase_interval
+    vel = (P.vel[g].astype(np.float64) + P.grav_accel[g].astype(np.float64) * kick_a[:, None]
+           + s.hydro_accel[g].astype(np.float64) * kick_h[:, None]
+           + P.grav_pm[g].astype(np.float64) * dt_gravkick_b)
+    s.vel_pred[:] = vel.astype(s.vel_pred.dtype)
 
 
 def tree_is_kept(run) -> bool:

@@ -144,3 +144,26 @@ def read_forcetest(path):
     """forcetest.txt as an array (one row per line: type, time, dt, pos, direct, tree[, tree+pm])."""
     rows = [list(map(float, line.split())) for line in Path(path).read_text().splitlines() if line.strip()]
     return np.array(rows)
+
+
+def gas_as_collisionless(source, target, new_type=2):
+    """Copy the IC file `source` to `target` with its gas particles made collisionless
+    particles of type `new_type` (same positions, velocities, IDs and masses; the U block left
+    out): the dark-matter-only twin of a gas run."""
+    snap = sf.read_snapshot(str(source))
+    header = snap.header.copy()
+    for name in ("npart", "npartTotal", "mass"):
+        values = header[name].copy()
+        values[new_type], values[0] = values[0], 0
+        header[name] = values
+    data = {}
+    for name in ("POS", "VEL", "ID", "MASS"):
+        blocks = dict(snap.data.get(name, {}))
+        if 0 in blocks:
+            blocks[new_type] = blocks.pop(0)
+        if blocks:
+            data[name] = blocks
+    raw = header.tobytes()
+    npart = [int(x) for x in header["npart"]]
+    out = sf.Snapshot(header=header, header_raw=raw, data=data, file_npart=[npart], file_headers=[raw])
+    sf.write_snapshot(out, str(target), fmt=1)
