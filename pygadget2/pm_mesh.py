@@ -110,8 +110,6 @@ def fft_workers() -> int:
 def _transpose_to_y(comm, dec, cplx):
     """(nslab_x, N_y, Nc) on each rank -> (nslab_y, N_x, Nc): the FFTW_TRANSPOSED_ORDER layout."""
     n = dec.n
-    if comm.size == 1:
-        return np.ascontiguousarray(cplx.transpose(1, 0, 2))
     nzc = cplx.shape[2]
     real = cplx.real.dtype
     blocks = [np.ascontiguousarray(cplx[:, y0:y0 + ny, :]).view(real).reshape(-1)
@@ -130,8 +128,6 @@ def _transpose_to_y(comm, dec, cplx):
 def _transpose_to_x(comm, dec, cplx):
     """(nslab_y, N_x, Nc) -> (nslab_x, N_y, Nc): the inverse of :func:`_transpose_to_y`."""
     n = dec.n
-    if comm.size == 1:
-        return np.ascontiguousarray(cplx.transpose(1, 0, 2))
     nzc = cplx.shape[2]
     real = cplx.real.dtype
     blocks = [np.ascontiguousarray(cplx[:, x0:x0 + nx, :]).view(real).reshape(-1)
@@ -149,12 +145,17 @@ def _transpose_to_x(comm, dec, cplx):
 
 def fft_forward(comm, dec, rho):
     """The unnormalised forward real FFT of the x-slabs `rho` (nslab_x, N, N) of this rank:
-    the complex mesh of this rank's y-slabs, indexed [y - slabstart_y, x, z] (z ≤ N/2)."""
+    the complex mesh of this rank's y-slabs, indexed [y - slabstart_y, x, z] (z ≤ N/2).  On one
+    rank the transpose is left out: the array is indexed [x, y, z], the same numbers (the
+    transform along x of the transposed array gives the same bits, and the Green's functions
+    are symmetric in x and y)."""
     import scipy.fft
 
     workers = fft_workers()
     cplx = scipy.fft.rfft(rho, axis=2, workers=workers)
     cplx = scipy.fft.fft(cplx, axis=1, workers=workers, overwrite_x=True)
+    if comm.size == 1:
+        return scipy.fft.fft(cplx, axis=0, workers=workers, overwrite_x=True)
     cplx = _transpose_to_y(comm, dec, cplx)
     return scipy.fft.fft(cplx, axis=1, workers=workers, overwrite_x=True)
 
@@ -165,8 +166,11 @@ def fft_inverse(comm, dec, cplx):
 
     workers = fft_workers()
     n = dec.n
-    cplx = scipy.fft.ifft(cplx, axis=1, workers=workers, norm="forward", overwrite_x=True)
-    cplx = _transpose_to_x(comm, dec, cplx)
+    if comm.size == 1:
+        cplx = scipy.fft.ifft(cplx, axis=0, workers=workers, norm="forward", overwrite_x=True)
+    else:
+        cplx = scipy.fft.ifft(cplx, axis=1, workers=workers, norm="forward", overwrite_x=True)
+        cplx = _transpose_to_x(comm, dec, cplx)
     cplx = scipy.fft.ifft(cplx, axis=1, workers=workers, norm="forward", overwrite_x=True)
     return scipy.fft.irfft(cplx, n=n, axis=2, workers=workers, norm="forward")
 
@@ -412,6 +416,15 @@ def scatter_density(comm, dec, patch, meshmin, lists, wrap, dtype):
     return rho
 
 
+@numba.njit(cache=True, parallel=True)
+def copy_window(phi, rows, ys, zs, out, out_rows):
+    """out[out_rows[k], j, l] = phi[rows[k], ys[j], zs[l]]."""
+    for k in numba.prange(rows.shape[0]):
+        for j in range(ys.shape[0]):
+            for l in range(zs.shape[0]):
+                out[out_rows[k], j, l] = phi[rows[k], ys[j], zs[l]]
+
+
 def gather_potential(comm, dec, phi, meshmin, meshmax, lists, wrap):
     """The potential on this rank's patch with two border cells on each side (x from
     meshmin−2 to meshmax+3, likewise y and z), fetched from the owners of the slabs (periodic
@@ -430,15 +443,15 @@ def gather_potential(comm, dec, phi, meshmin, meshmax, lists, wrap):
     for _level, partner in hypercube_levels(comm.rank, comm.size):
         pmin, pmax = lists[partner]
         pxs = window(pmin[0], pmax[0])
-        send_rows = [x for x in pxs if owner(x) == comm.rank]
-        ys, zs = window(pmin[1], pmax[1]), window(pmin[2], pmax[2])
-        block = phi[np.asarray(send_rows, np.int64) - dec.slabstart_x][:, ys][:, :, zs] if send_rows else \
-            np.zeros((0, ys.size, zs.size), phi.dtype)
-        mine = [k for k, x in enumerate(xs) if owner(x) == partner]
+        send_rows = np.asarray([x for x in pxs if owner(x) == comm.rank], np.int64) - dec.slabstart_x
+        mine = np.asarray([k for k, x in enumerate(xs) if owner(x) == partner], np.int64)
         if partner == comm.rank:
-            got = block
-        else:
-            got = comm.sendrecv_array(block, partner).reshape(len(mine), out.shape[1], out.shape[2])
-        if mine:
-            out[np.asarray(mine, np.int64)] = got
+            copy_window(phi, send_rows, window(meshmin[1], meshmax[1]), window(meshmin[2], meshmax[2]), out, mine)
+            continue
+        ys, zs = window(pmin[1], pmax[1]), window(pmin[2], pmax[2])
+        block = np.empty((send_rows.size, ys.size, zs.size), phi.dtype)
+        copy_window(phi, send_rows, ys, zs, block, np.arange(send_rows.size))
+        got = comm.sendrecv_array(block, partner).reshape(mine.size, out.shape[1], out.shape[2])
+        if mine.size:
+            out[mine] = got
     return out

@@ -15,11 +15,12 @@ why the FFT's own roundings differ from FFTW 2's, are in :mod:`pygadget2.pm_mesh
 
 pygadget2 differences: the tree is not freed and reallocated around the FFT (GADGET-2 does so
 to save memory; the tree is rebuilt after a PM step in both codes anyway), and the Green's
-function is evaluated on the fly from 1-D sinc tables (the same double values per mode).
+function is computed once and kept (up to GREEN_CACHE_BYTES per rank; the same double values
+per mode as GADGET-2's loop computes at every call).
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -37,6 +38,7 @@ class PeriodicPM:
     to_slab_fac: np.floating  # FLOAT
     fft_dtype: np.dtype  # fftw_real
     asmth: float  # Asmth[0]
+    green: dict = field(default_factory=dict)  # potential? -> Green's function of this rank
 
 
 def fft_real_dtype(cfg) -> np.dtype:
@@ -60,19 +62,22 @@ def pm_init_periodic(run) -> PeriodicPM:
 
 
 @numba.njit(cache=True, parallel=True)
-def apply_green(parts, y0, n, sinc, asmth2, fac, potential):
-    """Multiply every mode of the local y-slabs (`parts`: pm_mesh.real_view, rows from global
-    y = y0) by GADGET-2's smoothed, deconvolved Green's function (times `fac` for the
-    potential); modes with k² = 0 are left alone."""
-    for yl in numba.prange(parts.shape[0]):
+def green_function(ny, y0, n, sinc, asmth2, fac, potential):
+    """GADGET-2's smoothed, deconvolved Green's function of the local y-slabs (rows from global
+    y = y0): `−exp(−k²·asmth2)/k² [·fac]·(1/(fx·fy·fz))⁴`, in double; 1 where k² = 0 (the mode
+    GADGET-2 leaves alone and zeroes afterwards).  Symmetric in x and y, so it serves the
+    untransposed one-rank layout as well."""
+    out = np.empty((ny, n, n // 2 + 1))
+    for yl in numba.prange(ny):
         ky = pm_mesh.wavenumber(y0 + yl, n)
         fy = sinc[y0 + yl]
-        for x in range(parts.shape[1]):
+        for x in range(n):
             kx = pm_mesh.wavenumber(x, n)
             fx = sinc[x]
-            for z in range(parts.shape[2] // 2):
+            for z in range(n // 2 + 1):
                 kz = pm_mesh.wavenumber(z, n)
                 k2 = kx * kx + ky * ky + kz * kz
+                smth = 1.0
                 if k2 > 0:
                     if potential:
                         smth = -math.exp(-k2 * asmth2) / k2 * fac
@@ -80,8 +85,39 @@ def apply_green(parts, y0, n, sinc, asmth2, fac, potential):
                         smth = -math.exp(-k2 * asmth2) / k2
                     ff = 1 / (fx * fy * sinc[z])
                     smth *= ff * ff * ff * ff
-                    parts[yl, x, 2 * z] = np.float64(parts[yl, x, 2 * z]) * smth
-                    parts[yl, x, 2 * z + 1] = np.float64(parts[yl, x, 2 * z + 1]) * smth
+                out[yl, x, z] = smth
+    return out
+
+
+@numba.njit(cache=True, parallel=True)
+def apply_green(parts, green):
+    """`fft_of_rhogrid[ip].re *= smth; .im *= smth` (FLOAT parts times double, rounded)."""
+    for yl in numba.prange(parts.shape[0]):
+        for x in range(parts.shape[1]):
+            for z in range(parts.shape[2] // 2):
+                g = green[yl, x, z]
+                parts[yl, x, 2 * z] = np.float64(parts[yl, x, 2 * z]) * g
+                parts[yl, x, 2 * z + 1] = np.float64(parts[yl, x, 2 * z + 1]) * g
+
+
+GREEN_CACHE_BYTES = 1 << 27  # Green's functions up to this size (per rank) are kept
+
+
+def green_of(run, pm, potential: bool):
+    """The Green's function of this rank's modes (kept in `pm.green` when small enough)."""
+    if potential in pm.green:
+        return pm.green[potential]
+    dec = pm.dec
+    box = float(run.params.BoxSize)
+    asmth2 = (2 * math.pi) * pm.asmth / box
+    asmth2 *= asmth2
+    fac = float(run.units.G) / (math.pi * box)
+    rows = dec.nslab_y if run.comm.size > 1 else pm.n
+    y0 = dec.slabstart_y if run.comm.size > 1 else 0
+    green = green_function(rows, y0, pm.n, pm_mesh.deconvolution_sinc(pm.n), asmth2, fac, potential)
+    if green.nbytes <= GREEN_CACHE_BYTES:
+        pm.green[potential] = green
+    return green
 
 
 class MeshPatch:
@@ -99,9 +135,9 @@ class MeshPatch:
         self.dims = tuple(int(d) for d in np.maximum(self.meshmax - self.meshmin + 2, 0))
 
 
-def allocation_message(run, fftsize, maxfftsize, dims, real_bytes, text):
-    """`pm_init_*_allocate`'s first-call message: the bytes of rhogrid, forcegrid, workspace."""
-    dimprod = int(np.prod([d + 4 for d in dims]))
+def allocation_message(run, fftsize, maxfftsize, dimprod, real_bytes, text):
+    """`pm_init_*_allocate(dimprod)`'s first-call message: the bytes of rhogrid, forcegrid,
+    workspace (fftsize, max(fftsize, dimprod), max(maxfftsize, dimprod) fftw_reals)."""
     dimprodmax = int(run.comm.allreduce_max(dimprod))
     if run.pm.first_alloc.get(text, True):
         run.pm.first_alloc[text] = False
@@ -113,19 +149,14 @@ def _mesh_potential(run, pm: PeriodicPM, patch: MeshPatch, potential: bool):
     """CIC, FFT, Green's function, inverse FFT: the mesh potential on the patch (with borders)."""
     comm = run.comm
     dec = pm.dec
-    allocation_message(run, dec.fftsize, dec.maxfftsize, patch.dims, pm.fft_dtype.itemsize,
-                       "\nAllocated %s MByte for FFT data.\n\n")
+    allocation_message(run, dec.fftsize, dec.maxfftsize, int(np.prod([d + 4 for d in patch.dims])),
+                       pm.fft_dtype.itemsize, "\nAllocated %s MByte for FFT data.\n\n")
     work = np.zeros(patch.dims, pm.fft_dtype)
     if patch.index.size:
         pm_mesh.cic_assign(patch.slab, patch.frac, run.P.mass, patch.index, patch.meshmin, work)
     rho = pm_mesh.scatter_density(comm, dec, work, patch.meshmin, patch.lists, True, pm.fft_dtype)
     cplx = pm_mesh.fft_forward(comm, dec, rho)
-    box = float(run.params.BoxSize)
-    asmth2 = (2 * math.pi) * pm.asmth / box
-    asmth2 *= asmth2
-    fac = float(run.units.G) / (math.pi * box)
-    apply_green(pm_mesh.real_view(cplx), dec.slabstart_y, pm.n, pm_mesh.deconvolution_sinc(pm.n), asmth2, fac,
-                potential)
+    apply_green(pm_mesh.real_view(cplx), green_of(run, pm, potential))
     if dec.slabstart_y == 0 and dec.nslab_y > 0:
         cplx[0, 0, 0] = 0
     phi = pm_mesh.fft_inverse(comm, dec, cplx)
