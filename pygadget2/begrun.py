@@ -3,11 +3,14 @@
 logs.md §7.1 items 2-7 for stdout; parameters.md §1/§6 for the restart flag).
 
 Order, as in GADGET-2: banner -> parameter file (+ checks) -> communication-buffer sizes ->
-units -> [PERIODIC && (!PMGRID || FORCETEST)] Ewald tables -> log files -> random numbers ->
-[PMGRID] long-range init -> flag 0/2: random table + initial conditions; other flags: restart
-files -> [PMGRID] PM region -> [comoving] drift tables -> next output time.
+units -> [PERIODIC && (!PMGRID || FORCETEST)] Ewald tables -> random numbers -> [PMGRID]
+long-range init -> flag 0/2: random table + initial conditions; other flags: restart files ->
+[PMGRID] PM region -> log files -> [comoving] drift tables -> next output time.  (GADGET-2 opens
+the log files right after the Ewald tables; nothing is written to them before the run loop,
+so opening them after the IC and mesh-region checks changes no output and keeps the files of an
+earlier run when a check fails.)
 
-Modules of later stages (forcetree, longrange, rng, init, driftfac, timestep) are imported only
+Modules of later stages (ewald, longrange, rng, init, driftfac, timestep) are imported only
 when called.  Resuming from restart files (every flag other than 0 and 2) is not supported yet:
 begrun keeps GADGET-2's "Restart file '%s' not found." / endrun(7870) when the file is absent
 and otherwise stops with a clear message.
@@ -182,19 +185,6 @@ def _resume_from_restart(run) -> None:
                     "supported yet.\n" % (run.restart_flag, path), collective=False)
 
 
-def _optional_hook(module_name: str, function: str):
-    """A start-up function of a later-stage module, or None while that module does not exist."""
-    import importlib
-
-    try:
-        module = importlib.import_module("pygadget2." + module_name)
-    except ModuleNotFoundError as exc:
-        if exc.name == "pygadget2." + module_name:
-            return None
-        raise
-    return getattr(module, function, None)
-
-
 def begrun(run) -> None:
     """GADGET-2's `begrun()` on the run object (algorithms.md §12.1)."""
     cfg = run.cfg
@@ -209,19 +199,19 @@ def begrun(run) -> None:
         from .init import refuse_unimplemented
 
         refuse_unimplemented(run)  # before any output file is opened (and truncated)
+    from . import longrange
+
+    longrange.check_gravity_setup(run)  # BoxSize, ASMTH, RCUT: before anything is written
     if cfg.PERIODIC and (not cfg.PMGRID or cfg.FORCETEST):
         from .ewald import ewald_init
 
         ewald_init(run)
-    open_outputfiles(run)
     from . import rng
 
     if run.rng is None:
         run.rng = rng.Ranlxd1(42)
     if cfg.PMGRID:
-        hook = _optional_hook("longrange", "long_range_init")
-        if hook is not None:
-            hook(run)
+        longrange.long_range_init(run)
     run.state.time_last_restart_file = run.state.cpu_this_run
     if run.restart_flag in (0, 2):
         rng.set_random_numbers(run)
@@ -231,9 +221,11 @@ def begrun(run) -> None:
     else:
         _resume_from_restart(run)
     if cfg.PMGRID:
-        hook = _optional_hook("longrange", "long_range_init_regionsize")
-        if hook is not None:
-            hook(run)
+        longrange.long_range_init_regionsize(run)
+    # GADGET-2 opens the logs right after ewald_init; nothing writes to them before the run loop,
+    # so they are opened once the ICs and the PM mesh regions have passed their checks and a
+    # refused run leaves the files of an earlier run untouched
+    open_outputfiles(run)
     if run.params.ComovingIntegrationOn:
         from .driftfac import init_drift_table
 

@@ -2,10 +2,11 @@
 `setup_smoothinglengths`) and the tree/ngb allocation messages of `forcetree.c`/`ngb.c`
 (spec: formats.md §6.6 items 5–10; logs.md §7.1 items 9–11; algorithms.md §12.1).
 
-Called by `begrun` for RestartFlag 0 and 2, after the parameters, units and log files are set.
-Features of later issues (TreePM, SPH, glass making, periodic Ewald sums, several ranks) are
-refused by `refuse_unimplemented`, which begrun calls before any output file is opened, with a
-clear message instead of failing half-way.
+Called by `begrun` for RestartFlag 0 and 2, after the parameters and units are set.  Features
+of later issues are refused by `refuse_unimplemented`, which begrun calls before any output
+file is opened, with a clear message instead of failing half-way (none left among the
+gravity options; SPH is refused when the ICs are read).  MAKEGLASS > 1 with ICFormat 1 seeds
+the glass particles instead of reading ICs (`glass.seed_glass`).
 """
 
 import math
@@ -24,10 +25,6 @@ def refuse_unimplemented(run) -> None:
     """Stop with a clear message if the option set needs physics pygadget2 does not have yet."""
     cfg = run.cfg
     missing = []
-    if cfg.PMGRID and (not cfg.PERIODIC or cfg.PLACEHIGHRESREGION):
-        missing.append("non-periodic PMGRID / PLACEHIGHRESREGION")
-    if cfg.MAKEGLASS:
-        missing.append("MAKEGLASS")
     if missing:
         raise EndRun(1, "pygadget2: not implemented yet: %s. No snapshot or log file was written.\n"
                  % ", ".join(missing), collective=True)
@@ -44,7 +41,12 @@ def init(run) -> None:
     st.err_tol_theta = p.ErrTolTheta  # zeroed after the first walk with TypeOfOpeningCriterion 1
     if p.ICFormat not in (1, 2, 3):
         raise EndRun(0, "ICFormat=%d not supported.\n" % p.ICFormat)
-    read_ic.read_ic(run, p.InitCondFile)
+    if int(run.cfg.MAKEGLASS) > 1 and p.ICFormat == 1:
+        from .glass import seed_glass
+
+        seed_glass(run)  # MAKEGLASS particles at random positions instead of the ICs
+    else:
+        read_ic.read_ic(run, p.InitCondFile)
     if st.tot_n_gas > 0:
         raise EndRun(1, "pygadget2: not implemented yet: SPH (the ICs contain %d gas particles). "
                         "Nothing was written.\n" % st.tot_n_gas)

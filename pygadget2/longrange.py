@@ -33,10 +33,23 @@ class PMState:
     shortrange: tuple = None  # the erfc tables of the short-range walk (force, potential)
 
 
-def check_split(cfg) -> None:
-    """ASMTH/RCUT values GADGET-2 cannot use: ASMTH ≤ 0 makes the short-range table index
-    `(int)(0.5/Asmth·NTAB/3·r)` infinite or negative (it reads outside its table and crashes),
-    RCUT ≤ 0 drops every node of the short-range walk."""
+def check_gravity_setup(run) -> None:
+    """Set-ups GADGET-2 cannot run (it divides by zero, reads outside its tables or silently
+    drops forces), refused before anything is written: PERIODIC with BoxSize ≤ 0; with PMGRID
+    ASMTH ≤ 0 (the short-range table index `(int)(0.5/Asmth·NTAB/3·r)` becomes infinite or
+    negative) or RCUT ≤ 0 (every node of the short-range walk is discarded)."""
+    cfg = run.cfg
+    problems = []
+    if cfg.PERIODIC and not float(run.params.BoxSize) > 0:
+        problems.append("PERIODIC needs a positive BoxSize (the parameter file %s has BoxSize %s)"
+                        % (run.parameter_file or "", run.params.BoxSize))
+    if cfg.PMGRID:
+        problems.extend(_split_problems(cfg))
+    if problems:
+        raise EndRun(1, "".join("pygadget2: %s. Nothing was written.\n" % p for p in problems), collective=True)
+
+
+def _split_problems(cfg):
     problems = []
     if not float(cfg.ASMTH) > 0:
         problems.append("ASMTH=%g: the split scale must be positive (GADGET-2 would index its "
@@ -44,8 +57,7 @@ def check_split(cfg) -> None:
     if not float(cfg.RCUT) > 0:
         problems.append("RCUT=%g: the short-range cut-off must be positive (GADGET-2's tree walk "
                         "would discard every node)" % float(cfg.RCUT))
-    if problems:
-        raise EndRun(1, "".join("pygadget2: %s. Nothing was written.\n" % p for p in problems), collective=True)
+    return problems
 
 
 def long_range_init(run) -> None:
@@ -53,7 +65,6 @@ def long_range_init(run) -> None:
     from .forcetree import shortrange_tables
 
     cfg = run.cfg
-    check_split(cfg)
     run.pm = PMState()
     run.pm.shortrange = shortrange_tables()
     if cfg.PERIODIC:

@@ -19,8 +19,9 @@ pygadget2 additions (refused at start-up with a message, where GADGET-2 computes
 crashes): PMGRID < 6 for a non-periodic mesh (GADGET-2 divides by GRID − 10), a mask of
 high-resolution types without particles (or no particles left for mesh 0), and a zoom mesh that
 would not be finer than the mesh it refines ("PMGRID too small for the zoom region": with a small
-PMGRID the coarse cut-off Rcut[0] is so large that the zoom mesh, padded by 2·Rcut[0], becomes
-as large as the coarse mesh, and GADGET-2's intermediate-range Green's function changes sign).
+PMGRID the coarse cut-off Rcut[0] is so large that the zoom mesh, padded by 2·Rcut[0], has
+cells as large as the coarse mesh's, Asmth[1] ≥ Asmth[0], and GADGET-2's intermediate-range
+Green's function changes sign).
 """
 
 import math
@@ -162,16 +163,18 @@ def _check_sets(run, xmin, xmax, mask):
 
 
 def _check_zoom_mesh(run, tms, inner):
-    """The zoom mesh must be finer than the mesh it refines (the box with PERIODIC)."""
+    """The zoom mesh must be finer than the mesh it refines: Asmth[1] < Asmth[0] (its cell
+    TotalMeshSize[1]/GRID below the coarse cell), or the intermediate-range Green's function
+    `erfc(u·Asmth1/Asmth0) − erfc(u)` changes sign."""
     cfg = run.cfg
-    coarse = float(run.params.BoxSize) if cfg.PERIODIC else tms[0]
-    if tms[1] >= coarse:
+    asmth = run.pm.asmth
+    if asmth[1] >= asmth[0]:
         raise EndRun(1, "pygadget2: PMGRID=%d is too small for the high-resolution region (extent %g): "
                         "padded by twice the base mesh's cut-off Rcut[0]=%g, the zoom mesh would be %g "
-                        "across, not finer than the %s (%g). Use a larger PMGRID (or a smaller "
-                        "RCUT/ASMTH). Nothing was written.\n"
-                     % (int(cfg.PMGRID), inner[1], run.pm.rcut[0], tms[1],
-                        "periodic box" if cfg.PERIODIC else "base mesh", coarse), collective=True)
+                        "across, its cells (%g) not finer than those of the %s mesh (split scale %g >= "
+                        "%g). Use a larger PMGRID (or a smaller RCUT/ASMTH). Nothing was written.\n"
+                     % (int(cfg.PMGRID), inner[1], run.pm.rcut[0], tms[1], tms[1] / run.pm.nonperiodic.grid,
+                        "periodic" if cfg.PERIODIC else "base", asmth[1], asmth[0]), collective=True)
 
 
 @numba.njit(cache=True, parallel=True)
@@ -264,25 +267,23 @@ class RegionPatch:
         self.highres = _is_highres(P.type, mask) if mask else np.zeros(P.n, bool)
         self.checked = np.ones(P.n, bool) if grnr == 0 else self.highres
 
-    def outside_particle(self, run, grnr):
-        """The first checked particle outside [Xmintot, Xmaxtot] (index) or None (GADGET-2
-        stops looking at the first one)."""
+    def outside_particles(self, run, grnr):
+        """The checked particles outside [Xmintot, Xmaxtot] (indices)."""
         npm = run.pm.nonperiodic
         pos = run.P.pos
-        out = self.checked & np.any((pos < npm.xmintot[grnr]) | (pos > npm.xmaxtot[grnr]), axis=1)
-        hits = np.flatnonzero(out)
-        return int(hits[0]) if hits.size else None
+        return np.flatnonzero(self.checked & np.any((pos < npm.xmintot[grnr]) | (pos > npm.xmaxtot[grnr]), axis=1))
 
 
 def _region_check(run, grnr, patch) -> bool:
-    """GADGET-2's test that the mesh region holds its particles (prints and counts the tasks
-    with a particle outside); True if the caller must set the region up again."""
+    """GADGET-2's test that the mesh region holds its particles (each rank prints its first
+    one outside; the total is counted); True if the caller must set the region up again."""
     P = run.P
-    first = patch.outside_particle(run, grnr)
-    if first is not None:
+    outside = patch.outside_particles(run, grnr)
+    if outside.size:
+        first = int(outside[0])
         print("Particle Id=%d on task=%d with coordinates (%s|%s|%s) lies outside PM mesh.\nStopping"
               % (c_int32(int(P.id[first])), run.comm.rank, *[c_g(x) for x in P.pos[first]]), flush=True)
-    flagsum = int(run.comm.allreduce_sum(1 if first is not None else 0))
+    flagsum = int(run.comm.allreduce_sum(int(outside.size)))
     if flagsum > 0:
         print_root(run, "In total %d particles were outside allowed range.\n" % flagsum)
         return True

@@ -124,15 +124,11 @@ def test_no_target_gives_nan_timings_and_no_lines(tmp_path):
     assert timings.endswith("  ia/part=-nan \n\n")
 
 
-def test_disabled_and_unsupported_options(tmp_path):
+def test_disabled_options(tmp_path):
     P = particles(np.zeros((2, 3)), np.ones(2), 1)
     run = make_run(P, tmp_path, [0, 1, 1, 0, 0, 0])
     run.cfg.NOGRAVITY = True
     assert ft.gravity_forcetest(run) == 0 and not (tmp_path / "forcetest.txt").exists()
-    run.cfg.NOGRAVITY = False
-    run.cfg.PERIODIC = True
-    with pytest.raises(ft.EndRun):
-        ft.gravity_forcetest(run)
 
 
 def test_create_file_and_open_error(tmp_path):

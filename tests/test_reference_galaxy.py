@@ -128,15 +128,15 @@ def test_stop_file_ends_the_run_after_the_current_step(tmp_path):
     assert "pygadget2: restart files are not implemented yet (stop file)" in run.stdout
 
 
-def test_unimplemented_option_is_refused_before_outputs_are_touched(tmp_path):
-    def add_pmgrid_and_an_old_log(workdir):
+def test_refused_option_set_leaves_the_outputs_untouched(tmp_path):
+    def add_bad_pmgrid_and_an_old_log(workdir):
         with open(workdir / "Makefile.options", "a") as fh:
-            fh.write("OPT   +=  -DPMGRID=64\n")
+            fh.write("OPT   +=  -DPMGRID=64\nOPT   +=  -DRCUT=0\n")
         (workdir / "output" / "energy.txt").write_text("an earlier run's log\n")
 
-    run = run_case("galaxy_fmt1", tmp_path, prepare=add_pmgrid_and_an_old_log)
+    run = run_case("galaxy_fmt1", tmp_path, prepare=add_bad_pmgrid_and_an_old_log)
     assert run.returncode == 1
-    assert "pygadget2: not implemented yet: PMGRID (TreePM long-range force)" in run.stdout
+    assert "pygadget2: RCUT=0: the short-range cut-off must be positive" in run.stdout
     assert (run.output / "energy.txt").read_text() == "an earlier run's log\n"
     assert not list(run.output.glob("snapshot_*")) and not (run.output / "info.txt").exists()
 
