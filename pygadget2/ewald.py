@@ -233,10 +233,6 @@ def check_table(raw: np.ndarray, path: str) -> None:
     """Refuse a table (4, NPOINTS) that is not GADGET-2's Ewald correction (EndRun naming the
     file); `raw` is the file content in native byte order."""
     advice = "Remove or rename it to have the table recomputed; it was left unchanged.\n"
-    if not np.all(np.isfinite(raw)):
-        bad = int(np.flatnonzero(~np.isfinite(raw.reshape(-1)))[0])
-        raise EndRun(1, "pygadget2: the Ewald table file `%s' is damaged: value %d is not a finite "
-                        "number. %s" % (path, bad, advice), collective=True)
     points = np.asarray(CHECK_POINTS, np.int64)
     expected = np.zeros((4, points.size), np.float64)
     for q, n in enumerate(points):
@@ -244,12 +240,18 @@ def check_table(raw: np.ndarray, path: str) -> None:
         compute_table_range(int(n), 1, out)
         expected[:, q] = out[:, 0]
     found = raw[:, points].astype(np.float64)
-    if _matches(found, expected):
+    finite = bool(np.all(np.isfinite(raw)))
+    if finite and _matches(found, expected):
         return
-    swapped = raw[:, points].byteswap().astype(np.float64)
+    with np.errstate(all="ignore"):
+        swapped = raw[:, points].byteswap().astype(np.float64)
     if _matches(swapped, expected):
         raise EndRun(1, "pygadget2: the Ewald table file `%s' was written on a machine of the other "
                         "byte order. %s" % (path, advice), collective=True)
+    if not finite:
+        bad = int(np.flatnonzero(~np.isfinite(raw.reshape(-1)))[0])
+        raise EndRun(1, "pygadget2: the Ewald table file `%s' is damaged: value %d is not a finite "
+                        "number. %s" % (path, bad, advice), collective=True)
     q = int(np.argmax(np.max(np.abs(found - expected), axis=0)))
     raise EndRun(1, "pygadget2: the Ewald table file `%s' does not hold GADGET-2's Ewald correction "
                     "(point %d: %s instead of %s): it is damaged or belongs to another program. %s"
