@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.special import erfc
 
 from pygadget2 import snapformat as sf
 
@@ -81,6 +82,8 @@ def write_ics(path, pos_by_type, vel_by_type, mass_by_type, time=0.1, boxsize=0.
             data["VEL"][t] = np.asarray(vel_by_type[t], "<f4")
             data["ID"][t] = np.arange(start, start + npart[t], dtype="<u4")
             start += npart[t]
+    if npart[0]:
+        data["U"] = {0: np.zeros(npart[0], "<f4")}  # gas: InitGasTemp sets the energies
     raw = header.tobytes()
     snap = sf.Snapshot(header=header, header_raw=raw, data=data, file_npart=[list(npart)], file_headers=[raw])
     sf.write_snapshot(snap, str(path), fmt=1)
@@ -167,3 +170,55 @@ def gas_as_collisionless(source, target, new_type=2):
     npart = [int(x) for x in header["npart"]]
     out = sf.Snapshot(header=header, header_raw=raw, data=data, file_npart=[npart], file_headers=[raw])
     sf.write_snapshot(out, str(target), fmt=1)
+
+
+# --------------------------------------------------------------------------------------------
+# an Ewald summation of the periodic force, written here from the textbook formulas
+# --------------------------------------------------------------------------------------------
+
+def ewald_periodic(d, alpha=2.0, nmax=3, hmax=4):
+    """Acceleration of a target towards a unit mass at separation(s) d (unit box), all images,
+    with the uniform background of the periodic Poisson equation; d: (..., 3)."""
+    d = np.asarray(d, np.float64)[..., None, :]
+    n = np.stack(np.meshgrid(*[np.arange(-nmax, nmax + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    dn = d - n
+    r = np.linalg.norm(dn, axis=-1)
+    real = (dn / r[..., None] ** 3 * (erfc(alpha * r) + 2 * alpha * r / np.sqrt(np.pi)
+                                      * np.exp(-alpha * alpha * r * r))[..., None]).sum(axis=-2)
+    h = np.stack(np.meshgrid(*[np.arange(-hmax, hmax + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    h = h[np.any(h != 0, axis=1)]
+    h2 = (h * h).sum(axis=1)
+    phase = 2 * np.pi * (d * h).sum(axis=-1)
+    kspace = ((2.0 / h2 * np.exp(-np.pi ** 2 * h2 / alpha ** 2)) * np.sin(phase))[..., None] * h
+    return real + kspace.sum(axis=-2)
+
+
+def ewald_correction(d):
+    """The periodic acceleration minus that of the nearest image (unit mass, unit box)."""
+    d = np.asarray(d, np.float64)
+    return ewald_periodic(d) - d / np.linalg.norm(d, axis=-1, keepdims=True) ** 3
+
+
+def spline_factor(u):
+    """The softened force of GADGET-2's spline kernel as a fraction of the Newtonian one (u = r/h)."""
+    u = np.asarray(u, np.float64)
+    inner = u ** 3 * (10.666666666667 + u * u * (32.0 * u - 38.4))
+    outer = u ** 3 * (21.333333333333 - 48.0 * u + 38.4 * u * u - 10.666666666667 * u ** 3
+                      - 0.066666666667 / u ** 3)
+    return np.where(u < 0.5, inner, np.where(u < 1, outer, 1.0))
+
+
+def periodic_accelerations(targets, pos, mass, box, h, grav):
+    """Accelerations of the particles `targets` (indices) due to all particles in the periodic
+    box (softening length h, spline kernel for the nearest image)."""
+    out = np.zeros((len(targets), 3))
+    for k, i in enumerate(targets):
+        d = pos - pos[i]
+        d -= box * np.round(d / box)
+        r = np.linalg.norm(d, axis=1)
+        keep = np.arange(len(pos)) != i
+        d, r, m = d[keep], r[keep], mass[keep]
+        near = d / r[:, None] ** 3 * spline_factor(r / h)[:, None]
+        far = ewald_correction(d / box) / box ** 2
+        out[k] = grav * (m[:, None] * (near + far)).sum(axis=0)
+    return out
