@@ -1,0 +1,145 @@
+"""The PM meshes (issue 10): the long-range force of a point mass against the analytic split
+force (periodic, with its images; non-periodic, alone), translation invariance of the periodic
+mesh, the slab layout, the size of the FFT's rounding, the same forces at 1 and 2 ranks."""
+
+import contextlib
+import io
+import shutil
+
+import numpy as np
+import pytest
+from scipy.special import erfc
+
+import cosmo_cases as cc
+import gravity_config as gc
+from pygadget2 import longrange, pm_mesh
+
+G = 43007.1
+BOX = 10000.0
+
+
+def pm_run(tmp_path, pos, mass, types=None, **flags):
+    """A Run of these particles with `flags`, its meshes set up and one PM force computed."""
+    path = tmp_path / "pm.param"
+    path.write_text(cc.param_text(PeriodicBoundariesOn=1 if flags.get("PERIODIC") else 0))
+    params = gc.read_param_file(path)
+    n = len(pos)
+    types = np.ones(n, np.int32) if types is None else np.asarray(types, np.int32)
+    run = gc.make_run(np.asarray(pos, np.float32), np.zeros((n, 3), np.float32), np.arange(1, n + 1),
+                      np.asarray(mass, np.float32), types, params, gc.make_cfg(**flags))
+    with contextlib.redirect_stdout(io.StringIO()):
+        longrange.long_range_init(run)
+        longrange.long_range_init_regionsize(run)
+        longrange.long_range_force(run)
+    return run
+
+
+def long_range(d, rs):
+    """The long-range part of the TreePM split of G·m/r² (towards a unit mass at separation d)."""
+    r = np.linalg.norm(d)
+    u = r / (2 * rs)
+    return G * d / r ** 3 * (1 - erfc(u) - 2 * u / np.sqrt(np.pi) * np.exp(-u * u))
+
+
+SEPARATIONS = [0.5, 1, 2, 3, 4, 6, 8, 12]  # in units of the split scale Asmth
+
+
+def test_periodic_mesh_force_of_a_point_mass_is_the_long_range_split(tmp_path):
+    n = 32
+    rs = 1.25 * BOX / n
+    source = np.array([5000.3, 5000.7, 4999.1])
+    for s in SEPARATIONS:
+        d = s * rs * np.array([0.6, 0.48, 0.64])
+        run = pm_run(tmp_path, [source, source + d], [1.0, 1e-6], PERIODIC=True, PMGRID=n)
+        got = run.P.grav_pm[1].astype(np.float64)
+        images = G * cc.ewald_correction(-d / BOX) / BOX ** 2  # the other images (full force there)
+        expected = long_range(-d, rs) + images
+        newton = G / np.dot(d, d)
+        assert np.linalg.norm(got - expected) < 0.02 * newton, s
+        if s >= 6:  # beyond the split the mesh gives the whole force
+            assert np.linalg.norm(got - expected) < 0.005 * np.linalg.norm(expected), s
+
+
+def test_nonperiodic_mesh_force_of_a_point_mass_is_the_long_range_split(tmp_path):
+    rng = np.random.default_rng(3)
+    cloud = 5000 + rng.uniform(-2000, 2000, (50, 3))  # sets the mesh region; weightless
+    source = np.array([5000.3, 5000.7, 4999.1])
+    for s in SEPARATIONS[1:]:
+        run = pm_run(tmp_path, np.vstack([cloud, [source]]), np.r_[np.full(50, 1e-9), 1.0], PMGRID=32)
+        rs = run.pm.asmth[0]
+        d = s * rs * np.array([0.6, 0.48, 0.64])
+        pos = np.vstack([cloud, [source], [source + d]])
+        run = pm_run(tmp_path, pos, np.r_[np.full(50, 1e-9), 1.0, 1e-6], PMGRID=32)
+        assert run.pm.asmth[0] == rs  # the test particle does not change the region
+        got = run.P.grav_pm[-1].astype(np.float64)
+        background = 0.5 * cc.HUBBLE ** 2 * 0.3 * pos[-1]  # comoving vacuum term of GravPM
+        assert np.linalg.norm(got - background - long_range(-d, rs)) < 0.02 * G / np.dot(d, d), s
+
+
+def test_periodic_mesh_is_translation_invariant(tmp_path):
+    pos, _vel, m = cc.lattice_box(10, BOX, amplitude=0.3)
+    base = pm_run(tmp_path, pos, np.full(len(pos), m), PERIODIC=True, PMGRID=16).P.grav_pm.astype(np.float64)
+    shift = np.array([BOX / 2, BOX / 4, 3 * BOX / 8])  # whole cells
+    moved = pm_run(tmp_path, np.mod(pos + shift, BOX), np.full(len(pos), m), PERIODIC=True, PMGRID=16)
+    diff = np.linalg.norm(moved.P.grav_pm - base, axis=1) / np.linalg.norm(base, axis=1)
+    assert np.median(diff) < 1e-5 and diff.max() < 1e-3
+
+
+def test_zoom_mesh_adds_the_intermediate_range_for_high_res_particles_only(tmp_path):
+    rng = np.random.default_rng(5)
+    low = 5000 + rng.uniform(-3000, 3000, (300, 3))
+    high = 5000 + rng.uniform(-300, 300, (300, 3))
+    pos = np.vstack([high, low])
+    types = np.r_[np.ones(300), np.full(300, 2)]
+    mass = np.r_[np.full(300, 0.01), np.full(300, 1.0)]
+    zoom = pm_run(tmp_path, pos, mass, types, PMGRID=16, UNEQUALSOFTENINGS=True, PLACEHIGHRESREGION=2)
+    plain = pm_run(tmp_path, pos, mass, types, PMGRID=16, UNEQUALSOFTENINGS=True)
+    assert zoom.pm.asmth[1] < zoom.pm.asmth[0]
+    low_res = slice(300, 600)  # coarse mesh only: the same as without the zoom option
+    assert np.array_equal(zoom.P.grav_pm[low_res], plain.P.grav_pm[low_res])
+    assert not np.allclose(zoom.P.grav_pm[:300], plain.P.grav_pm[:300])
+
+
+def test_slab_layout_is_fftw2s():
+    dec = pm_mesh.SlabDecomposition.of(128, 1, 2)
+    assert (dec.nslab_x, dec.slabstart_x, dec.nslab_y, dec.slabstart_y) == (64, 64, 64, 64)
+    assert dec.fftsize == 64 * 128 * 130  # what GADGET-2's "Allocated ... for FFT data" implies
+    three = pm_mesh.SlabDecomposition.of(10, 2, 3)
+    assert three.slabs_per_task == [4, 4, 2] and three.first_slab_of_task == [0, 4, 8]
+    assert list(three.slab_to_task) == [0] * 4 + [1] * 4 + [2] * 2
+
+
+def test_fft_rounding_against_double_precision(tmp_path):
+    """The size of the FFT's own rounding: single-precision forces (fftw_real float, as GADGET-2
+    by default) against DOUBLEPRECISION_FFTW ones (README, 'Agreement with GADGET-2')."""
+    pos, _vel, m = cc.lattice_box(16, BOX, amplitude=0.3)
+    single = pm_run(tmp_path, pos, np.full(len(pos), m), PERIODIC=True, PMGRID=32).P.grav_pm.astype(np.float64)
+    double = pm_run(tmp_path, pos, np.full(len(pos), m), PERIODIC=True, PMGRID=32,
+                    DOUBLEPRECISION_FFTW=True).P.grav_pm.astype(np.float64)
+    rel = np.linalg.norm(single - double, axis=1) / np.linalg.norm(double, axis=1)
+    assert 1e-8 < np.median(rel) < 1e-5 and rel.max() < 1e-3
+
+
+@pytest.mark.mpi
+def test_periodic_treepm_at_one_and_two_ranks(tmp_path):
+    """The same small TreePM box at 1 and 2 ranks (slab decomposition through the comm layer):
+    the same particles tested, the same forces up to the order of the float sums."""
+    pos, vel, m = cc.lattice_box(12, BOX, amplitude=0.3)
+    options = cc.options_text("PERIODIC", "PMGRID=32", "PEANOHILBERT", "SYNCHRONIZATION", "FORCETEST=0.2")
+    params = cc.param_text(TimeMax=0.103, MaxSizeTimestep=0.01, TimeBetStatistics=0.01, TimeBetSnapshot=1.01)
+    rows = {}
+    for nproc in (1, 2):
+        work = tmp_path / ("np%d" % nproc)
+        work.mkdir()
+        cc.write_ics(work / "ics.dat", {1: pos}, {1: vel}, {1: m})
+        proc = cc.run_pygadget2(work, options, params, nproc=nproc)
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+        assert "".join("Task=%d  FFT-Slabs=%d\n" % (r, 32 // nproc) for r in range(nproc)) in proc.stdout
+        rows[nproc] = cc.read_forcetest(work / "output" / "forcetest.txt")
+    one, two = (r[np.lexsort((r[:, 5], r[:, 4], r[:, 3], r[:, 1]))] for r in (rows[1], rows[2]))
+    assert one.shape == two.shape
+    assert np.array_equal(one[:, :3], two[:, :3])
+    first = one[:, 1] == one[0, 1]
+    assert np.allclose(one[first, 3:6], two[first, 3:6], rtol=1e-6)
+    rel = np.linalg.norm(one[first, 12:15] - two[first, 12:15], axis=1) / np.linalg.norm(one[first, 12:15], axis=1)
+    assert np.median(rel) < 1e-5 and rel.max() < 1e-3
