@@ -19,7 +19,9 @@ def _refused(tmp_path, ics, options, message, **params):
     assert message in proc.stdout, proc.stdout[-3000:]
     assert "Nothing was written." in proc.stdout
     assert (tmp_path / "output" / "energy.txt").read_text() == OLD_LOG
-    assert sorted(p.name for p in (tmp_path / "output").iterdir()) == ["energy.txt"]
+    # the parameter echo GADGET-2 writes in any case, no log or snapshot
+    assert {p.name for p in (tmp_path / "output").iterdir()} <= {"energy.txt", "parameters-usedvalues",
+                                                              "pygadget2-config.txt"}
     return proc
 
 
