@@ -5,10 +5,9 @@ logs.md §7.1 items 2-7 for stdout; parameters.md §1/§6 for the restart flag).
 Order, as in GADGET-2: banner -> parameter file (+ checks) -> communication-buffer sizes ->
 units -> [PERIODIC && (!PMGRID || FORCETEST)] Ewald tables -> random numbers -> [PMGRID]
 long-range init -> flag 0/2: random table + initial conditions; other flags: restart files ->
-[PMGRID] PM region -> log files -> [comoving] drift tables -> next output time.  (GADGET-2 opens
-the log files right after the Ewald tables; nothing is written to them before the run loop,
-so opening them after the IC and mesh-region checks changes no output and keeps the files of an
-earlier run when a check fails.)
+[PMGRID] PM regions -> [comoving] drift tables -> next output time; the files in OutputDir
+(usedvalues, config record, logs) are written last, once all checks have passed (GADGET-2 opens
+the logs right after the Ewald tables).
 
 Modules of later stages (ewald, longrange, rng, init, driftfac, timestep) are imported only
 when called.  Resuming from restart files (every flag other than 0 and 2) is not supported yet:
@@ -185,23 +184,54 @@ def _resume_from_restart(run) -> None:
                     "supported yet.\n" % (run.restart_flag, path), collective=False)
 
 
+def check_output_dir(run) -> None:
+    """The OutputDir must exist and be writable: GADGET-2 finds out when `open_outputfiles()`
+    fails (`error in opening file '<OutputDir>cpu.txt'`, endrun(1)); pygadget2 checks it first,
+    with the same message, before anything is read or written."""
+    out = run.params.OutputDir
+    directory = out if out else "."
+    if not (os.path.isdir(directory) and os.access(directory, os.W_OK | os.X_OK)):
+        if run.comm.rank == 0:
+            reason = "does not exist" if not os.path.exists(directory) else "is not a writable directory"
+            sys.stderr.write("pygadget2: OutputDir '%s' %s\n" % (out, reason))
+        raise EndRun(1, "error in opening file '%s%s'\n" % (out, run.params.CpuFile), collective=True)
+
+
+def open_run_files(run) -> None:
+    """What begrun writes into OutputDir, once everything has been checked and the ICs (or the
+    restart files) have been read: `parameters-usedvalues`, `pygadget2-config.txt` and the log
+    files.  (GADGET-2 writes them before reading the ICs, so a run that then fails has already
+    truncated the logs of the previous run; pygadget2 leaves them alone.)"""
+    from .parameters import copy_usedvalues
+
+    if run.comm.rank == 0:
+        copy_usedvalues(run.parameter_file, run.params)
+    write_config_record(run)
+    open_outputfiles(run)
+
+
 def begrun(run) -> None:
-    """GADGET-2's `begrun()` on the run object (algorithms.md §12.1)."""
+    """GADGET-2's `begrun()` on the run object (algorithms.md §12.1), with every check before
+    the first file in OutputDir is opened for writing (:func:`open_run_files`)."""
     cfg = run.cfg
     print_root(run, banner(run.comm.size))
     if run.params is None:
         read_parameters(run)
-    write_config_record(run)
     allocate_commbuffers(run)
     run.units = set_units(run.params, cfg)
     print_units(run)
-    if run.restart_flag in (0, 2):
-        from .init import refuse_unimplemented
+    check_output_dir(run)
+    from .io import check_output_options
 
-        refuse_unimplemented(run)  # before any output file is opened (and truncated)
+    check_output_options(run)  # GADGET-2 finds these at the first snapshot, after the logs are opened
+    if run.restart_flag not in (0, 2):
+        _resume_from_restart(run)
+    from .init import refuse_unimplemented
+
+    refuse_unimplemented(run)
     from . import longrange
 
-    longrange.check_gravity_setup(run)  # BoxSize, ASMTH, RCUT: before anything is written
+    longrange.check_gravity_setup(run)  # BoxSize, ASMTH, RCUT
     if cfg.PERIODIC and (not cfg.PMGRID or cfg.FORCETEST):
         from .ewald import ewald_init
 
@@ -213,19 +243,12 @@ def begrun(run) -> None:
     if cfg.PMGRID:
         longrange.long_range_init(run)
     run.state.time_last_restart_file = run.state.cpu_this_run
-    if run.restart_flag in (0, 2):
-        rng.set_random_numbers(run)
-        from .init import init
+    rng.set_random_numbers(run)
+    from .init import init
 
-        init(run)
-    else:
-        _resume_from_restart(run)
+    init(run)
     if cfg.PMGRID:
-        longrange.long_range_init_regionsize(run)
-    # GADGET-2 opens the logs right after ewald_init; nothing writes to them before the run loop,
-    # so they are opened once the ICs and the PM mesh regions have passed their checks and a
-    # refused run leaves the files of an earlier run untouched
-    open_outputfiles(run)
+        longrange.long_range_init_regionsize(run)  # the mesh regions are checked here
     if run.params.ComovingIntegrationOn:
         from .driftfac import init_drift_table
 
@@ -235,3 +258,4 @@ def begrun(run) -> None:
     ti = run.state.ti_current + (1 if run.restart_flag == 2 else 0)
     run.state.ti_nextoutput = find_next_outputtime(run, ti)
     run.state.time_last_restart_file = run.state.cpu_this_run
+    open_run_files(run)
