@@ -65,9 +65,7 @@ def _check_forcetest_step(ours, ref, same_positions=True):
     """The same particles; the direct sums within 1e-6; tree + PM median 1e-5, p99 1e-3.  After
     step 0 the positions themselves differ by the PM kicks' rounding (a few 1e-7), so do the
     direct sums of a few particles then."""
-    if not same_positions:
-        ours, ref = _matched(ours, ref)
-    ours, ref = _by_position(ours), _by_position(ref)
+    ours, ref = (_by_position(ours), _by_position(ref)) if same_positions else _matched(ours, ref)
     assert ours.shape == ref.shape
     direct = _rel(ours[:, 6:9], ref[:, 6:9])
     if same_positions:
