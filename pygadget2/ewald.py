@@ -56,8 +56,30 @@ NO_TABLES = EwaldTables(np.zeros((4, 2, 2, 2), np.float32), 0.0)
 # --------------------------------------------------------------------------------------------
 
 @numba.njit(cache=True)
-def ewald_force(i, j, k, x0, x1, x2, out):
-    """GADGET's `ewald_force(i, j, k, x, force)`: the correction force at x (out[0..2])."""
+def kspace_factors():
+    """Per reciprocal vector h (h0, h1, h2 in [-4, 4], C loop order): the x-independent factors
+    of the k-space terms, `2/h²·exp(−π²h²/α²)` (force) and `1/(π·h²)·exp(−π²h²/α²)` (potential),
+    formed as GADGET-2's expressions form them (0 for h = 0, which its loops skip)."""
+    alpha = ALPHA
+    force = np.zeros(729)
+    potential = np.zeros(729)
+    q = 0
+    for h0 in range(-4, 5):
+        for h1 in range(-4, 5):
+            for h2 in range(-4, 5):
+                hh = h0 * h0 + h1 * h1 + h2 * h2
+                if hh > 0:
+                    e = math.exp(-math.pi * math.pi * hh / (alpha * alpha))
+                    force[q] = 2.0 / np.float64(hh) * e
+                    potential[q] = 1 / (math.pi * hh) * e
+                q += 1
+    return force, potential
+
+
+@numba.njit(cache=True)
+def ewald_force(i, j, k, x0, x1, x2, kforce, out):
+    """GADGET's `ewald_force(i, j, k, x, force)`: the correction force at x (out[0..2]);
+    `kforce` from :func:`kspace_factors`."""
     out[0] = 0.0
     out[1] = 0.0
     out[2] = 0.0
@@ -80,22 +102,23 @@ def ewald_force(i, j, k, x0, x1, x2, out):
                 out[0] -= d0 / (r * r * r) * val
                 out[1] -= d1 / (r * r * r) * val
                 out[2] -= d2 / (r * r * r) * val
+    q = 0
     for h0 in range(-4, 5):
         for h1 in range(-4, 5):
             for h2 in range(-4, 5):
-                hdotx = x0 * h0 + x1 * h1 + x2 * h2
-                hh = h0 * h0 + h1 * h1 + h2 * h2
-                if hh > 0:
-                    val = (2.0 / np.float64(hh) * math.exp(-math.pi * math.pi * hh / (alpha * alpha))
-                           * math.sin(2 * math.pi * hdotx))
+                if h0 != 0 or h1 != 0 or h2 != 0:
+                    hdotx = x0 * h0 + x1 * h1 + x2 * h2
+                    val = kforce[q] * math.sin(2 * math.pi * hdotx)
                     out[0] -= h0 * val
                     out[1] -= h1 * val
                     out[2] -= h2 * val
+                q += 1
 
 
 @numba.njit(cache=True)
-def ewald_psi(x0, x1, x2):
-    """GADGET's `ewald_psi(x)`: the correction potential at x (x ≠ 0)."""
+def ewald_psi(x0, x1, x2, kpot):
+    """GADGET's `ewald_psi(x)`: the correction potential at x (x ≠ 0); `kpot` from
+    :func:`kspace_factors`."""
     alpha = ALPHA
     sum1 = 0.0
     for n0 in range(-4, 5):
@@ -107,14 +130,14 @@ def ewald_psi(x0, x1, x2):
                 r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
                 sum1 += math.erfc(alpha * r) / r
     sum2 = 0.0
+    q = 0
     for h0 in range(-4, 5):
         for h1 in range(-4, 5):
             for h2 in range(-4, 5):
-                hdotx = x0 * h0 + x1 * h1 + x2 * h2
-                hh = h0 * h0 + h1 * h1 + h2 * h2
-                if hh > 0:
-                    sum2 += (1 / (math.pi * hh) * math.exp(-math.pi * math.pi * hh / (alpha * alpha))
-                             * math.cos(2 * math.pi * hdotx))
+                if h0 != 0 or h1 != 0 or h2 != 0:
+                    hdotx = x0 * h0 + x1 * h1 + x2 * h2
+                    sum2 += kpot[q] * math.cos(2 * math.pi * hdotx)
+                q += 1
     r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     return math.pi / (alpha * alpha) - sum1 - sum2 + 1 / r
 
@@ -131,6 +154,7 @@ def _grid_point(n):
 def compute_table_range(beg, length, out):
     """Entries `beg .. beg+length-1` (flat C index over (i, j, k)) of the four unscaled tables,
     in double, stored into `out` (4, length) FLOAT as `fcorr[i][j][k] = force[...]` does."""
+    kforce, kpot = kspace_factors()
     for q in numba.prange(length):
         n = beg + q
         i, j, k = _grid_point(n)
@@ -138,14 +162,14 @@ def compute_table_range(beg, length, out):
         x1 = 0.5 * np.float64(j) / EN
         x2 = 0.5 * np.float64(k) / EN
         force = np.empty(3)
-        ewald_force(i, j, k, x0, x1, x2, force)
+        ewald_force(i, j, k, x0, x1, x2, kforce, force)
         out[0, q] = force[0]
         out[1, q] = force[1]
         out[2, q] = force[2]
         if i + j + k == 0:
             out[3, q] = POTCORR_ORIGIN
         else:
-            out[3, q] = ewald_psi(x0, x1, x2)
+            out[3, q] = ewald_psi(x0, x1, x2, kpot)
 
 
 # --------------------------------------------------------------------------------------------
