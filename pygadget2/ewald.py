@@ -186,8 +186,8 @@ def _cell(d, fac_intp):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _interpolate(t, i, j, k, u, v, w):
-    """Σ table[i..i+1][j..j+1][k..k+1]·weight, the eight terms in GADGET's order."""
+def _interpolate(t, c, i, j, k, u, v, w):
+    """Σ table[c][i..i+1][j..j+1][k..k+1]·weight, the eight terms in GADGET's order."""
     f1 = (1 - u) * (1 - v) * (1 - w)
     f2 = (1 - u) * (1 - v) * (w)
     f3 = (1 - u) * (v) * (1 - w)
@@ -196,9 +196,9 @@ def _interpolate(t, i, j, k, u, v, w):
     f6 = (u) * (1 - v) * (w)
     f7 = (u) * (v) * (1 - w)
     f8 = (u) * (v) * (w)
-    return (t[i, j, k] * f1 + t[i, j, k + 1] * f2 + t[i, j + 1, k] * f3 + t[i, j + 1, k + 1] * f4
-            + t[i + 1, j, k] * f5 + t[i + 1, j, k + 1] * f6 + t[i + 1, j + 1, k] * f7
-            + t[i + 1, j + 1, k + 1] * f8)
+    return (t[c, i, j, k] * f1 + t[c, i, j, k + 1] * f2 + t[c, i, j + 1, k] * f3 + t[c, i, j + 1, k + 1] * f4
+            + t[c, i + 1, j, k] * f5 + t[c, i + 1, j, k + 1] * f6 + t[c, i + 1, j + 1, k] * f7
+            + t[c, i + 1, j + 1, k + 1] * f8)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -220,9 +220,9 @@ def ewald_corr(dx, dy, dz, table, fac_intp):
     i, u = _cell(dx, fac_intp)
     j, v = _cell(dy, fac_intp)
     k, w = _cell(dz, fac_intp)
-    return (signx * _interpolate(table[0], i, j, k, u, v, w),
-            signy * _interpolate(table[1], i, j, k, u, v, w),
-            signz * _interpolate(table[2], i, j, k, u, v, w))
+    return (signx * _interpolate(table, 0, i, j, k, u, v, w),
+            signy * _interpolate(table, 1, i, j, k, u, v, w),
+            signz * _interpolate(table, 2, i, j, k, u, v, w))
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -231,7 +231,7 @@ def ewald_pot_corr(dx, dy, dz, table, fac_intp):
     i, u = _cell(abs(dx), fac_intp)
     j, v = _cell(abs(dy), fac_intp)
     k, w = _cell(abs(dz), fac_intp)
-    return _interpolate(table[3], i, j, k, u, v, w)
+    return _interpolate(table, 3, i, j, k, u, v, w)
 
 
 # --------------------------------------------------------------------------------------------
