@@ -107,39 +107,38 @@ def fft_workers() -> int:
     return max(1, int(numba.get_num_threads()))
 
 
-def _transpose_to_y(comm, dec, cplx):
-    """(nslab_x, N_y, Nc) on each rank -> (nslab_y, N_x, Nc): the FFTW_TRANSPOSED_ORDER layout."""
-    n = dec.n
+def _exchange_blocks(comm, cplx, counts, starts, their_rows, my_count):
+    """Send `cplx[:, starts[r]:starts[r]+counts[r], :]` to rank r (through the comm layer, as
+    FLOAT parts); returns the block received from each rank r, shaped (their_rows[r], my_count,
+    Nc)."""
     nzc = cplx.shape[2]
     real = cplx.real.dtype
-    blocks = [np.ascontiguousarray(cplx[:, y0:y0 + ny, :]).view(real).reshape(-1)
-              for ny, y0 in zip(dec.ny_per_task, dec.first_y_of_task)]
+    blocks = [np.ascontiguousarray(cplx[:, s:s + c, :]).view(real).reshape(-1) for c, s in zip(counts, starts)]
     got = comm.alltoallv_array(np.concatenate(blocks), [b.size for b in blocks])
-    out = np.empty((n, dec.nslab_y, nzc), cplx.dtype)
+    out = []
     offset = 0
-    for r in range(comm.size):
-        nx, x0 = dec.slabs_per_task[r], dec.first_slab_of_task[r]
-        size = nx * dec.nslab_y * nzc * 2
-        out[x0:x0 + nx] = got[offset:offset + size].view(cplx.dtype).reshape(nx, dec.nslab_y, nzc)
+    for rows in their_rows:
+        size = rows * my_count * nzc * 2
+        out.append(got[offset:offset + size].view(cplx.dtype).reshape(rows, my_count, nzc))
         offset += size
+    return out
+
+
+def _transpose_to_y(comm, dec, cplx):
+    """(nslab_x, N_y, Nc) on each rank -> (nslab_y, N_x, Nc): the FFTW_TRANSPOSED_ORDER layout."""
+    blocks = _exchange_blocks(comm, cplx, dec.ny_per_task, dec.first_y_of_task, dec.slabs_per_task, dec.nslab_y)
+    out = np.empty((dec.n, dec.nslab_y, cplx.shape[2]), cplx.dtype)
+    for block, x0 in zip(blocks, dec.first_slab_of_task):
+        out[x0:x0 + block.shape[0]] = block
     return np.ascontiguousarray(out.transpose(1, 0, 2))
 
 
 def _transpose_to_x(comm, dec, cplx):
     """(nslab_y, N_x, Nc) -> (nslab_x, N_y, Nc): the inverse of :func:`_transpose_to_y`."""
-    n = dec.n
-    nzc = cplx.shape[2]
-    real = cplx.real.dtype
-    blocks = [np.ascontiguousarray(cplx[:, x0:x0 + nx, :]).view(real).reshape(-1)
-              for nx, x0 in zip(dec.slabs_per_task, dec.first_slab_of_task)]
-    got = comm.alltoallv_array(np.concatenate(blocks), [b.size for b in blocks])
-    out = np.empty((dec.nslab_x, n, nzc), cplx.dtype)
-    offset = 0
-    for r in range(comm.size):
-        ny, y0 = dec.ny_per_task[r], dec.first_y_of_task[r]
-        size = ny * dec.nslab_x * nzc * 2
-        out[:, y0:y0 + ny] = got[offset:offset + size].view(cplx.dtype).reshape(ny, dec.nslab_x, nzc).transpose(1, 0, 2)
-        offset += size
+    blocks = _exchange_blocks(comm, cplx, dec.slabs_per_task, dec.first_slab_of_task, dec.ny_per_task, dec.nslab_x)
+    out = np.empty((dec.nslab_x, dec.n, cplx.shape[2]), cplx.dtype)
+    for block, y0 in zip(blocks, dec.first_y_of_task):
+        out[:, y0:y0 + block.shape[0]] = block.transpose(1, 0, 2)
     return out
 
 
