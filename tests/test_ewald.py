@@ -4,6 +4,7 @@ checked against an Ewald summation written here independently of pygadget2."""
 
 import hashlib
 import os
+import types
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,8 @@ from pygadget2.endrun import EndRun
 # sha256 of the ewald_spc_table_64.dat that GADGET-2.0.7 wrote (a build with PERIODIC and
 # FORCETEST, started in an empty directory; float tables, little-endian)
 GADGET_TABLE_SHA256 = "2ffa0ce797a45651310c7ad67be9f2a390c2a44a0d9060db77aba57361d5dcce"
+# ... and the ewald_spc_table_64_dbl.dat of a DOUBLEPRECISION build
+GADGET_DBL_TABLE_SHA256 = "2410c81a84c5dd8d420cef80639b4de71e38785ec6009e5b2dfa583f304d2bcc"
 
 
 @pytest.fixture(scope="session")
@@ -35,6 +38,14 @@ def table_file(table_cache, tmp_path_factory):
 def test_table_is_the_file_gadget2_writes(table_file):
     assert table_file.stat().st_size == 4 * 65 ** 3 * 4
     assert hashlib.sha256(table_file.read_bytes()).hexdigest() == GADGET_TABLE_SHA256
+
+
+def test_double_precision_table_is_the_file_gadget2_writes(table_cache, tmp_path):
+    cc.ewald_table_copy(table_cache, tmp_path, double=True)
+    path = tmp_path / "ewald_spc_table_64_dbl.dat"
+    assert path.stat().st_size == 4 * 65 ** 3 * 8
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == GADGET_DBL_TABLE_SHA256
+    assert ewald.table_file_name(types.SimpleNamespace(DOUBLEPRECISION=True)) == path.name
 
 
 def test_table_is_read_back_checked_and_scaled(table_file):
