@@ -187,7 +187,7 @@ def walk_with_exports(run, targets, want_pot, stats: GravityWalk):
     local = forcetree.walk(view, forcetree.local_targets(P, targets, hsml, run.n_gas, cfg.ADAPTIVE_GRAVSOFT_FORGAS),
                            params, flags, comm.size, fdt)
     stats.timetree += time.perf_counter() - t0
-    _check_cost(local.cost)
+    _check_cost(local.cost, flags)
     values = local.pot.astype(fdt) if want_pot else local.acc
     cost = (local.cost + local.ewald_cost).astype(np.float32)  # GravCost = tree + Ewald interactions
     stats.costtotal += float(local.cost.sum())
@@ -216,7 +216,7 @@ def walk_with_exports(run, targets, want_pot, stats: GravityWalk):
                                          np.ascontiguousarray(records["soft"]),
                                          np.ascontiguousarray(records["old_acc"]))
         res = forcetree.walk(view, imported, params, flags._replace(mode=1), comm.size, fdt)
-        _check_cost(res.cost)
+        _check_cost(res.cost, flags)
         out = np.zeros(records.shape[0], result_dtype(fdt))
         out["acc"] = res.acc
         out["pot"] = res.pot
@@ -243,9 +243,11 @@ def walk_with_exports(run, targets, want_pot, stats: GravityWalk):
     return values, cost
 
 
-def _check_cost(cost):
+def _check_cost(cost, flags):
+    """A massive node without softening type (cost -1): GADGET-2's endrun of the walk that met
+    it (986 force, 987 short-range force, 988 potential, 989 short-range potential)."""
     if cost.size and int(cost.min()) < 0:
-        raise EndRun(986, "", collective=False)
+        raise EndRun(986 + bool(flags.shortrange) + 2 * bool(flags.want_pot), "", collective=False)
 
 
 # --------------------------------------------------------------------------------------------
