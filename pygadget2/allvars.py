@@ -66,7 +66,9 @@ OPTIONAL_FIELDS = {"grav_pm": "PMGRID", "grav_accel_direct": "FORCETEST",
 class ParticleArrays(NamedTuple):
     """The arrays of :class:`Particles` as one argument for the numba kernels (numba compiles
     a NamedTuple of arrays into a struct of arrays: a new field is added here and in
-    `Particles`, not in every kernel signature)."""
+    `Particles`, not in every kernel signature).  The IDs are not in the bundle: their type
+    changes with LONGIDS, and the few kernels that read them take them on their own, so that
+    LONGIDS does not make every kernel compile again."""
 
     pos: np.ndarray
     mass: np.ndarray
@@ -76,7 +78,6 @@ class ParticleArrays(NamedTuple):
     grav_accel_direct: np.ndarray
     potential: np.ndarray
     old_acc: np.ndarray
-    id: np.ndarray
     type: np.ndarray
     ti_endstep: np.ndarray
     ti_begstep: np.ndarray
@@ -380,6 +381,7 @@ class Run:
     drift_tables: Any = None  # driftfac.DriftTables (comoving runs)
     header_carry: bytes = bytes(64)  # header bytes 192..255 of the last IC header read
     flag_entropy_instead_u: int = 0  # the IC header's flag (carried into snapshots)
+    checkpoint: Any = None  # restart.CheckpointInfo: run id, checkpoints written (restart files)
     logs: Any = None  # the open log files (energy/info/timings/cpu), rank 0 only
     tree: Any = None  # the current gravity tree (forcetree.Tree), rebuilt when flagged
     domain: Any = None  # the last domain decomposition (domain.DomainState)
