@@ -385,8 +385,11 @@ class Run:
     logs: Any = None  # the open log files (energy/info/timings/cpu), rank 0 only
     tree: Any = None  # the current gravity tree (forcetree.Tree), rebuilt when flagged
     domain: Any = None  # the last domain decomposition (domain.DomainState)
-    ewald: Any = None  # ewald.EwaldTables (PERIODIC without PMGRID, or with FORCETEST)
-    pm: Any = None  # longrange.PMState (PMGRID): split scales, mesh regions, Green's functions
+    # ewald.EwaldTables (PERIODIC without PMGRID, or with FORCETEST): read or computed in begrun
+    ewald: Any = field(default=None, metadata={"restart": "rebuilt"})
+    pm: Any = None  # longrange.PMState (PMGRID): the split scales and mesh regions of All
+    # longrange.PMMeshes (PMGRID): slab layout, Green's functions, set up in begrun
+    pm_mesh: Any = field(default=None, metadata={"restart": "rebuilt"})
 
     @property
     def n_gas(self) -> int:

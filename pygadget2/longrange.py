@@ -9,8 +9,10 @@ algorithms.md §5, §6, §7; options.md PMGRID, PLACEHIGHRESREGION).
   mesh computed once more (endrun 68687/68688 if that fails too); then the vacuum background
   terms `+0.5·H0²·Ω0·x` (comoving) or `+ΩΛ·H0²·x` (Newtonian) are added to `GravPM`.
 
-The split scales `Asmth`, `Rcut` and the meshes live in `run.pm` (:class:`PMState`); the tree's
-short-range walk gets them per target type through :func:`shortrange_walk_fields`.
+The split scales `Asmth`, `Rcut` and the mesh regions live in `run.pm` (:class:`PMState`, saved
+in restart files as GADGET-2 saves them in All), the meshes themselves in `run.pm_mesh`
+(:class:`PMMeshes`, set up at every start); the tree's short-range walk gets the split per
+target type through :func:`shortrange_walk_fields`.
 """
 
 from dataclasses import dataclass, field
@@ -23,14 +25,27 @@ from .endrun import EndRun
 
 @dataclass
 class PMState:
-    """GADGET-2's All.Asmth[2], All.Rcut[2] and the statics of the PM files."""
+    """GADGET-2's All.Asmth[2], All.Rcut[2] and the mesh regions (All.Xmintot, Xmaxtot, Corner,
+    UpperCorner, TotalMeshSize): part of the run state (restart files)."""
 
     asmth: list = field(default_factory=lambda: [0.0, 0.0])
     rcut: list = field(default_factory=lambda: [0.0, 0.0])
+    xmintot: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
+    xmaxtot: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
+    corner: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
+    uppercorner: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
+    total_mesh_size: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+
+@dataclass
+class PMMeshes:
+    """The statics of the PM files, set up at every start (GADGET-2's FFTW plans, slab layout,
+    Green's functions, first-allocation flags) and the short-range walk's erfc tables."""
+
     periodic: Any = None  # pm_periodic.PeriodicPM
     nonperiodic: Any = None  # pm_nonperiodic.NonPeriodicPM
     first_alloc: dict = field(default_factory=dict)  # allocation messages printed once
-    shortrange: tuple = None  # the erfc tables of the short-range walk (force, potential)
+    shortrange: tuple = None  # (force, potential) tables of forcetree.shortrange_tables
 
 
 def check_gravity_setup(run) -> None:
@@ -65,22 +80,22 @@ def long_range_init(run) -> None:
     from .forcetree import shortrange_tables
 
     cfg = run.cfg
-    run.pm = PMState()
-    run.pm.shortrange = shortrange_tables()
+    run.pm = PMState()  # a restart (after this) puts the saved one in its place
+    run.pm_mesh = PMMeshes(shortrange=shortrange_tables())
     if cfg.PERIODIC:
         from .pm_periodic import pm_init_periodic
 
-        run.pm.periodic = pm_init_periodic(run)
+        run.pm_mesh.periodic = pm_init_periodic(run)
     if not cfg.PERIODIC or cfg.PLACEHIGHRESREGION:
         from .pm_nonperiodic import pm_init_nonperiodic
 
-        run.pm.nonperiodic = pm_init_nonperiodic(run)
+        run.pm_mesh.nonperiodic = pm_init_nonperiodic(run)
 
 
 def long_range_init_regionsize(run) -> None:
     """`long_range_init_regionsize()` (begrun, after the ICs): the non-periodic mesh regions
     and their Green's functions."""
-    if run.pm.nonperiodic is None:
+    if run.pm_mesh.nonperiodic is None:
         return
     from .pm_nonperiodic import pm_init_regionsize, pm_setup_nonperiodic_kernel
 
@@ -183,5 +198,5 @@ def shortrange_walk_fields(run) -> dict:
         rcut[t] = run.pm.rcut[k]
         rcut2[t] = rcut[t] * rcut[t]
         asmthfac[t] = 0.5 / run.pm.asmth[k] * (NTAB / 3.0)
-    force, potential = run.pm.shortrange
+    force, potential = run.pm_mesh.shortrange
     return dict(rcut=rcut, rcut2=rcut2, asmthfac=asmthfac, shortrange_force=force, shortrange_pot=potential)

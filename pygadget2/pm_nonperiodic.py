@@ -38,18 +38,14 @@ from .pm_periodic import allocation_message, fft_real_dtype
 
 @dataclass
 class NonPeriodicPM:
-    """GADGET-2's statics of pm_nonperiodic.c and the region fields of All."""
+    """GADGET-2's statics of pm_nonperiodic.c (rebuilt at start-up; the regions, fields of
+    All, are in `run.pm`)."""
 
     grid: int
     dec: pm_mesh.SlabDecomposition
     fft_dtype: np.dtype
     grids: tuple  # the meshes of this option set (0: coarse, 1: high-res)
     kernel: dict = field(default_factory=dict)  # grid -> Fourier-space Green's function
-    xmintot: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
-    xmaxtot: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
-    corner: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
-    uppercorner: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
-    total_mesh_size: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
 
 def pm_init_nonperiodic(run) -> NonPeriodicPM:
@@ -78,7 +74,7 @@ def _is_highres(ptype, mask):
 def pm_init_regionsize(run) -> None:
     """`pm_init_regionsize()`: the regions of both meshes, Asmth/Rcut, the region messages."""
     cfg = run.cfg
-    npm = run.pm.nonperiodic
+    npm = run.pm_mesh.nonperiodic
     grid = npm.grid
     mask = int(cfg.PLACEHIGHRESREGION)
     P = run.P
@@ -132,7 +128,7 @@ def pm_init_regionsize(run) -> None:
                     upper[1][i] = corner[1][i] + (grid // 2 - 1) * (tms[1] / grid)
             pm.asmth[1] = asmth_f * tms[1] / grid
             pm.rcut[1] = rcut_f * pm.asmth[1]
-    npm.xmintot, npm.xmaxtot, npm.corner, npm.uppercorner, npm.total_mesh_size = xmin, xmax, corner, upper, tms
+    pm.xmintot, pm.xmaxtot, pm.corner, pm.uppercorner, pm.total_mesh_size = xmin, xmax, corner, upper, tms
     text = ""
     if not cfg.PERIODIC:
         text += _region_text("coarse", xmin[0], xmax[0], inner[0], tms[0], grid)
@@ -173,7 +169,7 @@ def _check_zoom_mesh(run, tms, inner):
                         "padded by twice the base mesh's cut-off Rcut[0]=%g, the zoom mesh would be %g "
                         "across, its cells (%g) not finer than those of the %s mesh (split scale %g >= "
                         "%g). Use a larger PMGRID (or a smaller RCUT/ASMTH). Nothing was written.\n"
-                     % (int(cfg.PMGRID), inner[1], run.pm.rcut[0], tms[1], tms[1] / run.pm.nonperiodic.grid,
+                     % (int(cfg.PMGRID), inner[1], run.pm.rcut[0], tms[1], tms[1] / run.pm_mesh.nonperiodic.grid,
                         "periodic" if cfg.PERIODIC else "base", asmth[1], asmth[0]), collective=True)
 
 
@@ -226,7 +222,7 @@ def deconvolve(parts, y0, n, sinc):
 
 def pm_setup_nonperiodic_kernel(run) -> None:
     """`pm_setup_nonperiodic_kernel()`: the Fourier-space Green's functions of the meshes."""
-    npm = run.pm.nonperiodic
+    npm = run.pm_mesh.nonperiodic
     dec = npm.dec
     comm = run.comm
     allocation_message(run, dec.fftsize, dec.maxfftsize, 0, npm.fft_dtype.itemsize,
@@ -255,23 +251,23 @@ class RegionPatch:
     """The local particles on mesh `grnr`: cells, fractions, who is inside, the patch extents."""
 
     def __init__(self, run, grnr):
-        npm = run.pm.nonperiodic
+        npm = run.pm_mesh.nonperiodic
         P = run.P
         mask = int(run.cfg.PLACEHIGHRESREGION)
-        self.to_slab_fac = npm.grid / npm.total_mesh_size[grnr]
+        self.to_slab_fac = npm.grid / run.pm.total_mesh_size[grnr]
         self.slab = np.empty((P.n, 3), np.int64)
         self.frac = np.empty((P.n, 3), np.float64)
-        pm_mesh.region_cells(P.pos, npm.corner[grnr], self.to_slab_fac, self.slab, self.frac)
+        pm_mesh.region_cells(P.pos, run.pm.corner[grnr], self.to_slab_fac, self.slab, self.frac)
         pos = P.pos
-        self.inside = np.all((pos >= npm.corner[grnr]) & (pos < npm.uppercorner[grnr]), axis=1)
+        self.inside = np.all((pos >= run.pm.corner[grnr]) & (pos < run.pm.uppercorner[grnr]), axis=1)
         self.highres = _is_highres(P.type, mask) if mask else np.zeros(P.n, bool)
         self.checked = np.ones(P.n, bool) if grnr == 0 else self.highres
 
     def outside_particles(self, run, grnr):
         """The checked particles outside [Xmintot, Xmaxtot] (indices)."""
-        npm = run.pm.nonperiodic
+        npm = run.pm_mesh.nonperiodic
         pos = run.P.pos
-        return np.flatnonzero(self.checked & np.any((pos < npm.xmintot[grnr]) | (pos > npm.xmaxtot[grnr]), axis=1))
+        return np.flatnonzero(self.checked & np.any((pos < run.pm.xmintot[grnr]) | (pos > run.pm.xmaxtot[grnr]), axis=1))
 
 
 def _region_check(run, grnr, patch) -> bool:
@@ -293,7 +289,7 @@ def _region_check(run, grnr, patch) -> bool:
 def _mesh_potential(run, grnr, patch, potential):
     """CIC onto the mesh, FFT, product with the Green's function, inverse FFT; returns the
     potential on the local patch (two border cells) and the patch extent used for the read-out."""
-    npm = run.pm.nonperiodic
+    npm = run.pm_mesh.nonperiodic
     comm = run.comm
     dec = npm.dec
     grid = npm.grid
@@ -313,7 +309,7 @@ def _mesh_potential(run, grnr, patch, potential):
     parts = pm_mesh.real_view(cplx)
     pm_mesh.multiply_modes(parts, pm_mesh.real_view(npm.kernel[grnr]))
     if potential:
-        tms = npm.total_mesh_size[grnr]
+        tms = run.pm.total_mesh_size[grnr]
         _scale_modes(parts, float(run.units.G) / math.pow(tms, 4) * math.pow(tms / grid, 3))
     phi = pm_mesh.fft_inverse(comm, dec, cplx)
     if grnr == 1:  # the read-out patch of the high-resolution particles
@@ -334,12 +330,12 @@ def pmforce_nonperiodic(run, grnr) -> int:
     """`pmforce_nonperiodic(grnr)`: adds mesh `grnr`'s force to GravPM; 1 if a particle lies
     outside the mesh region (nothing computed then)."""
     print_root(run, "Starting non-periodic PM calculation (grid=%d).\n" % grnr)
-    npm = run.pm.nonperiodic
+    npm = run.pm_mesh.nonperiodic
     patch = RegionPatch(run, grnr)
     if _region_check(run, grnr, patch):
         return 1
     phi, meshmin, meshmax = _mesh_potential(run, grnr, patch, potential=False)
-    tms = npm.total_mesh_size[grnr]
+    tms = run.pm.total_mesh_size[grnr]
     fac = float(run.units.G) / math.pow(tms, 4) * math.pow(tms / npm.grid, 3)
     fac *= 1 / (2 * tms / npm.grid)
     dims = tuple(int(d) for d in meshmax - meshmin + 2)

@@ -139,8 +139,8 @@ def allocation_message(run, fftsize, maxfftsize, dimprod, real_bytes, text):
     """`pm_init_*_allocate(dimprod)`'s first-call message: the bytes of rhogrid, forcegrid,
     workspace (fftsize, max(fftsize, dimprod), max(maxfftsize, dimprod) fftw_reals)."""
     dimprodmax = int(run.comm.allreduce_max(dimprod))
-    if run.pm.first_alloc.get(text, True):
-        run.pm.first_alloc[text] = False
+    if run.pm_mesh.first_alloc.get(text, True):
+        run.pm_mesh.first_alloc[text] = False
         total = real_bytes * (fftsize + max(fftsize, dimprodmax) + max(maxfftsize, dimprodmax))
         print_root(run, text % c_g(total / (1024.0 * 1024.0)))
 
@@ -172,7 +172,7 @@ def pmforce_periodic(run) -> None:
     """`pmforce_periodic()`: the long-range force of every local particle into `GravPM`."""
     print_root(run, "Starting periodic PM calculation.\n")
     run.tree = None  # force_treefree: the tree is rebuilt after the PM step
-    pm = run.pm.periodic
+    pm = run.pm_mesh.periodic
     patch = MeshPatch(run, pm)
     phi = _mesh_potential(run, pm, patch, potential=False)
     box = float(run.params.BoxSize)
@@ -190,7 +190,7 @@ def pmpotential_periodic(run) -> None:
     """`pmpotential_periodic()`: adds the long-range potential to `Potential`."""
     print_root(run, "Starting periodic PM calculation.\n")
     run.tree = None
-    pm = run.pm.periodic
+    pm = run.pm_mesh.periodic
     patch = MeshPatch(run, pm)
     phi = _mesh_potential(run, pm, patch, potential=True)
     inner = np.ascontiguousarray(phi[2:-2, 2:-2, 2:-2])
