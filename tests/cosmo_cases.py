@@ -123,9 +123,11 @@ def ewald_table_copy(cache_root: Path, workdir: Path, double=False) -> None:
     shutil.copy(cached, workdir / name)
 
 
-def run_pygadget2(workdir: Path, options: str, params: str, nproc=1, timeout=1800, extra_env=None):
+def run_pygadget2(workdir: Path, options: str, params: str, nproc=1, timeout=1800, extra_env=None,
+                  restart_flag=None):
     """Write Makefile.options and run.param into `workdir` (with an `output/` directory) and run
-    pygadget2 there; returns the CompletedProcess (text)."""
+    pygadget2 there (with `restart_flag` as its second argument if given); returns the
+    CompletedProcess (text)."""
     workdir = Path(workdir)
     (workdir / "output").mkdir(parents=True, exist_ok=True)
     (workdir / "Makefile.options").write_text(options)
@@ -137,6 +139,8 @@ def run_pygadget2(workdir: Path, options: str, params: str, nproc=1, timeout=180
     if extra_env:
         env.update(extra_env)
     command = [sys.executable, "-m", "pygadget2", "--options", "Makefile.options", "run.param"]
+    if restart_flag is not None:
+        command.append(str(restart_flag))
     if nproc > 1:
         mpiexec = Path(sys.executable).parent / "mpiexec"
         command = [str(mpiexec), "-n", str(nproc)] + command

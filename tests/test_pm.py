@@ -143,3 +143,35 @@ def test_periodic_treepm_at_one_and_two_ranks(tmp_path):
     assert np.allclose(one[first, 3:6], two[first, 3:6], rtol=1e-6)
     rel = np.linalg.norm(one[first, 12:15] - two[first, 12:15], axis=1) / np.linalg.norm(one[first, 12:15], axis=1)
     assert np.median(rel) < 1e-5 and rel.max() < 1e-3
+
+
+def test_zoom_run_stopped_and_continued_gives_the_uninterrupted_bytes(tmp_path):
+    """The PM state in restart files: the split scales and mesh regions are saved (as GADGET-2's
+    All), the meshes rebuilt; a zoom run stopped after its first step and continued with
+    RestartFlag 1 ends with the uninterrupted run's snapshot and logs."""
+    hi, vhi = cc.blob(400, 600.0, (5000, 5000, 5000), seed=41)
+    lo, vlo = cc.blob(400, 3500.0, (5000, 5000, 5000), seed=42)
+    options = cc.options_text("PEANOHILBERT", "PMGRID=16", "SYNCHRONIZATION", "UNEQUALSOFTENINGS",
+                              "PLACEHIGHRESREGION=2")
+    params = cc.param_text(PeriodicBoundariesOn=0, TimeMax=0.103, MaxSizeTimestep=0.01, TimeBetStatistics=0.01,
+                           TimeBetSnapshot=1.01, SofteningDisk=80.0, SofteningDiskMaxPhys=80.0)
+    runs = {}
+    for name in ("whole", "stopped"):
+        work = tmp_path / name
+        work.mkdir()
+        cc.write_ics(work / "ics.dat", {1: hi, 2: lo}, {1: vhi, 2: vlo}, {1: 0.2, 2: 2.0})
+        if name == "stopped":
+            (work / "output").mkdir()
+            (work / "output" / "stop").write_text("")
+        proc = cc.run_pygadget2(work, options, params)
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+        runs[name] = work
+    assert (runs["stopped"] / "output" / "info.txt").read_text().count("Begin Step") == 1
+    cont = cc.run_pygadget2(runs["stopped"], options, params, restart_flag=1)
+    assert cont.returncode == 0, cont.stdout[-3000:] + cont.stderr[-3000:]
+    whole, stopped = runs["whole"] / "output", runs["stopped"] / "output"
+    for name in ("info.txt", "energy.txt"):
+        assert (stopped / name).read_bytes() == (whole / name).read_bytes(), name
+    final = sorted(whole.glob("snapshot_*"))[-1]
+    # the continued run writes the output at its start time once more (GADGET-2 does so too)
+    assert sorted(stopped.glob("snapshot_*"))[-1].read_bytes() == final.read_bytes()
