@@ -18,7 +18,8 @@ here) stops the run with a message naming the file; the file is left alone.  GAD
 abort with `endrun(778)` (short file) or silently use the wrong numbers.  A new table is written
 under a temporary name and renamed, so a killed run never leaves a torn table.
 
-Kernels: :func:`compute_table_range` (parallel over points), :func:`ewald_corr` and
+Kernels: :func:`compute_table_range` (parallel over points, :func:`ewald_point` at each),
+:func:`ewald_corr` and
 :func:`ewald_pot_corr` (numba-callable lookups used by the tree walks and FORCETEST).
 """
 
@@ -77,49 +78,16 @@ def kspace_factors():
 
 
 @numba.njit(cache=True)
-def ewald_force(i, j, k, x0, x1, x2, kforce, out):
-    """GADGET's `ewald_force(i, j, k, x, force)`: the correction force at x (out[0..2]);
-    `kforce` from :func:`kspace_factors`."""
-    out[0] = 0.0
-    out[1] = 0.0
-    out[2] = 0.0
-    if i == 0 and j == 0 and k == 0:
-        return
+def ewald_point(x0, x1, x2, kforce, kpot, out):
+    """GADGET's `ewald_force(i, j, k, x, force)` and `ewald_psi(x)` at one point x ≠ 0, in one
+    pass over the images and the reciprocal vectors (each sum in GADGET's order, the shared
+    erfc(α·r) computed once): out[0..2] the correction force, out[3] the potential."""
     alpha = ALPHA
     r2 = x0 * x0 + x1 * x1 + x2 * x2
-    out[0] += x0 / (r2 * math.sqrt(r2))
-    out[1] += x1 / (r2 * math.sqrt(r2))
-    out[2] += x2 / (r2 * math.sqrt(r2))
+    f0 = 0.0 + x0 / (r2 * math.sqrt(r2))
+    f1 = 0.0 + x1 / (r2 * math.sqrt(r2))
+    f2 = 0.0 + x2 / (r2 * math.sqrt(r2))
     sqrt_pi = math.sqrt(math.pi)
-    for n0 in range(-4, 5):
-        for n1 in range(-4, 5):
-            for n2 in range(-4, 5):
-                d0 = x0 - n0
-                d1 = x1 - n1
-                d2 = x2 - n2
-                r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-                val = math.erfc(alpha * r) + 2 * alpha * r / sqrt_pi * math.exp(-alpha * alpha * r * r)
-                out[0] -= d0 / (r * r * r) * val
-                out[1] -= d1 / (r * r * r) * val
-                out[2] -= d2 / (r * r * r) * val
-    q = 0
-    for h0 in range(-4, 5):
-        for h1 in range(-4, 5):
-            for h2 in range(-4, 5):
-                if h0 != 0 or h1 != 0 or h2 != 0:
-                    hdotx = x0 * h0 + x1 * h1 + x2 * h2
-                    val = kforce[q] * math.sin(2 * math.pi * hdotx)
-                    out[0] -= h0 * val
-                    out[1] -= h1 * val
-                    out[2] -= h2 * val
-                q += 1
-
-
-@numba.njit(cache=True)
-def ewald_psi(x0, x1, x2, kpot):
-    """GADGET's `ewald_psi(x)`: the correction potential at x (x ≠ 0); `kpot` from
-    :func:`kspace_factors`."""
-    alpha = ALPHA
     sum1 = 0.0
     for n0 in range(-4, 5):
         for n1 in range(-4, 5):
@@ -128,18 +96,29 @@ def ewald_psi(x0, x1, x2, kpot):
                 d1 = x1 - n1
                 d2 = x2 - n2
                 r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-                sum1 += math.erfc(alpha * r) / r
+                e = math.erfc(alpha * r)
+                val = e + 2 * alpha * r / sqrt_pi * math.exp(-alpha * alpha * r * r)
+                f0 -= d0 / (r * r * r) * val
+                f1 -= d1 / (r * r * r) * val
+                f2 -= d2 / (r * r * r) * val
+                sum1 += e / r
     sum2 = 0.0
     q = 0
     for h0 in range(-4, 5):
         for h1 in range(-4, 5):
             for h2 in range(-4, 5):
                 if h0 != 0 or h1 != 0 or h2 != 0:
-                    hdotx = x0 * h0 + x1 * h1 + x2 * h2
-                    sum2 += kpot[q] * math.cos(2 * math.pi * hdotx)
+                    phase = 2 * math.pi * (x0 * h0 + x1 * h1 + x2 * h2)
+                    val = kforce[q] * math.sin(phase)
+                    f0 -= h0 * val
+                    f1 -= h1 * val
+                    f2 -= h2 * val
+                    sum2 += kpot[q] * math.cos(phase)
                 q += 1
-    r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-    return math.pi / (alpha * alpha) - sum1 - sum2 + 1 / r
+    out[0] = f0
+    out[1] = f1
+    out[2] = f2
+    out[3] = math.pi / (alpha * alpha) - sum1 - sum2 + 1 / math.sqrt(r2)
 
 
 @numba.njit(cache=True, inline="always")
@@ -158,18 +137,17 @@ def compute_table_range(beg, length, out):
     for q in numba.prange(length):
         n = beg + q
         i, j, k = _grid_point(n)
-        x0 = 0.5 * np.float64(i) / EN
-        x1 = 0.5 * np.float64(j) / EN
-        x2 = 0.5 * np.float64(k) / EN
-        force = np.empty(3)
-        ewald_force(i, j, k, x0, x1, x2, kforce, force)
-        out[0, q] = force[0]
-        out[1, q] = force[1]
-        out[2, q] = force[2]
-        if i + j + k == 0:
+        if i + j + k == 0:  # the origin: no force, GADGET-2's constant for the potential
+            out[0, q] = 0.0
+            out[1, q] = 0.0
+            out[2, q] = 0.0
             out[3, q] = POTCORR_ORIGIN
-        else:
-            out[3, q] = ewald_psi(x0, x1, x2, kpot)
+            continue
+        point = np.empty(4)
+        ewald_point(0.5 * np.float64(i) / EN, 0.5 * np.float64(j) / EN, 0.5 * np.float64(k) / EN, kforce, kpot,
+                    point)
+        for c in range(4):
+            out[c, q] = point[c]
 
 
 # --------------------------------------------------------------------------------------------
