@@ -4,8 +4,7 @@
 Order as in GADGET-2: [PM step: long-range force, `longrange.long_range_force`, time to the
 cpu counter PM] -> tree gravity (the tree driver repeats the walk at Ti_Current == 0 with the
 relative criterion) -> [FORCETEST direct sums] -> [gas: density, hmax update, hydro force].
-SPH is a later issue; a run that needs it stops at start-up with a clear message (see
-`init.refuse_unimplemented`).
+SPH is a later issue; a run that needs it stops at start-up with a clear message (`init`).
 """
 
 from .endrun import EndRun

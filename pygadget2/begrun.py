@@ -224,9 +224,6 @@ def begrun(run) -> None:
     from .io import check_output_options
 
     check_output_options(run)  # GADGET-2 finds these at the first snapshot, after the logs are opened
-    from .init import refuse_unimplemented
-
-    refuse_unimplemented(run)
     from . import longrange
 
     longrange.check_gravity_setup(run)  # BoxSize, ASMTH, RCUT

@@ -2,11 +2,10 @@
 `setup_smoothinglengths`) and the tree/ngb allocation messages of `forcetree.c`/`ngb.c`
 (spec: formats.md §6.6 items 5–10; logs.md §7.1 items 9–11; algorithms.md §12.1).
 
-Called by `begrun` for RestartFlag 0 and 2, after the parameters and units are set.  Features
-of later issues are refused by `refuse_unimplemented`, which begrun calls before any output
-file is opened, with a clear message instead of failing half-way (none left among the
-gravity options; SPH is refused when the ICs are read).  MAKEGLASS > 1 with ICFormat 1 seeds
-the glass particles instead of reading ICs (`glass.seed_glass`).
+Called by `begrun` for RestartFlag 0 and 2, after the parameters and units are set.  SPH (a
+later issue) is refused when the ICs turn out to hold gas, before any output file is opened.
+MAKEGLASS > 1 with ICFormat 1 seeds the glass particles instead of reading ICs
+(`glass.seed_glass`).
 """
 
 import math
@@ -18,16 +17,6 @@ from .endrun import EndRun
 from .logs import print_root
 from .parameters import c_atoi
 from .rng import random_numbers_for
-
-
-
-def refuse_unimplemented(run) -> None:
-    """Stop with a clear message if the option set needs physics pygadget2 does not have yet."""
-    cfg = run.cfg
-    missing = []
-    if missing:
-        raise EndRun(1, "pygadget2: not implemented yet: %s. No snapshot or log file was written.\n"
-                 % ", ".join(missing), collective=True)
 
 
 def init(run) -> None:
