@@ -23,7 +23,7 @@ from typing import NamedTuple
 from .allvars import RNDTABLE, TIMEBASE, gamma_of
 from .driftfac import Timeline, timeline_factor, timeline_of
 from .endrun import EndRun
-from .logs import c_g, c_int32, print_root
+from .logs import c_div, c_g, c_int32, print_root
 from .rng import rnd_index
 
 INT_MIN = -2147483648
@@ -154,10 +154,10 @@ def find_dt_displacement_constraint(run, hfac: float) -> float:
         omega = p.OmegaBaryon if t == 0 else p.Omega0 - p.OmegaBaryon
         dmean = math.pow(min_mass[t] / (omega * 3 * hubble * hubble / (8 * math.pi * run.units.G)), 1.0 / 3)
         rms = math.sqrt(v_sum[t] / count[t])
-        dt = p.MaxRMSDisplacementFac * hfac * dmean / rms
+        dt = c_div(p.MaxRMSDisplacementFac * hfac * dmean, rms)  # particles at rest: inf, as C
         asmth = _pm_smoothing_scale(run, t)
         if run.cfg.PMGRID and asmth < dmean:
-            dt = p.MaxRMSDisplacementFac * hfac * asmth / rms
+            dt = c_div(p.MaxRMSDisplacementFac * hfac * asmth, rms)
         print_root(run, "type=%d  dmean=%s asmth=%s minmass=%s a=%s  sqrt(<p^2>)=%s  dlogmax=%s\n"
                     % (t, c_g(dmean), c_g(asmth), c_g(min_mass[t]), c_g(run.state.time), c_g(rms), c_g(dt)))
         if dt < dt_displacement:

@@ -13,8 +13,9 @@ cover both opening criteria, Newtonian and comoving integration, and one and two
 (what several ranks add: tree walks for imported targets, the particle exchange; kernels do not
 depend on the number of ranks beyond that); the potential, FORCETEST
 and the snapshot blocks follow from the options themselves (each case writes snapshots and
-energy statistics).  A run the solver refuses (PMGRID, PERIODIC without PMGRID, a start-up
-check of GADGET-2) is reported and skipped: what runs is compiled.  New physics adds its case
+energy statistics; with PMGRID and PERIODIC the meshes, the short-range walk and the Ewald
+table follow from the options too).  A run the solver refuses (a start-up check of GADGET-2,
+physics not written yet) is reported and skipped: what runs is compiled.  New physics adds its case
 to :data:`CASES` (its particles and parameters) and nothing else.  A finished warm-up is
 recorded in the kernel cache (``warmed/<config hash>``, with the :func:`fingerprint` of the
 sources), so a repeated ``make`` of an unchanged installation compiles nothing and says so.
@@ -178,8 +179,13 @@ def mpiexec() -> Optional[str]:
     return beside if os.access(beside, os.X_OK) else shutil.which("mpiexec")
 
 
-def run_case(case: Case, options_file: str, cfg) -> Outcome:
-    """One tiny run of `case` with `options_file`, in a temporary directory."""
+EWALD_TABLES = ("ewald_spc_table_64.dat", "ewald_spc_table_64_dbl.dat")
+
+
+def run_case(case: Case, options_file: str, cfg, shared: Optional[str] = None) -> Outcome:
+    """One tiny run of `case` with `options_file`, in a temporary directory; the Ewald table a
+    periodic run writes there is kept in `shared` (a directory) for the next cases, so that it
+    is computed once per warm-up."""
     command = [sys.executable, "-m", "pygadget2", "--options", options_file, "warmup.param"]
     if case.ranks > 1:
         launcher = mpiexec()
@@ -191,10 +197,20 @@ def run_case(case: Case, options_file: str, cfg) -> Outcome:
         write_ics(os.path.join(work, "ics.dat"), case, cfg)
         with open(os.path.join(work, "warmup.param"), "w") as handle:
             handle.write(parameter_text(case, cfg))
+        _copy_tables(shared, work)
         start = time.perf_counter()
         result = subprocess.run(command, cwd=work, capture_output=True, text=True)
         seconds = time.perf_counter() - start
+        _copy_tables(work, shared)
     return judge(result.returncode, result.stdout, result.stderr, seconds)
+
+
+def _copy_tables(source: Optional[str], target: Optional[str]) -> None:
+    if source is None or target is None:
+        return
+    for name in EWALD_TABLES:
+        if os.path.exists(os.path.join(source, name)) and not os.path.exists(os.path.join(target, name)):
+            shutil.copy(os.path.join(source, name), os.path.join(target, name))
 
 
 def judge(returncode: int, stdout: str, stderr: str, seconds: float) -> Outcome:
@@ -228,24 +244,31 @@ def warm(options_file: str, out=sys.stdout, err=sys.stderr) -> int:
                   % marker)
         return 0
     refusals = set()
-    for case in (c for c in CASES if c.applies(cfg)):
-        out.write("compiling kernels: %s ... " % case.name)
-        out.flush()
-        outcome = run_case(case, options_file, cfg)
-        if outcome.failure is not None:
-            out.write("failed after %.1f s\n" % outcome.seconds)
-            out.flush()
-            err.write("pygadget2: the warm-up run '%s' with %s failed; its last lines:\n%s\n"
-                      % (case.name, options_file, outcome.failure))
-            return 1
-        if outcome.refusal is not None:
-            out.write("skipped (%s)\n" % ("as above" if outcome.refusal in refusals
-                                          else outcome.refusal))
-            refusals.add(outcome.refusal)
-        else:
-            out.write("%.1f s\n" % outcome.seconds)
+    with tempfile.TemporaryDirectory(prefix="pygadget2-warmup-tables-") as shared:
+        for case in (c for c in CASES if c.applies(cfg)):
+            if not _warm_case(case, options_file, cfg, shared, refusals, out, err):
+                return 1
     _write(marker, fingerprint())
     return 0
+
+
+def _warm_case(case, options_file, cfg, shared, refusals, out, err) -> bool:
+    """Run one warm-up case and report it; False if it failed."""
+    out.write("compiling kernels: %s ... " % case.name)
+    out.flush()
+    outcome = run_case(case, options_file, cfg, shared)
+    if outcome.failure is not None:
+        out.write("failed after %.1f s\n" % outcome.seconds)
+        out.flush()
+        err.write("pygadget2: the warm-up run '%s' with %s failed; its last lines:\n%s\n"
+                  % (case.name, options_file, outcome.failure))
+        return False
+    if outcome.refusal is not None:
+        out.write("skipped (%s)\n" % ("as above" if outcome.refusal in refusals else outcome.refusal))
+        refusals.add(outcome.refusal)
+    else:
+        out.write("%.1f s\n" % outcome.seconds)
+    return True
 
 
 def fingerprint(package_dir: Optional[str] = None) -> str:

@@ -85,14 +85,14 @@ def test_judge_sorts_ran_refused_failed():
 
 
 def test_refused_option_set_is_skipped_not_failed(tmp_path, config_cache):
-    options_file = tmp_path / "treepm.options"
-    options_file.write_text("OPT += -DPERIODIC\nOPT += -DPMGRID=16\n")
+    options_file = tmp_path / "long.options"  # GADGET-2's own refusal: LONG_X without NOGRAVITY
+    options_file.write_text("OPT += -DPERIODIC\nOPT += -DLONG_X=2\n")
     result = subprocess.run([sys.executable, "-m", "pygadget2.warmup", str(options_file)],
                             capture_output=True, text=True, cwd=REPO_ROOT)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
     assert len(lines) == len(warmup.CASES)
-    assert "skipped (not implemented yet: PMGRID (TreePM long-range force)" in lines[0]
+    assert "skipped (stopped at start-up: Stretched periodic boxes are not implemented" in lines[0]
     assert all("... skipped (" in line for line in lines)
     assert "skipped (as above)" in lines[1]
     assert not os.path.exists(config_cache / "kernels") or not any(
