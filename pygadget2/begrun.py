@@ -3,11 +3,13 @@
 logs.md §7.1 items 2-7 for stdout; parameters.md §1/§6 for the restart flag).
 
 Order, as in GADGET-2: banner -> parameter file (+ checks) -> communication-buffer sizes ->
-units -> [PERIODIC && (!PMGRID || FORCETEST)] Ewald tables -> log files -> random numbers ->
-[PMGRID] long-range init -> flag 0/2: random table + initial conditions; other flags: restart
-files -> [PMGRID] PM region -> [comoving] drift tables -> next output time.
+units -> [PERIODIC && (!PMGRID || FORCETEST)] Ewald tables -> random numbers -> [PMGRID]
+long-range init -> flag 0/2: random table + initial conditions; other flags: restart files ->
+[PMGRID] PM regions -> [comoving] drift tables -> next output time; the files in OutputDir
+(usedvalues, config record, logs) are written last, once all checks have passed (GADGET-2 opens
+the logs right after the Ewald tables).
 
-Modules of later stages (forcetree, longrange, rng, init, driftfac, timestep) are imported only
+Modules of later stages (ewald, longrange, rng, init, driftfac, timestep) are imported only
 when called.  Every flag other than 0 and 2 resumes from restart files (:mod:`restart`:
 GADGET-2's `restart(RestartFlag)` and the copying of the changeable parameters), in place of
 `set_random_numbers()` and `init()`; as for the other flags, nothing is written into OutputDir
@@ -182,19 +184,6 @@ def _resume_from_restart(run) -> None:
     resume(run)
 
 
-def _optional_hook(module_name: str, function: str):
-    """A start-up function of a later-stage module, or None while that module does not exist."""
-    import importlib
-
-    try:
-        module = importlib.import_module("pygadget2." + module_name)
-    except ModuleNotFoundError as exc:
-        if exc.name == "pygadget2." + module_name:
-            return None
-        raise
-    return getattr(module, function, None)
-
-
 def check_output_dir(run) -> None:
     """The OutputDir must exist and be writable: GADGET-2 finds out when `open_outputfiles()`
     fails (`error in opening file '<OutputDir>cpu.txt'`, endrun(1)); pygadget2 checks it first,
@@ -235,11 +224,11 @@ def begrun(run) -> None:
     from .io import check_output_options
 
     check_output_options(run)  # GADGET-2 finds these at the first snapshot, after the logs are opened
-    from .init import refuse_unimplemented
+    from . import longrange
 
-    refuse_unimplemented(run)
+    longrange.check_gravity_setup(run)  # BoxSize, ASMTH, RCUT
     if cfg.PERIODIC and (not cfg.PMGRID or cfg.FORCETEST):
-        from .forcetree import ewald_init
+        from .ewald import ewald_init
 
         ewald_init(run)
     from . import rng
@@ -247,9 +236,7 @@ def begrun(run) -> None:
     if run.rng is None:
         run.rng = rng.Ranlxd1(42)
     if cfg.PMGRID:
-        hook = _optional_hook("longrange", "long_range_init")
-        if hook is not None:
-            hook(run)
+        longrange.long_range_init(run)
     run.state.time_last_restart_file = run.state.cpu_this_run
     if run.restart_flag in (0, 2):
         rng.set_random_numbers(run)
@@ -259,9 +246,7 @@ def begrun(run) -> None:
     else:
         _resume_from_restart(run)
     if cfg.PMGRID:
-        hook = _optional_hook("longrange", "long_range_init_regionsize")
-        if hook is not None:
-            hook(run)
+        longrange.long_range_init_regionsize(run)  # the mesh regions are checked here
     if run.params.ComovingIntegrationOn:
         from .driftfac import init_drift_table
 

@@ -6,9 +6,8 @@ algorithms.md §12.1).
 Called by `begrun` for RestartFlag 0 and 2, after the parameters, units and log files are set.
 Gas: VelPred = Vel, a tree of the gas alone, the first smoothing lengths and densities, then
 the conversion of the ICs' specific energy to the entropic function (unless the header says
-the file holds entropies, or ISOTHERM_EQS).
-Features of later issues (TreePM, glass making, periodic Ewald sums) are refused by `refuse_unimplemented`, which begrun calls before any output file is opened, with a
-clear message instead of failing half-way.
+the file holds entropies, or ISOTHERM_EQS).  MAKEGLASS > 1 with ICFormat 1 seeds the glass
+particles instead of reading ICs (`glass.seed_glass`).
 """
 
 import math
@@ -24,22 +23,6 @@ from .parameters import c_atoi
 from .rng import random_numbers_for
 
 
-
-def refuse_unimplemented(run) -> None:
-    """Stop with a clear message if the option set needs physics pygadget2 does not have yet."""
-    cfg = run.cfg
-    missing = []
-    if cfg.PMGRID:
-        missing.append("PMGRID (TreePM long-range force)")
-    if cfg.PERIODIC and not cfg.PMGRID:
-        missing.append("PERIODIC without PMGRID (Ewald-corrected tree)")
-    if cfg.MAKEGLASS:
-        missing.append("MAKEGLASS")
-    if missing:
-        raise EndRun(1, "pygadget2: not implemented yet: %s. No snapshot or log file was written.\n"
-                 % ", ".join(missing), collective=True)
-
-
 def init(run) -> None:
     """GADGET-2's `init()`: read the ICs and prepare every particle for the first step."""
     from . import domain, gravtree, read_ic
@@ -51,7 +34,12 @@ def init(run) -> None:
     st.err_tol_theta = p.ErrTolTheta  # zeroed after the first walk with TypeOfOpeningCriterion 1
     if p.ICFormat not in (1, 2, 3):
         raise EndRun(0, "ICFormat=%d not supported.\n" % p.ICFormat)
-    read_ic.read_ic(run, p.InitCondFile)
+    if int(run.cfg.MAKEGLASS) > 1 and p.ICFormat == 1:
+        from .glass import seed_glass
+
+        seed_glass(run)  # MAKEGLASS particles at random positions instead of the ICs
+    else:
+        read_ic.read_ic(run, p.InitCondFile)
     st.time = st.time_begin
     st.ti_current = 0
     comoving = bool(p.ComovingIntegrationOn)
