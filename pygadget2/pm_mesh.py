@@ -14,12 +14,16 @@
   FFTW 2 libraries are double precision in FFTW's default build).
 
   Why not GADGET-2's bits here: FFTW 2 computes each transform with codelets and a plan chosen
-  at run time (FFTW_ESTIMATE), i.e. its own sequence of single-precision operations; pocketFFT
-  (scipy.fft) uses another factorisation and order.  Both are accurate to float rounding, but
-  their roundings differ, so the PM mesh potential differs from GADGET-2's by about one float
-  ulp (measured: README, tests/test_pm.py).  Everything before and after the transforms (cell
-  indices, CIC weights, the sums onto the mesh in GADGET's order, the Green's function, the
-  four-point differences, the interpolation, every FLOAT rounding) is GADGET-2's arithmetic.
+  at run time (FFTW_ESTIMATE), i.e. its own sequence of single-precision operations that no
+  other library repeats.  pygadget2 therefore transforms a single-precision mesh in double
+  precision (pocketFFT, scipy.fft) and rounds the result to float once: what remains between
+  the two is FFTW 2's own rounding, not the sum of two libraries' roundings (measured on
+  lcdm_forcetest's twin: max tree + PM force difference 2.3e-5 against 4.2e-5 with a
+  single-precision pocketFFT; on lcdm_gas_np1 the snapshots' distance to GADGET-2's shrank
+  from 1.26x to 1.16x GADGET-2's own np-1 vs np-2 spread; README).  Everything before and
+  after the transforms (cell indices, CIC weights, the sums onto the mesh in GADGET's order,
+  the Green's function, the four-point differences, the interpolation, every FLOAT rounding)
+  is GADGET-2's arithmetic.
 
 * kernels (numba, pure functions of arrays): cell indices and CIC fractions of the particles,
   CIC assignment onto a local patch (sequential, in particle order: float sums), the four-point
@@ -147,31 +151,40 @@ def fft_forward(comm, dec, rho):
     the complex mesh of this rank's y-slabs, indexed [y - slabstart_y, x, z] (z ≤ N/2).  On one
     rank the transpose is left out: the array is indexed [x, y, z], the same numbers (the
     transform along x of the transposed array gives the same bits, and the Green's functions
-    are symmetric in x and y)."""
+    are symmetric in x and y).  A single-precision mesh is transformed in double precision and
+    the result rounded to float once (see the module docstring)."""
     import scipy.fft
 
     workers = fft_workers()
-    cplx = scipy.fft.rfft(rho, axis=2, workers=workers)
+    single = rho.dtype == np.float32
+    cplx = scipy.fft.rfft(rho.astype(np.float64) if single else rho, axis=2, workers=workers)
     cplx = scipy.fft.fft(cplx, axis=1, workers=workers, overwrite_x=True)
     if comm.size == 1:
-        return scipy.fft.fft(cplx, axis=0, workers=workers, overwrite_x=True)
-    cplx = _transpose_to_y(comm, dec, cplx)
-    return scipy.fft.fft(cplx, axis=1, workers=workers, overwrite_x=True)
+        cplx = scipy.fft.fft(cplx, axis=0, workers=workers, overwrite_x=True)
+    else:
+        cplx = _transpose_to_y(comm, dec, cplx)
+        cplx = scipy.fft.fft(cplx, axis=1, workers=workers, overwrite_x=True)
+    return cplx.astype(np.complex64) if single else cplx
 
 
 def fft_inverse(comm, dec, cplx):
-    """The unnormalised inverse of :func:`fft_forward`: the real x-slabs (nslab_x, N, N)."""
+    """The unnormalised inverse of :func:`fft_forward`: the real x-slabs (nslab_x, N, N)
+    (in double precision, rounded to float once for a single-precision mesh)."""
     import scipy.fft
 
     workers = fft_workers()
     n = dec.n
+    single = cplx.dtype == np.complex64
+    if single:
+        cplx = cplx.astype(np.complex128)
     if comm.size == 1:
         cplx = scipy.fft.ifft(cplx, axis=0, workers=workers, norm="forward", overwrite_x=True)
     else:
         cplx = scipy.fft.ifft(cplx, axis=1, workers=workers, norm="forward", overwrite_x=True)
         cplx = _transpose_to_x(comm, dec, cplx)
     cplx = scipy.fft.ifft(cplx, axis=1, workers=workers, norm="forward", overwrite_x=True)
-    return scipy.fft.irfft(cplx, n=n, axis=2, workers=workers, norm="forward")
+    real = scipy.fft.irfft(cplx, n=n, axis=2, workers=workers, norm="forward")
+    return real.astype(np.float32) if single else real
 
 
 def real_view(cplx):

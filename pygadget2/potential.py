@@ -14,9 +14,20 @@ Time goes to the cpu counter Potential (tree construction also to TreeConstructi
 import math
 import time
 
+import numba
 import numpy as np
 
 from . import gravtree
+
+
+@numba.njit(cache=True)
+def _pow_each(values, exponent):
+    """C's `pow(x, e)` of each value (libm, as GADGET-2: numpy's vectorised power may round
+    differently in the last bit on some CPUs)."""
+    out = np.empty(values.size, np.float64)
+    for i in range(values.size):
+        out[i] = math.pow(np.float64(values[i]), exponent)
+    return out
 
 
 def compute_potential(run):
@@ -43,7 +54,7 @@ def compute_potential(run):
     if comoving and int(p.PeriodicBoundariesOn):
         const = math.pow(float(p.Omega0) * 3 * hubble * hubble / (8 * math.pi * G), 1.0 / 3)
         phi = (phi.astype(np.float64)
-               - 2.8372975 * np.power(P.mass.astype(np.float64), 2.0 / 3) * const).astype(fdt)
+               - 2.8372975 * _pow_each(P.mass, 2.0 / 3) * const).astype(fdt)
     phi = (phi.astype(np.float64) * G).astype(fdt)
     if cfg.PMGRID:
         from .longrange import long_range_potential

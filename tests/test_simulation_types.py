@@ -161,8 +161,6 @@ def test_periodic_long_box_type_2_with_sph(tmp_path, table_cache):
                             cc.param_text(ComovingIntegrationOn=0, TimeBegin=0.0, TimeMax=0.01, MaxSizeTimestep=0.005,
                                           InitGasTemp=1000, SofteningGas=25.0, SofteningGasMaxPhys=25.0,
                                           TimeOfFirstSnapshot=0.0, TimeBetSnapshot=0.05))
-    if "not implemented yet: SPH" in proc.stdout:
-        pytest.skip("SPH (gas) is refused by this build (another issue): the gas part of type 2 cannot run yet")
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert _in_box_long(tmp_path)
 
