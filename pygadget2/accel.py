@@ -3,7 +3,8 @@
 
 Order as in GADGET-2: [PM step: long-range force, `longrange.long_range_force`, time to the
 cpu counter PM] -> tree gravity (the tree driver repeats the walk at Ti_Current == 0 with the
-relative criterion) -> [FORCETEST direct sums] -> [gas: density, hmax update, hydro force].
+relative criterion) -> [pygadget2's external potential, :mod:`external`] -> [FORCETEST
+direct sums] -> [gas: density, hmax update, hydro force].
 """
 
 from .endrun import EndRun
@@ -22,6 +23,8 @@ def compute_accelerations(run) -> None:
         long_range_force(run)
         run.state.cpu["PM"] += run.second() - t0
     gravtree.gravity_tree(run)  # repeats the walk at Ti_Current == 0 with criterion 1; times CPU_Gravity
+    if run.external is not None:  # the user guide's place for a fixed potential
+        run.external.add_accelerations(run)
     if run.cfg.FORCETEST:
         from . import gravtree_forcetest
 

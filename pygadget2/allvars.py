@@ -390,6 +390,9 @@ class Run:
     pm: Any = None  # longrange.PMState (PMGRID): the split scales and mesh regions of All
     # longrange.PMMeshes (PMGRID): slab layout, Green's functions, set up in begrun
     pm_mesh: Any = field(default=None, metadata={"restart": "rebuilt"})
+    # external.ExternalPotential (pygadget2 addition), given at start-up by the API or the
+    # command line (also when continuing from restart files: it is not saved in them)
+    external: Any = field(default=None, metadata={"restart": "rebuilt"})
 
     @property
     def n_gas(self) -> int:

@@ -221,6 +221,8 @@ def begrun(run) -> None:
     run.units = set_units(run.params, cfg)
     print_units(run)
     check_output_dir(run)
+    if run.external is not None:
+        run.external.check(run)  # pygadget2's external potential: before anything is written
     from .io import check_output_options
 
     check_output_options(run)  # GADGET-2 finds these at the first snapshot, after the logs are opened

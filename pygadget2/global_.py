@@ -89,6 +89,8 @@ def compute_global_quantities(run):
                           gamma_minus1=gamma_of(run.cfg.ISOTHERM_EQS) - 1,
                           isotherm=bool(run.cfg.ISOTHERM_EQS), use_pm=bool(run.cfg.PMGRID))
     sums = _energy_sums(run.P.arrays(), run.sph_arrays(), config)
+    if run.external is not None and run.cfg.COMPUTE_POTENTIAL_ENERGY:
+        sums[1][:] += run.external.extra_potential_energy(run)  # see external.py
     return tuple(run.comm.reduce_sum(s) for s in sums)
 
 

@@ -1,10 +1,13 @@
 """The command line: GADGET-2's `main.c` and `endrun.c` (spec: parameters.md §1 command line,
 §2 exit behaviour; logs.md §7.1 items 1-3).
 
-    pygadget2 [--options FILE] PARAMFILE [RESTARTFLAG]        (also: python -m pygadget2)
+    pygadget2 [--options FILE] [--external-potential FILE] PARAMFILE [RESTARTFLAG]
+                                                              (also: python -m pygadget2)
 
 under ``mpiexec -n N`` exactly where GADGET-2 runs.  Without ``--options`` the options file is
-``Makefile.options`` in the current directory (a GADGET-2 ``Makefile`` works as well).  The
+``Makefile.options`` in the current directory (a GADGET-2 ``Makefile`` works as well).
+``--external-potential FILE`` (a pygadget2 addition) adds the fixed potential described by FILE
+(:mod:`pygadget2.external`; give it again when continuing from restart files).  The
 RestartFlag is read with C's ``atoi`` (``abc`` -> 0, ``1.5`` -> 1).
 
 Ending: an :class:`~pygadget2.endrun.EndRun` anywhere is printed here.  Code 0 exits with status
@@ -25,32 +28,36 @@ import traceback
 
 from .endrun import EndRun, endrun_line
 
-USAGE = "usage: pygadget2 [--options FILE] PARAMFILE [RESTARTFLAG]\n"
+USAGE = "usage: pygadget2 [--options FILE] [--external-potential FILE] PARAMFILE [RESTARTFLAG]\n"
 NOTE_ONE_TASK = ("Note: This is a massively parallel code, but you are running with 1 processor only.\n"
                  "Compared to an equivalent serial code, there is some unnecessary overhead.\n")
 MISSING_ARGS = "Parameters are missing.\nCall with <ParameterFile> [<RestartFlag>]\n"
 EXIT_PYGADGET2_ERROR = 1  # options-file problems, features not written yet, Python errors
 
 
+FLAG_OPTIONS = {"--options": "options", "--external-potential": "external"}
+
+
 def split_arguments(argv):
-    """(options file or None, GADGET-2's argv[1:]) from the command line."""
-    options_file = None
+    """({"options": file or None, "external": file or None}, GADGET-2's argv[1:]) from the
+    command line; the pygadget2 flags come before the parameter file."""
+    flags = dict.fromkeys(FLAG_OPTIONS.values())
     rest = []
     k = 0
     while k < len(argv):
         arg = argv[k]
-        if arg == "--options" and not rest:
-            if k + 1 >= len(argv):
-                raise SystemExit(USAGE + "pygadget2: --options needs a file name\n")
-            options_file = argv[k + 1]
-            k += 2
-            continue
-        if arg.startswith("--options=") and not rest:
-            options_file = arg[len("--options="):]
+        name, has_value, value = arg.partition("=")
+        if name in FLAG_OPTIONS and not rest:
+            if not has_value:
+                if k + 1 >= len(argv):
+                    raise SystemExit(USAGE + "pygadget2: %s needs a file name\n" % name)
+                value = argv[k + 1]
+                k += 1
+            flags[FLAG_OPTIONS[name]] = value
         else:
             rest.append(arg)
         k += 1
-    return options_file, rest
+    return flags, rest
 
 
 def prefixed(text: str) -> str:
@@ -62,18 +69,13 @@ def main(argv=None) -> int:
     if argv[:1] in (["-h"], ["--help"]):
         sys.stdout.write(USAGE)
         return 0
-    options_file, args = split_arguments(argv)
-    # numba's OpenMP threads would otherwise spin between the parallel kernels and take the
-    # CPU from the serial parts of the step (on a busy machine the run is several times slower)
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    flags, args = split_arguments(argv)
+    prepare_process()
     from .comm import MPIComm
-    from .system import pin_malloc_mmap_threshold
-
-    pin_malloc_mmap_threshold()
 
     comm = MPIComm()
     try:
-        code = _start(comm, options_file, args)
+        code = _start(comm, flags, args)
     except EndRun as stop:
         code = _end(comm, stop)
     except (KeyboardInterrupt, SystemExit):
@@ -84,7 +86,17 @@ def main(argv=None) -> int:
     return code
 
 
-def _start(comm, options_file, args) -> int:
+def prepare_process() -> None:
+    """Process settings of every pygadget2 run (command line and :class:`pygadget2.Simulation`)."""
+    # numba's OpenMP threads would otherwise spin between the parallel kernels and take the
+    # CPU from the serial parts of the step (on a busy machine the run is several times slower)
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from .system import pin_malloc_mmap_threshold
+
+    pin_malloc_mmap_threshold()
+
+
+def _start(comm, flags, args) -> int:
     if comm.size <= 1 and comm.rank == 0:
         sys.stdout.write(NOTE_ONE_TASK)
     if len(args) < 1:
@@ -95,27 +107,51 @@ def _start(comm, options_file, args) -> int:
 
     parameter_file = args[0]
     restart_flag = c_atoi(args[1].encode("utf-8", "surrogateescape")) if len(args) > 1 else 0
-    cfg = _activate_options(comm, options_file)
+    cfg = _activate_options(comm, flags["options"])
     if cfg is None:
         return EXIT_PYGADGET2_ERROR
-    from .allvars import Run
-    from .begrun import begrun
-    from .system import make_second
-
-    second = make_second(bool(cfg.WALLCLOCK))
-    run = Run(params=None, cfg=cfg, comm=comm, parameter_file=parameter_file,
-              restart_flag=restart_flag, second=second)
-    t0 = second()
-    begrun(run)
-    elapsed = second() - t0
-    run.state.cpu_this_run += elapsed
-    run.state.cpu["Total"] += elapsed
+    external = None
+    if flags["external"] is not None:
+        external = _read_external(comm, flags["external"])
+        if external is None:
+            return EXIT_PYGADGET2_ERROR
+    run = start_run(comm, cfg, parameter_file, restart_flag, external)
     from .run import run as run_loop
 
     run_loop(run)
     if run.logs is not None:
         run.logs.close()
     return 0
+
+
+def start_run(comm, cfg, parameter_file, restart_flag=0, external=None):
+    """A new :class:`~pygadget2.allvars.Run` after GADGET-2's `begrun()` (its time counted as
+    GADGET-2 counts it), ready for the main loop."""
+    from .allvars import Run
+    from .begrun import begrun
+    from .system import make_second
+
+    second = make_second(bool(cfg.WALLCLOCK))
+    run = Run(params=None, cfg=cfg, comm=comm, parameter_file=parameter_file,
+              restart_flag=restart_flag, second=second, external=external)
+    t0 = second()
+    begrun(run)
+    elapsed = second() - t0
+    run.state.cpu_this_run += elapsed
+    run.state.cpu["Total"] += elapsed
+    return run
+
+
+def _read_external(comm, path):
+    """The external-potential file of --external-potential; problems on stderr, None if bad."""
+    from .external import read_external_file
+
+    try:
+        return read_external_file(path)
+    except ValueError as exc:
+        if comm.rank == 0:
+            sys.stderr.write("".join("pygadget2: %s\n" % line for line in str(exc).splitlines()))
+        return None
 
 
 def _activate_options(comm, options_file):
@@ -137,6 +173,13 @@ def _activate_options(comm, options_file):
             sys.stderr.write("pygadget2: %d problem(s) in the options file %s\n"
                              % (len(exc.problems), path))
         return None
+    return activate_and_list(comm, option_set)
+
+
+def activate_and_list(comm, option_set):
+    """Activate `option_set` and print its listing (`pygadget2:` lines, rank 0)."""
+    from . import options
+
     cfg = options.activate(option_set)
     if comm.rank == 0:
         sys.stdout.write(prefixed(options.config_listing(cfg)))

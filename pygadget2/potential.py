@@ -8,6 +8,7 @@ every particle; then, in GADGET's order and with FLOAT rounding at each store:
 `Potential += Mass/SofteningTable[type]` (self term), the comoving periodic constant, `*= G`,
 the PM potentials (`longrange.long_range_potential`), the vacuum terms `−0.5·Ω0·H0²·|x|²` (comoving, not PERIODIC) or
 `−0.5·ΩΛ·H0²·|x|²` (non-comoving, if ΩΛ ≠ 0).  NOGRAVITY: all potentials 0.
+Then, as the user guide's fixed potential, pygadget2's external potential if any.
 Time goes to the cpu counter Potential (tree construction also to TreeConstruction).
 """
 
@@ -20,6 +21,14 @@ from . import gravtree
 
 
 def compute_potential(run):
+    """The potential of every particle into `P.potential` (plus pygadget2's external potential,
+    :mod:`external`, if the run has one)."""
+    gravity_potential(run)
+    if run.external is not None:
+        run.external.add_potential(run)
+
+
+def gravity_potential(run):
     cfg = run.cfg
     P = run.P
     st = run.state

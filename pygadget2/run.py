@@ -33,53 +33,96 @@ PROGRESS_INTERVAL_S = 5.0
 
 def run(run) -> None:
     """Advance the simulation from the current state to TimeMax (GADGET-2's `run()`)."""
-    from . import accel, domain, global_, io, timestep
+    loop = MainLoop(run)
+    while loop.step():
+        pass
 
-    p = run.params
-    st = run.state
-    second = run.second
-    stop_file = p.OutputDir + "stop"
-    cont_file = p.OutputDir + "cont"
-    if run.comm.rank == 0 and os.path.exists(cont_file):
-        os.unlink(cont_file)
-    progress = _Progress(run)
-    while True:
-        t0 = second()
-        find_next_sync_point_and_drift(run)
-        every_timestep_stuff(run)
-        domain.domain_decomposition(run)
-        accel.compute_accelerations(run)
-        if st.time - st.time_last_statistics >= p.TimeBetStatistics:
-            if run.cfg.COMPUTE_POTENTIAL_ENERGY:
-                from . import potential
 
-                potential.compute_potential(run)
-            global_.energy_statistics(run)
-            st.time_last_statistics += p.TimeBetStatistics
-        timestep.advance_and_find_timesteps(run)
-        st.num_current_ti_step += 1
-        stopflag = _check_stop(run, stop_file)
+class MainLoop:
+    """GADGET-2's `run()` one iteration at a time, for the command line and for
+    :class:`pygadget2.Simulation` alike.
+
+    Creating it removes an old `cont` file (as `run()` does on entry).  :meth:`step` executes
+    the body of `run()`'s loop once and returns whether the loop goes on; when the loop ends by
+    its condition (`Ti_Current < TIMEBASE && Time <= TimeMax` no longer true) it also writes the
+    end-of-run restart files and the final snapshot.  After a stop (stop file, CPU-time limit)
+    or the end, :attr:`finished` is True and :meth:`step` does nothing.
+    """
+
+    def __init__(self, run):
+        self.run = run
+        self.stop_file = run.params.OutputDir + "stop"
+        self.cont_file = run.params.OutputDir + "cont"
+        self.finished = False
+        self.stopped = False  # ended by the stop file or the CPU-time limit
+        if run.comm.rank == 0 and os.path.exists(self.cont_file):
+            os.unlink(self.cont_file)
+        self.progress = _Progress(run)
+
+    def step(self) -> bool:
+        """One timestep (the body of GADGET-2's loop); False once the run has ended."""
+        if self.finished:
+            return False
+        run = self.run
+        p = run.params
+        st = run.state
+        t0 = run.second()
+        one_timestep(run)
+        stopflag = _check_stop(run, self.stop_file)
         if stopflag:
             _write_restart(run, "stop file" if stopflag == 1 else "CPU-time limit")
             if stopflag == 2 and run.comm.rank == 0:
-                _touch(cont_file)
+                _touch(self.cont_file)
             if stopflag == 2 and p.ResubmitOn:
                 _resubmit(run)
-            return
+            self.finished = self.stopped = True
+            return False
         restart_due = st.cpu_this_run - st.time_last_restart_file >= p.CpuTimeBetRestartFile
         if run.comm.bcast(restart_due if run.comm.rank == 0 else None):
             st.time_last_restart_file = st.cpu_this_run
             _write_restart(run, "CpuTimeBetRestartFile")
-        elapsed = second() - t0
+        elapsed = run.second() - t0
         st.cpu["Total"] += elapsed
         st.cpu_this_run += elapsed
-        progress.report()
-        if not (st.ti_current < TIMEBASE and st.time <= st.time_max):
-            break
-    _write_restart(run, "end of run")
-    io.savepositions(run, st.snapshot_file_count)
-    st.snapshot_file_count += 1
-    progress.report(final=True)
+        self.progress.report()
+        if st.ti_current < TIMEBASE and st.time <= st.time_max:
+            return True
+        self._finish()
+        return False
+
+    def _finish(self) -> None:
+        """After the loop: the end-of-run restart files and the final snapshot."""
+        run = self.run
+        st = run.state
+        _write_restart(run, "end of run")
+        from . import io
+
+        io.savepositions(run, st.snapshot_file_count)
+        st.snapshot_file_count += 1
+        self.progress.report(final=True)
+        self.finished = True
+
+
+def one_timestep(run) -> None:
+    """The physics of one step: drift to the next sync point (snapshots due on the way), the
+    step's log lines, domain decomposition if due, forces, energy statistics if due, kick."""
+    from . import accel, domain, global_, timestep
+
+    p = run.params
+    st = run.state
+    find_next_sync_point_and_drift(run)
+    every_timestep_stuff(run)
+    domain.domain_decomposition(run)
+    accel.compute_accelerations(run)
+    if st.time - st.time_last_statistics >= p.TimeBetStatistics:
+        if run.cfg.COMPUTE_POTENTIAL_ENERGY:
+            from . import potential
+
+            potential.compute_potential(run)
+        global_.energy_statistics(run)
+        st.time_last_statistics += p.TimeBetStatistics
+    timestep.advance_and_find_timesteps(run)
+    st.num_current_ti_step += 1
 
 
 def _check_stop(run, stop_file: str) -> int:
