@@ -188,8 +188,20 @@ def builtin(name: str, center=(0.0, 0.0, 0.0), **values) -> Component:
 
 
 def custom(kernel, params=(), center=(0.0, 0.0, 0.0), name=None) -> Component:
-    """A user's potential: `kernel` is a numba function with the signature of this module's
-    docstring (``kernel(pos, G, params, acc, pot)``), `params` its numbers."""
+    """A user's potential component.
+
+    Parameters
+    ----------
+    kernel : numba dispatcher
+        A ``numba.njit`` function ``kernel(pos, G, params, acc, pot)`` (see the module
+        docstring): pure, writes the accelerations into `acc` and the potentials into `pot`.
+    params : sequence of float
+        Its numbers, passed as a float64 array.
+    center : sequence of 3 floats
+        Centre of the potential: `kernel` sees positions relative to it.
+    name : str, optional
+        For messages (default: the function's name).
+    """
     if not hasattr(kernel, "py_func"):
         raise TypeError("an external potential must be a numba.njit function "
                         "kernel(pos, G, params, acc, pot); got %r" % (kernel,))
@@ -228,8 +240,22 @@ class ExternalPotential:
             "%s%s" % (c.name, tuple(float(v) for v in c.params)) for c in self.components)
 
     def evaluate(self, pos, G):
-        """(acc, pot): float64 accelerations (n, 3) and potentials (n,) at the positions `pos`
-        (any float dtype), summed over the components, for the constant of gravity `G`."""
+        """The external field at some positions, summed over the components.
+
+        Parameters
+        ----------
+        pos : array_like, shape (n, 3)
+            Positions (internal units, any float dtype).
+        G : float
+            The gravitational constant in internal units (``Simulation.G``).
+
+        Returns
+        -------
+        acc : ndarray, float64, shape (n, 3)
+            Accelerations.
+        pot : ndarray, float64, shape (n,)
+            Potentials (energy per unit mass).
+        """
         pos = np.asarray(pos, dtype=np.float64).reshape(-1, 3)
         acc = np.zeros_like(pos)
         pot = np.zeros(pos.shape[0])
@@ -286,8 +312,22 @@ class ExternalPotential:
 # --- pygadget2's external-potential parameter file ------------------------------------------
 
 def read_external_file(path) -> ExternalPotential:
-    """Read an external-potential file (format in the module docstring); ValueError naming the
-    file and line on every problem."""
+    """Read an external-potential file (format in the module docstring).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+
+    Returns
+    -------
+    ExternalPotential
+
+    Raises
+    ------
+    ValueError
+        Listing every problem with file and line (unknown or repeated tags, missing parameters,
+        bad numbers, unknown types).
+    """
     path = os.fspath(path)
     try:
         with open(path, "r", encoding="utf-8", errors="replace") as handle:

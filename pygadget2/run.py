@@ -13,6 +13,9 @@ appears, at 0.85·TimeLimitCPU (then the run ends, `cont` is created and, with R
 runs ResubmitCommand), every CpuTimeBetRestartFile seconds, and at the end of the run before
 the final snapshot.  Rank 0 decides and broadcasts, so all ranks write together.
 
+:class:`MainLoop` runs the loop one iteration at a time; the command line (:func:`run`) and
+:class:`pygadget2.Simulation` both use it, so their files are the same.
+
 Addition to GADGET-2: a progress line (step, time, % of the run, ETA) on stdout, prefixed
 `pygadget2: ` like every line GADGET-2 would not print, at most every few seconds.
 """

@@ -299,7 +299,10 @@ class Simulation:
         bool
             True while the run goes on; False once it has ended (then step() does nothing).
         """
-        return self._loop.step()
+        going_on = self._loop.step()
+        if not going_on:
+            self.close()  # as the command line after run()
+        return going_on
 
     def run(self, until: Optional[float] = None) -> "Simulation":
         """Execute timesteps to the end of the run (TimeMax), or until the simulation time is
@@ -320,7 +323,8 @@ class Simulation:
         return self
 
     def close(self) -> None:
-        """Close the log files (also done when the object is garbage-collected)."""
+        """Close the log files (done by :meth:`step` when the run ends; for a run left
+        unfinished, call it or use the Simulation as a context manager)."""
         logs = self.run_state.logs
         if logs is not None:
             logs.close()

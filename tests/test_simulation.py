@@ -77,6 +77,7 @@ assert n_local < 200 or sim.comm.size == 1
 """
 
 
+@pytest.mark.mpi
 def test_api_under_mpiexec_equals_command_line(tmp_path):
     case = collision_case(tmp_path, outputs=("cli", "api"), time_max=0.02)
     run_cli(case, ["--options", "Makefile.options", "cli.param"], ranks=2)
