@@ -52,21 +52,19 @@ def _set_tag(text, tag, value):
 
 
 def run_cli(directory, args, ranks=None, timeout=300):
-    command = [sys.executable, "-m", "pygadget2"] + list(args)
-    if ranks:
-        command = [MPIEXEC, "-n", str(ranks)] + command
-    result = subprocess.run(command, cwd=directory, capture_output=True, text=True,
-                            env=environment(), timeout=timeout)
-    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
-    return result
+    """Run `python -m pygadget2 ARGS` in `directory` (under mpiexec with `ranks`); must succeed."""
+    return _run([sys.executable, "-m", "pygadget2"] + list(args), directory, ranks, timeout)
 
 
 def run_script(directory, source, ranks=None, timeout=300):
-    """Run the Python `source` in `directory` (under mpiexec with `ranks`)."""
+    """Run the Python `source` in `directory` (under mpiexec with `ranks`); must succeed."""
     path = os.path.join(str(directory), "script.py")
     with open(path, "w") as fh:
         fh.write(source)
-    command = [sys.executable, path]
+    return _run([sys.executable, path], directory, ranks, timeout)
+
+
+def _run(command, directory, ranks, timeout):
     if ranks:
         command = [MPIEXEC, "-n", str(ranks)] + command
     result = subprocess.run(command, cwd=directory, capture_output=True, text=True,
