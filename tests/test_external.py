@@ -11,7 +11,7 @@ import os
 import numpy as np
 import pytest
 
-from api_cases import energy_columns, environment, run_cli, run_script
+from api_cases import collision_case, energy_columns, environment, output_files, run_cli, run_script
 from pygadget2 import snapformat
 from pygadget2.external import BUILTINS, ExternalPotential, builtin, custom, read_external_file
 
@@ -302,3 +302,62 @@ def test_bad_external_file_on_command_line(tmp_path):
                             env=environment())
     assert result.returncode == 1
     assert "pygadget2: bad.ext:1: NFW needs Mass, ScaleLength" in result.stderr
+
+
+def test_api_and_command_line_ways_of_naming_a_potential(tmp_path):
+    from pygadget2.external import as_external
+    from pygadget2.main import split_arguments
+
+    path = tmp_path / "h.ext"
+    path.write_text("Type Hernquist\nMass 2\nScaleLength 1\n")
+    component = builtin("Hernquist", Mass=2.0, ScaleLength=1.0)
+    pos = np.array([[1.0, 1.0, 0.5]])
+    for spec in (str(path), path, component, [component], ExternalPotential(component)):
+        np.testing.assert_array_equal(as_external(spec).evaluate(pos, 1.0)[1], -2.0 / (1.5 + 1.0))
+    assert as_external(None) is None
+    with pytest.raises(TypeError, match="external: expected"):
+        as_external(42)
+    assert split_arguments(["--options=o", "--external-potential", "h.ext", "run.param", "1"]) == (
+        {"options": "o", "external": "h.ext"}, ["run.param", "1"])
+    assert split_arguments(["--external-potential=h.ext", "run.param"]) == (
+        {"options": None, "external": "h.ext"}, ["run.param"])
+    assert split_arguments(["run.param", "--options", "x"])[1] == ["run.param", "--options", "x"]
+
+
+RESTART_SCRIPT = """
+import os, sys
+import pygadget2
+from pygadget2.external import builtin
+
+halo = builtin("NFW", Mass=50.0, ScaleLength=10.0, center=(5.0, 0.0, 0.0))
+out = sys.argv[1]
+flag = int(sys.argv[2])
+sim = pygadget2.Simulation(out + ".param", options="Makefile.options", restart_flag=flag,
+                           external=halo)
+if flag == 0 and out == "stopped":
+    for _ in range(7):
+        sim.step()
+    open(out + "/stop", "w").close()
+    assert not sim.step() and sim.finished and sim.time < sim.params.TimeMax
+else:
+    sim.run()
+"""
+
+
+def test_external_potential_run_stopped_and_continued_equals_uninterrupted(tmp_path):
+    """Simulation(restart_flag=1) with the potential given again continues exactly."""
+    from api_cases import collision_case, output_files
+
+    from api_cases import run_cli
+
+    case = collision_case(tmp_path, outputs=("whole", "stopped", "plain"), time_max=0.02)
+    run_cli(case, ["--options", "Makefile.options", "plain.param"])
+    run_script(case, RESTART_SCRIPT.replace("sys.argv[1]", "'whole'").replace("int(sys.argv[2])", "0"))
+    run_script(case, RESTART_SCRIPT.replace("sys.argv[1]", "'stopped'").replace("int(sys.argv[2])", "0"))
+    stopped_early = output_files(case, "stopped")
+    run_script(case, RESTART_SCRIPT.replace("sys.argv[1]", "'stopped'").replace("int(sys.argv[2])", "1"))
+    whole = output_files(case, "whole")
+    assert len(stopped_early) < len(whole)
+    assert output_files(case, "stopped") == whole
+    plain = output_files(case, "plain")
+    assert plain.keys() == whole.keys() and plain["snapshot_001"] != whole["snapshot_001"]  # the halo acts
