@@ -1,6 +1,7 @@
-"""docs/REFERENCE.md (pygadget2/tools/reference.py): the options and parameters page lists every
-option and parameter the code knows, its generated tables are those of the current code, and
-the code knows every flag and tag of GADGET-2's spec (options.md §2-§3, parameters.md §4)."""
+"""docs/ (REFERENCE.md from pygadget2/tools/reference.py, QUICKSTART.md, API.md): the options
+and parameters page lists every option and parameter the code knows, its generated tables are
+those of the current code, the code knows every flag and tag of GADGET-2's spec (options.md
+§2-§3, parameters.md §4), and the README's and pages' links resolve."""
 
 import os
 import re
@@ -65,3 +66,16 @@ def test_code_knows_every_flag_and_tag_of_the_spec(shared_dir):
     assert tags == [tag for tag, _ in parameters.TAGS]
     if len(tags) != 65:
         pytest.fail("spec lists %d tags" % len(tags))
+
+
+def test_readme_and_docs_links_resolve_and_pictures_are_small():
+    readme = open(os.path.join(REPO_ROOT, "README"), encoding="utf-8").read()
+    for page in ("docs/QUICKSTART.md", "docs/REFERENCE.md", "docs/API.md"):
+        assert "](%s)" % page in readme, page
+    for page in ("QUICKSTART.md", "API.md", "REFERENCE.md"):
+        text = open(os.path.join(REPO_ROOT, "docs", page), encoding="utf-8").read()
+        for target in re.findall(r"\]\(([^)#]+)\)", text):
+            path = os.path.normpath(os.path.join(REPO_ROOT, "docs", target))
+            assert os.path.exists(path), (page, target)
+            if target.endswith(".png"):
+                assert os.path.getsize(path) < 100 * 1024, target
