@@ -1128,6 +1128,8 @@ def kick_nodes_kernel(npart, nf, ni, vs, father_p, idx, dv, mass):
     """For each kicked particle `idx[q]`, every ancestor node gets `vs += dv·m/M_node`, in the
     FLOAT arithmetic of `advance_and_find_timesteps` (dv, m and M_node are FLOAT there)."""
     for q in range(idx.shape[0]):
+        if idx[q] >= father_p.shape[0]:  # not in this tree (init's tree of the gas alone)
+            continue
         no = father_p[idx[q]]
         while no >= 0:
             t = no - npart
@@ -1164,7 +1166,7 @@ def drift_nodes(tree, dt_drift):
 def update_len_kernel(npart, nf, ni, father_p, pos):
     """`force_update_node_len_local`: enlarge the parent node of each particle that left it and
     propagate upwards (FLOAT arithmetic, x-component of the centre offset, 0.999999 factor)."""
-    for i in range(pos.shape[0]):
+    for i in range(min(pos.shape[0], father_p.shape[0])):  # the particles in this tree
         no = father_p[i]
         if no < 0:
             continue
@@ -1201,7 +1203,7 @@ def update_len(tree, pos):
 
 @numba.njit(cache=True)
 def update_hmax_kernel(npart, ni, hmax, father_p, hsml):
-    for i in range(hsml.shape[0]):
+    for i in range(min(hsml.shape[0], father_p.shape[0])):
         no = father_p[i]
         if no < 0:
             continue

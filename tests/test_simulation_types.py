@@ -219,3 +219,22 @@ def test_periodic_zoom_type_9(tmp_path, table_cache):
     rows = _forcetest(tmp_path)
     _accuracy(rows, slice(12, 15), 0.015, TREEPM_P99)
     assert _in_box(tmp_path)
+
+
+def test_nogravity_with_potential_output_drifts_the_kept_tree_of_init(tmp_path):
+    """NOGRAVITY + OUTPUTPOTENTIAL: init's tree (of the gas alone: here empty) stays the kept
+    tree, and the drifts after each snapshot's domain decomposition update it; pygadget2 once
+    read past its per-particle arrays there (a segfault).  The particles move freely."""
+    rng = np.random.default_rng(7)
+    pos = rng.uniform(0.2, 0.8, (16, 3)) * BOX
+    vel = rng.normal(scale=50.0, size=(16, 3))
+    _run(tmp_path, ({1: pos}, {1: vel}, {1: 1.0}), ("NOGRAVITY", "OUTPUTPOTENTIAL", "PEANOHILBERT"),
+         ComovingIntegrationOn=0, PeriodicBoundariesOn=0, TimeBegin=0.0, TimeMax=0.05, MaxSizeTimestep=0.005,
+         TimeOfFirstSnapshot=0.0, TimeBetSnapshot=0.01)
+    snaps = sorted((tmp_path / "output").glob("snapshot_*"))
+    assert len(snaps) >= 5
+    last = read_snapshot(str(snaps[-1]))
+    order = np.argsort(last.field_all("ID"))
+    expected = pos.astype(np.float32).astype(np.float64) + vel.astype(np.float32) * last.header["time"]
+    assert np.allclose(last.field_all("POS")[order], expected, rtol=0, atol=1e-2)
+    assert np.all(last.field_all("POT") == 0)
