@@ -25,8 +25,9 @@ Kernels (pure numba functions of arrays):
   1, which skips the top-level nodes as GADGET does).  The parallel kernel is compiled once
   per option set (:func:`walk_kernel`: UNEQUALSOFTENINGS, ADAPTIVE_GRAVSOFT_FORGAS, PERIODIC,
   potential, criterion and mode are compile-time constants of a closure that captures only
-  those flags, so numba's disk cache finds it again in the next process), hands out blocks of
-  16 consecutive targets one at a time, and reads a per-walk copy of the nodes and particles
+  those flags, so numba's disk cache finds it again in the next process), walks packets of
+  64 consecutive targets together (each target still meets exactly its own walk's nodes, in
+  its own walk's order), hands the packets out one at a time, and reads a per-walk copy of the nodes and particles
   as exact doubles (:func:`walk_arrays`).  Summation order (depth first, children in slot
   order, double sums), FLOAT storage and every opening test are GADGET's, so the results are
   bit for bit those of the straightforward walk (tests/test_forcetree.py has one in Python);
@@ -48,6 +49,7 @@ from .endrun import EndRun
 from .ewald import NO_TABLES, ewald_corr, ewald_pot_corr
 from .peano import daughter_shifts, leaf_of_key_shift, peano_hilbert_key
 from .rng import rnd_index
+from numba.cpython.unsafe.numbers import trailing_zeros as _lowbit
 
 # column indices of nf / ni
 S0, S1, S2, MASS, LEN, C0, C1, C2 = range(8)
@@ -615,7 +617,6 @@ class WalkParams(NamedTuple):
     err_tol_force_acc: float
     theta: float  # ErrTolTheta (0: the relative criterion)
     boxsize: float
-    block: int  # targets per work item of the parallel loop
     # TreePM (short-range walk): per target type the cut-off Rcut, Rcut² and the table factor
     # 0.5/Asmth·(NTAB/3.0) (Asmth[1]/Rcut[1] for the PLACEHIGHRESREGION types), the erfc tables
     rcut: np.ndarray = _NO_TYPES
@@ -719,6 +720,55 @@ def walk_arrays(tree, P, wide=False):
     return w, wi
 
 
+PACKET = 64  # targets walking the tree together (the bits of one uint64 mask)
+PACKET_STACK = 1024  # nested subsets of a packet (far beyond any tree's depth)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _interaction(dx, dy, dz, r2, mass, h, h_inv, h3_inv, recompute_inv, want_pot, shortrange, ewald,
+                 asmthfac, shortrange_force, shortrange_pot, ewald_table, fac_intp):
+    """One particle-particle or particle-node term of `force_treeevaluate*`: (ax, ay, az,
+    pot, ewald pot, counted) to add, in GADGET's arithmetic; `recompute_inv` for the adaptive
+    softening, whose 1/h is formed per interaction."""
+    r = np.sqrt(r2)
+    if want_pot:
+        fac = 1.0
+        if shortrange:
+            tabindex = np.int64(r * asmthfac)
+            if tabindex >= NTAB:
+                return 0.0, 0.0, 0.0, 0.0, 0.0, False
+            fac = np.float64(shortrange_pot[tabindex])
+        if r >= h:  # (a - b and a + (-b) are the same in IEEE arithmetic)
+            if shortrange:
+                p = -(fac * mass / r)
+            else:
+                p = -(mass / r)
+        else:
+            if recompute_inv:
+                h_inv = 1.0 / h
+            if shortrange:
+                p = fac * mass * h_inv * spline_potential_factor(r * h_inv)
+            else:
+                p = mass * h_inv * spline_potential_factor(r * h_inv)
+        pe = 0.0
+        if ewald:
+            pe = mass * ewald_pot_corr(dx, dy, dz, ewald_table, fac_intp)
+        return 0.0, 0.0, 0.0, p, pe, True
+    if r >= h:
+        fac = mass / (r2 * r)
+    else:
+        if recompute_inv:
+            h_inv = 1.0 / h
+            h3_inv = h_inv * h_inv * h_inv
+        fac = mass * h3_inv * spline_force_factor(r * h_inv)
+    if shortrange:
+        tabindex = np.int64(asmthfac * r)
+        if tabindex >= NTAB:
+            return 0.0, 0.0, 0.0, 0.0, 0.0, False
+        fac *= np.float64(shortrange_force[tabindex])
+    return dx * fac, dy * fac, dz * fac, 0.0, 0.0, True
+
+
 def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True, ewald=False,
                       shortrange=False):
     """The parallel walk over a list of targets, compiled for one option set: the flags are
@@ -727,12 +777,19 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
     would change from one process to the next).  `pseudo`: the tree may hold pseudo-particles
     (top-level leaves of other ranks).  `shortrange`: the TreePM walk (Rcut box test, erfc
     table factor, interactions beyond the table dropped); `ewald`: the Ewald correction (the
-    correction walk after each force walk, `m·potcorr` per potential interaction)."""
+    correction walk after each force walk, `m·potcorr` per potential interaction).
+
+    Packets of PACKET consecutive targets walk the tree together: a bit mask says which of
+    them are still inside the current subtree.  At a node each target of the mask makes its
+    own walk's decision (open, use, or skip); the packet descends with the openers and takes
+    the others up again at the node's sibling (a stack of (sibling, mask)).  So every target
+    meets exactly the nodes and particles of its own walk, in the same order, and its sums
+    have the same bits; the tree rows are read once per packet instead of once per target."""
 
     @numba.njit(cache=True, parallel=True, error_model="numpy")
     def walk_kernel(targets, tree, params, results):
         """For each target q of the WalkTargets `targets` (position, type, gas softening `soft`
-        (ADAPTIVE_GRAVSOFT_FORGAS), OldAcc): one walk of the WalkTree `tree`, GADGET's
+        (ADAPTIVE_GRAVSOFT_FORGAS), OldAcc): the walk of the WalkTree `tree` of GADGET's
         `force_treeevaluate` (or `force_treeevaluate_potential` if `want_pot`; the
         `_shortrange` variants with `shortrange`) with `aold = ErrTolForceAcc·OldAcc` and
         `theta` = ErrTolTheta (BH criterion unless `relative`).  `mode` 0 = local targets
@@ -743,188 +800,211 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
         w, wi, maxsoft, hsml, fsoft = tree.w, tree.wi, tree.maxsoft, tree.hsml, tree.fsoft
         nextnode_pseudo, domain_task = tree.nextnode_pseudo, tree.domain_task
         npart, max_nodes, n_gas = tree.npart, tree.max_nodes, tree.n_gas
-        errtolforceacc, theta, boxsize, block = (params.err_tol_force_acc, params.theta,
-                                                 params.boxsize, params.block)
+        errtolforceacc, theta, boxsize = params.err_tol_force_acc, params.theta, params.boxsize
+        sr_force, sr_pot, ewald_table, fac_intp = (params.shortrange_force, params.shortrange_pot,
+                                                   params.ewald_table, params.fac_intp)
         acc, pot, cost, export_flags = results.acc, results.pot, results.cost, results.export_flags
         ewald_cost = results.ewald_cost
         m = tpos.shape[0]
-        nblocks = (m + block - 1) // block
+        boxhalf = 0.5 * boxsize
         hpair_t, hraise_t, hinv_t, h3inv_t = _softening_tables(fsoft)
-        # blocks of `block` consecutive targets, handed out one at a time (the caller sets the
-        # parallel chunk size to 1): the cost per target varies a lot, and consecutive targets
-        # share most of their walk in the caches
-        for b in numba.prange(nblocks):
-            for q in range(b * block, min(m, (b + 1) * block)):
-                ptype = ttype[q]
-                px = np.float64(tpos[q, 0])
-                py = np.float64(tpos[q, 1])
-                pz = np.float64(tpos[q, 2])
-                soft = np.float64(tsoft[q])
-                aold = errtolforceacc * np.float64(toldacc[q])
-                # per partner type: max(h_target, fsoft[k]), raised?, 1/h, 1/h^3
-                hpair = hpair_t[ptype]
-                hraise = hraise_t[ptype]
-                hinv = hinv_t[ptype]
-                h3inv = h3inv_t[ptype]
-                export_row = export_flags[q]
-                boxhalf = 0.5 * boxsize
-                rcut = 0.0
-                rcut2 = 0.0
-                asmthfac = 0.0
-                if shortrange:
-                    rcut = params.rcut[ptype]
-                    rcut2 = params.rcut2[ptype]
-                    asmthfac = params.asmthfac[ptype]
-                ax = 0.0
-                ay = 0.0
-                az = 0.0
-                pot_ = 0.0
-                nint = 0
-                h = fsoft[ptype]
-                if adaptive and ptype == 0:
-                    h = soft
-                h_inv = 1.0 / h if h > 0 else 0.0
-                h3_inv = h_inv * h_inv * h_inv
-                no = npart
-                while no >= 0:
-                    if pseudo:
-                        if no >= npart + max_nodes:  # pseudo particle
-                            if mode == 0:
-                                export_row[domain_task[no - (npart + max_nodes)]] = 1
-                            no = nextnode_pseudo[no - (npart + max_nodes)]
-                            continue
-                    t = np.uint64(no)  # particles and nodes are rows of one array
-                    dx = w[t, WS0] - px
-                    dy = w[t, WS1] - py
-                    dz = w[t, WS2] - pz
-                    mass = w[t, WMASS]
-                    if periodic:
-                        dx = _nearest(dx, periodic, boxsize, boxhalf)
-                        dy = _nearest(dy, periodic, boxsize, boxhalf)
-                        dz = _nearest(dz, periodic, boxsize, boxhalf)
-                    r2 = dx * dx + dy * dy + dz * dz
-                    if no < npart:
+        # packets handed out one at a time (the caller sets the parallel chunk size to 1): the
+        # cost per packet varies a lot
+        for b in numba.prange((m + PACKET - 1) // PACKET):
+            q0 = b * PACKET
+            nq = min(PACKET, m - q0)
+            px = np.empty(PACKET)
+            py = np.empty(PACKET)
+            pz = np.empty(PACKET)
+            soft = np.empty(PACKET)
+            aold = np.empty(PACKET)
+            h0 = np.empty(PACKET)  # a target's softening of all interactions without UNEQUALSOFTENINGS
+            hinv0 = np.empty(PACKET)
+            h3inv0 = np.empty(PACKET)
+            tp = np.empty(PACKET, np.int64)
+            ax = np.zeros(PACKET)
+            ay = np.zeros(PACKET)
+            az = np.zeros(PACKET)
+            pt_ = np.zeros(PACKET)
+            nint = np.zeros(PACKET, np.int64)
+            failed = np.zeros(PACKET, np.bool_)
+            for j in range(nq):
+                q = q0 + j
+                tp[j] = ttype[q]
+                px[j] = np.float64(tpos[q, 0])
+                py[j] = np.float64(tpos[q, 1])
+                pz[j] = np.float64(tpos[q, 2])
+                soft[j] = np.float64(tsoft[q])
+                aold[j] = errtolforceacc * np.float64(toldacc[q])
+                h0[j] = soft[j] if (adaptive and tp[j] == 0) else fsoft[tp[j]]
+                hinv0[j] = 1.0 / h0[j] if h0[j] > 0 else 0.0
+                h3inv0[j] = hinv0[j] * hinv0[j] * hinv0[j]
+            stack_node = np.empty(PACKET_STACK, np.int64)
+            stack_mask = np.empty(PACKET_STACK, np.uint64)
+            sp = 0
+            mask = np.uint64(0xFFFFFFFFFFFFFFFF) if nq == PACKET else (np.uint64(1) << np.uint64(nq)) - np.uint64(1)
+            no = npart
+            while no >= 0:
+                while sp > 0 and stack_node[sp - 1] == no:  # back at the sibling of a subtree
+                    sp -= 1
+                    mask = stack_mask[sp]
+                if pseudo:
+                    if no >= npart + max_nodes:  # pseudo particle
+                        if mode == 0:
+                            task = domain_task[no - (npart + max_nodes)]
+                            mm = mask
+                            while mm:
+                                export_flags[q0 + np.int64(_lowbit(mm)), task] = 1
+                                mm &= mm - np.uint64(1)
+                        no = nextnode_pseudo[no - (npart + max_nodes)]
+                        continue
+                t = np.uint64(no)
+                sx = w[t, WS0]
+                sy = w[t, WS1]
+                sz = w[t, WS2]
+                mass = w[t, WMASS]
+                if no < npart:
+                    pt = wi[t, WPTYPE]
+                    mm = mask
+                    while mm:
+                        j = np.int64(_lowbit(mm))
+                        mm &= mm - np.uint64(1)
+                        dx = _nearest(sx - px[j], periodic, boxsize, boxhalf)
+                        dy = _nearest(sy - py[j], periodic, boxsize, boxhalf)
+                        dz = _nearest(sz - pz[j], periodic, boxsize, boxhalf)
+                        r2 = dx * dx + dy * dy + dz * dz
+                        h = h0[j]
+                        h_inv = hinv0[j]
+                        h3_inv = h3inv0[j]
                         if unequal:
-                            pt = wi[t, WPTYPE]
                             if adaptive:
-                                h = soft if ptype == 0 else fsoft[ptype]
+                                h = soft[j] if tp[j] == 0 else fsoft[tp[j]]
                                 if pt == 0 and no < n_gas:
                                     if h < hsml[t]:
                                         h = hsml[t]
                                 elif h < fsoft[pt]:
                                     h = fsoft[pt]
                             else:
-                                h = hpair[pt]
-                                h_inv = hinv[pt]
-                                h3_inv = h3inv[pt]
+                                h = hpair_t[tp[j], pt]
+                                h_inv = hinv_t[tp[j], pt]
+                                h3_inv = h3inv_t[tp[j], pt]
+                        fx, fy, fz, p, pe, counted = _interaction(
+                            dx, dy, dz, r2, mass, h, h_inv, h3_inv, unequal and adaptive, want_pot, shortrange,
+                            ewald, params.asmthfac[tp[j]] if shortrange else 0.0, sr_force, sr_pot,
+                            ewald_table, fac_intp)
+                        if counted:
+                            ax[j] += fx
+                            ay[j] += fy
+                            az[j] += fz
+                            pt_[j] += p
+                            if ewald and want_pot:
+                                pt_[j] += pe
+                            nint[j] += 1
+                    no = wi[t, WSIBLING]
+                    continue
+                bf = wi[t, WBITFLAGS]
+                if mode == 1:
+                    if (bf & 3) == 1:
                         no = wi[t, WSIBLING]
+                        continue
+                openers = np.uint64(0)
+                mm = mask
+                while mm:
+                    j = np.int64(_lowbit(mm))
+                    bit = np.uint64(1) << np.uint64(j)
+                    mm &= mm - np.uint64(1)
+                    dx = _nearest(sx - px[j], periodic, boxsize, boxhalf)
+                    dy = _nearest(sy - py[j], periodic, boxsize, boxhalf)
+                    dz = _nearest(sz - pz[j], periodic, boxsize, boxhalf)
+                    r2 = dx * dx + dy * dy + dz * dz
+                    if shortrange:
+                        if want_pot or r2 > params.rcut2[tp[j]]:  # the potential walk tests every node
+                            if _outside_rcut(w[t, WC0] - px[j], w[t, WC1] - py[j], w[t, WC2] - pz[j],
+                                             params.rcut[tp[j]] + 0.5 * w[t, WLEN], periodic, boxsize, boxhalf):
+                                continue
+                    if not relative:
+                        if w[t, WOPEN_BH] > r2 * theta * theta:
+                            openers |= bit
+                            continue
                     else:
-                        bf = wi[t, WBITFLAGS]
-                        if mode == 1:
-                            if (bf & 3) == 1:
-                                no = wi[t, WSIBLING]
-                                continue
-                        if shortrange:
-                            if want_pot or r2 > rcut2:  # the potential walk tests every node
-                                if _outside_rcut(w[t, WC0] - px, w[t, WC1] - py, w[t, WC2] - pz,
-                                                 rcut + 0.5 * w[t, WLEN], periodic, boxsize, boxhalf):
-                                    no = wi[t, WSIBLING]
+                        if w[t, WOPEN_REL] > r2 * r2 * aold[j]:
+                            openers |= bit
+                            continue
+                        lim = w[t, WLIM]
+                        if abs(w[t, WC0] - px[j]) < lim:
+                            if abs(w[t, WC1] - py[j]) < lim:
+                                if abs(w[t, WC2] - pz[j]) < lim:
+                                    openers |= bit
                                     continue
-                        if not relative:
-                            if w[t, WOPEN_BH] > r2 * theta * theta:
-                                no = wi[t, WNEXTNODE]
-                                continue
-                        else:
-                            if w[t, WOPEN_REL] > r2 * r2 * aold:
-                                no = wi[t, WNEXTNODE]
-                                continue
-                            lim = w[t, WLIM]
-                            if abs(w[t, WC0] - px) < lim:
-                                if abs(w[t, WC1] - py) < lim:
-                                    if abs(w[t, WC2] - pz) < lim:
-                                        no = wi[t, WNEXTNODE]
-                                        continue
-                        if unequal:
-                            if adaptive:
-                                h = soft if ptype == 0 else fsoft[ptype]
-                                if h < maxsoft[np.uint64(no - npart)]:
-                                    h = np.float64(maxsoft[np.uint64(no - npart)])
-                                    if r2 < h * h:
-                                        no = wi[t, WNEXTNODE]
-                                        continue
-                            else:
-                                mst = (bf >> 2) & 7
-                                if mst == 7:
-                                    if mass > 0:
-                                        nint = -1
-                                        break
-                                    no = wi[t, WNEXTNODE]
+                    h = h0[j]
+                    h_inv = hinv0[j]
+                    h3_inv = h3inv0[j]
+                    if unequal:
+                        if adaptive:
+                            h = soft[j] if tp[j] == 0 else fsoft[tp[j]]
+                            if h < maxsoft[np.uint64(no - npart)]:
+                                h = np.float64(maxsoft[np.uint64(no - npart)])
+                                if r2 < h * h:
+                                    openers |= bit
                                     continue
-                                h = hpair[mst]
-                                h_inv = hinv[mst]
-                                h3_inv = h3inv[mst]
-                                if hraise[mst]:
-                                    if r2 < h * h:
-                                        if (bf >> 5) & 1:
-                                            no = wi[t, WNEXTNODE]
-                                            continue
-                        no = wi[t, WSIBLING]
-                        if mode == 1:
-                            if bf & 1:
-                                continue
-                    r = np.sqrt(r2)
-                    if want_pot:
-                        if shortrange:
-                            tabindex = np.int64(r * asmthfac)
-                            if tabindex < NTAB:
-                                fac = np.float64(params.shortrange_pot[tabindex])
-                                if r >= h:
-                                    pot_ -= fac * mass / r
-                                else:
-                                    if unequal and adaptive:
-                                        h_inv = 1.0 / h
-                                    pot_ += fac * mass * h_inv * spline_potential_factor(r * h_inv)
-                        elif r >= h:
-                            pot_ -= mass / r
                         else:
-                            if unequal and adaptive:
-                                h_inv = 1.0 / h
-                            pot_ += mass * h_inv * spline_potential_factor(r * h_inv)
-                        if ewald:
-                            pot_ += mass * ewald_pot_corr(dx, dy, dz, params.ewald_table, params.fac_intp)
-                    else:
-                        if r >= h:
-                            fac = mass / (r2 * r)
-                        else:
-                            if unequal and adaptive:
-                                h_inv = 1.0 / h
-                                h3_inv = h_inv * h_inv * h_inv
-                            fac = mass * h3_inv * spline_force_factor(r * h_inv)
-                        if shortrange:
-                            tabindex = np.int64(asmthfac * r)
-                            if tabindex >= NTAB:
+                            mst = (bf >> 2) & 7
+                            if mst == 7:
+                                if mass > 0:
+                                    failed[j] = True  # its walk ends here (endrun follows)
+                                openers |= bit
                                 continue
-                            fac *= np.float64(params.shortrange_force[tabindex])
-                        ax += dx * fac
-                        ay += dy * fac
-                        az += dz * fac
-                    nint += 1
-                if want_pot:
-                    pot[q] = pot_
+                            h = hpair_t[tp[j], mst]
+                            h_inv = hinv_t[tp[j], mst]
+                            h3_inv = h3inv_t[tp[j], mst]
+                            if hraise_t[tp[j], mst]:
+                                if r2 < h * h:
+                                    if (bf >> 5) & 1:
+                                        openers |= bit
+                                        continue
+                    if mode == 1:
+                        if bf & 1:
+                            continue
+                    fx, fy, fz, p, pe, counted = _interaction(
+                        dx, dy, dz, r2, mass, h, h_inv, h3_inv, unequal and adaptive, want_pot, shortrange,
+                        ewald, params.asmthfac[tp[j]] if shortrange else 0.0, sr_force, sr_pot,
+                        ewald_table, fac_intp)
+                    if counted:
+                        ax[j] += fx
+                        ay[j] += fy
+                        az[j] += fz
+                        pt_[j] += p
+                        if ewald and want_pot:
+                            pt_[j] += pe
+                        nint[j] += 1
+                if openers:
+                    if openers != mask:
+                        stack_node[sp] = wi[t, WSIBLING]
+                        stack_mask[sp] = mask
+                        sp += 1
+                        mask = openers
+                    no = wi[t, WNEXTNODE]
                 else:
-                    acc[q, 0] = ax
-                    acc[q, 1] = ay
-                    acc[q, 2] = az
-                    if ewald and nint >= 0:
-                        ex, ey, ez, ecost = _ewald_walk(px, py, pz, aold, w, wi, nextnode_pseudo,
-                                                        domain_task, export_row, npart, max_nodes, theta,
-                                                        boxsize, params.ewald_table, params.fac_intp,
-                                                        relative, mode, pseudo)
+                    no = wi[t, WSIBLING]
+            for j in range(nq):
+                q = q0 + j
+                if failed[j]:
+                    nint[j] = -1
+                if want_pot:
+                    pot[q] = pt_[j]
+                else:
+                    acc[q, 0] = ax[j]
+                    acc[q, 1] = ay[j]
+                    acc[q, 2] = az[j]
+                    if ewald and nint[j] >= 0:
+                        ex, ey, ez, ecost = _ewald_walk(px[j], py[j], pz[j], aold[j], w, wi, nextnode_pseudo,
+                                                        domain_task, export_flags[q], npart, max_nodes, theta,
+                                                        boxsize, ewald_table, fac_intp, relative, mode, pseudo)
                         acc[q, 0] = acc[q, 0] + ex  # FLOAT tree sum + double correction, as C
                         acc[q, 1] = acc[q, 1] + ey
                         acc[q, 2] = acc[q, 2] + ez
                         ewald_cost[q] = ecost
-                cost[q] = nint
+                cost[q] = nint[j]
 
     return walk_kernel
 
@@ -1039,7 +1119,6 @@ def _softening_tables(fsoft):
 
 
 _WALK_KERNELS = {}
-WALK_BLOCK = 16  # targets per work item of the parallel walk
 
 
 def walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True, ewald=False,

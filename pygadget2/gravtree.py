@@ -139,7 +139,7 @@ def walk_params(run, theta) -> forcetree.WalkParams:
     elif cfg.PERIODIC:
         extra = dict(ewald_table=run.ewald.table, fac_intp=float(run.ewald.fac_intp))
     return forcetree.WalkParams(float(run.params.ErrTolForceAcc), float(theta), float(run.params.BoxSize),
-                                forcetree.WALK_BLOCK, **extra)
+                                **extra)
 
 
 # --------------------------------------------------------------------------------------------

@@ -172,7 +172,7 @@ def tree_walk(run, targets, theta, want_pot=False, errtol=0.005, adaptive=False,
     P = run.P
     view = forcetree.walk_tree(run.tree, P, run.state.force_softening)
     targets_bundle = imported if imported is not None else forcetree.local_targets(P, targets)
-    params = forcetree.WalkParams(errtol, float(theta), float(boxsize), forcetree.WALK_BLOCK)
+    params = forcetree.WalkParams(errtol, float(theta), float(boxsize))
     flags = forcetree.WalkFlags(unequal=True, adaptive=adaptive, periodic=periodic, want_pot=want_pot,
                                 relative=float(theta) == 0.0, mode=mode,
                                 pseudo=forcetree.has_pseudo_particles(run.tree))

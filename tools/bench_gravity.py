@@ -86,7 +86,7 @@ def one_force(run):
     t1 = time.perf_counter()
     targets = np.arange(run.P.n)
     view = forcetree.walk_tree(run.tree, run.P, st.force_softening)
-    params = forcetree.WalkParams(float(run.params.ErrTolForceAcc), 0.0, 0.0, forcetree.WALK_BLOCK)
+    params = forcetree.WalkParams(float(run.params.ErrTolForceAcc), 0.0, 0.0)
     forcetree.walk(view, forcetree.local_targets(run.P, targets), params,
                    forcetree.walk_flags(run.cfg, run.tree, False, 0.0))
     return t1 - t0, time.perf_counter() - t1
