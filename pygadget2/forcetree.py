@@ -28,7 +28,7 @@ Kernels (pure numba functions of arrays):
   those flags, so numba's disk cache finds it again in the next process), walks packets of
   64 consecutive targets together (each target still meets exactly its own walk's nodes, in
   its own walk's order), hands the packets out one at a time, and reads a per-walk copy of the nodes and particles
-  as exact doubles (:func:`walk_arrays`).  Summation order (depth first, children in slot
+  in FLOAT rows (:func:`walk_arrays`).  Summation order (depth first, children in slot
   order, double sums), FLOAT storage and every opening test are GADGET's, so the results are
   bit for bit those of the straightforward walk (tests/test_forcetree.py has one in Python);
 * :func:`kick_nodes`, :func:`drift_nodes`, :func:`update_len`, :func:`update_hmax` – the
@@ -601,8 +601,8 @@ class WalkTargets(NamedTuple):
 class WalkTree(NamedTuple):
     """What the walk reads of the tree (:func:`walk_tree`)."""
 
-    w: np.ndarray  # rows of exact doubles (see `walk_arrays`)
-    wi: np.ndarray  # their int32 view
+    w: np.ndarray  # FLOAT rows of the particles and nodes (see `walk_arrays`)
+    wi: np.ndarray  # their int32 links
     maxsoft: np.ndarray
     nextnode_pseudo: np.ndarray  # Nextnode of the pseudo-particles
     hsml: np.ndarray  # Hsml of the local gas particles (ADAPTIVE_GRAVSOFT_FORGAS)
@@ -662,59 +662,63 @@ def _nearest(d, periodic, boxsize, boxhalf):
 
 
 # The walk reads its own copy of the particles and of the tree, made at the start of each walk
-# (:func:`walk_arrays`): one array of rows of doubles indexed by the tree index `no` itself
-# (particles 0..npart-1, then the nodes), holding the exact double values of GADGET's FLOAT
-# data (and the few products the opening tests form from them, computed as the tests compute
-# them), with the links as int32 in the same row.  A particle row has x, y, z, m in the
-# columns of a node's s, mass, so the distance is formed before the particle/node branch.
-# The short-range and Ewald walks also need the node length itself: their rows are wider.
-WS0, WS1, WS2, WMASS, WOPEN_REL, WLIM, WC0, WC1, WC2, WOPEN_BH = range(10)
-WROW = 12  # doubles per row; int32 columns of the int view:
-WBITFLAGS, WSIBLING, WNEXTNODE, WPTYPE = 20, 21, 22, 23  # a particle's next item is in WSIBLING
-WLEN = 12  # len (FLOAT, exact) in the rows of WROW_WIDE doubles
-WROW_WIDE = 14
+# (:func:`walk_arrays`): rows indexed by the tree index `no` itself (particles 0..npart-1,
+# then the nodes), `w` with GADGET's FLOAT data (a node's s, mass, centre and len; a particle's
+# x, y, z, m in the columns of s and mass, so the distance is formed before the particle/node
+# branch) and `wi` with the int32 links (bitflags, sibling, nextnode; a particle's next item in
+# the sibling column, and its type).  The opening tests form their products of FLOAT values
+# (m·len², 0.6·len, len²) as they read them, in the precision GADGET-2 forms them.
+WS0, WS1, WS2, WMASS, WC0, WC1, WC2, WLEN = range(8)
+WROW = 8  # FLOAT values per row
+WBITFLAGS, WSIBLING, WNEXTNODE, WPTYPE = range(4)
+WIROW = 4  # int32 values per row
 
 
 @numba.njit(cache=True, parallel=True)
 def _fill_walk_arrays(npart, numnodes, nf, ni, pos, mass, ptype, nextnode_p, w, wi):
-    wide = w.shape[1] > WLEN
     for t in numba.prange(numnodes):
-        ln = nf[t, LEN]
-        m = np.float64(nf[t, MASS])
         r = npart + t
         w[r, WS0] = nf[t, S0]
         w[r, WS1] = nf[t, S1]
         w[r, WS2] = nf[t, S2]
-        w[r, WMASS] = m
-        w[r, WOPEN_REL] = m * ln * ln
-        w[r, WLIM] = 0.60 * ln
+        w[r, WMASS] = nf[t, MASS]
         w[r, WC0] = nf[t, C0]
         w[r, WC1] = nf[t, C1]
         w[r, WC2] = nf[t, C2]
-        w[r, WOPEN_BH] = ln * ln
-        if wide:
-            w[r, WLEN] = ln
+        w[r, WLEN] = nf[t, LEN]
         wi[r, WBITFLAGS] = ni[t, BITFLAGS]
         wi[r, WSIBLING] = ni[t, SIBLING]
         wi[r, WNEXTNODE] = ni[t, NEXTNODE]
     for i in numba.prange(npart):
-        w[i, 0] = pos[i, 0]
-        w[i, 1] = pos[i, 1]
-        w[i, 2] = pos[i, 2]
-        w[i, 3] = mass[i]
+        w[i, WS0] = pos[i, 0]
+        w[i, WS1] = pos[i, 1]
+        w[i, WS2] = pos[i, 2]
+        w[i, WMASS] = mass[i]
         wi[i, WSIBLING] = nextnode_p[i]
         wi[i, WPTYPE] = ptype[i]
 
 
-def walk_arrays(tree, P, wide=False):
-    """(w, wi): the rows the walk reads (see above) and their int32 view, from the current
-    tree and particle positions (the tree may have been drifted since it was built); `wide`
-    rows also hold the node length (short-range and Ewald walks)."""
+@numba.njit(cache=True, nogil=True, inline="always")
+def _open_bh(w, t):
+    """len² in FLOAT, as `force_treeevaluate` forms it."""
+    return w[t, WLEN] * w[t, WLEN]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _open_rel(w, t):
+    """mass·len² in double (`nop->u.d.mass * nop->len * nop->len` with a double left operand)."""
+    return np.float64(w[t, WMASS]) * w[t, WLEN] * w[t, WLEN]
+
+
+def walk_arrays(tree, P):
+    """(w, wi): the rows the walk reads (see above), from the current tree and particle
+    positions (the tree may have been drifted since it was built)."""
     if tree.npart + tree.max_nodes + tree.domain_node_index.shape[0] >= 2 ** 31:
         raise EndRun(1, "pygadget2: more than 2^31 tree items (particles + nodes) are not "
                         "supported by the tree walk\n", collective=False)
-    w = aligned_zeros((tree.npart + max(tree.numnodes, 1), WROW_WIDE if wide else WROW), np.float64)
-    wi = w.view(np.int32)
+    rows = tree.npart + max(tree.numnodes, 1)
+    w = aligned_zeros((rows, WROW), tree.nf.dtype)
+    wi = aligned_zeros((rows, WIROW), np.int32)
     _fill_walk_arrays(tree.npart, tree.numnodes, tree.nf, tree.ni, P.pos, P.mass, P.type,
                       tree.nextnode_p, w, wi)
     return w, wi
@@ -859,10 +863,10 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                         no = nextnode_pseudo[no - (npart + max_nodes)]
                         continue
                 t = np.uint64(no)
-                sx = w[t, WS0]
-                sy = w[t, WS1]
-                sz = w[t, WS2]
-                mass = w[t, WMASS]
+                sx = np.float64(w[t, WS0])
+                sy = np.float64(w[t, WS1])
+                sz = np.float64(w[t, WS2])
+                mass = np.float64(w[t, WMASS])
                 if no < npart:
                     pt = wi[t, WPTYPE]
                     mm = mask
@@ -923,14 +927,14 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                                              params.rcut[tp[j]] + 0.5 * w[t, WLEN], periodic, boxsize, boxhalf):
                                 continue
                     if not relative:
-                        if w[t, WOPEN_BH] > r2 * theta * theta:
+                        if _open_bh(w, t) > r2 * theta * theta:
                             openers |= bit
                             continue
                     else:
-                        if w[t, WOPEN_REL] > r2 * r2 * aold[j]:
+                        if _open_rel(w, t) > r2 * r2 * aold[j]:
                             openers |= bit
                             continue
-                        lim = w[t, WLIM]
+                        lim = 0.60 * w[t, WLEN]
                         if abs(w[t, WC0] - px[j]) < lim:
                             if abs(w[t, WC1] - py[j]) < lim:
                                 if abs(w[t, WC2] - pz[j]) < lim:
@@ -1056,7 +1060,7 @@ def _ewald_walk(px, py, pz, aold, w, wi, nextnode_pseudo, domain_task, export_ro
         dx = _nearest(w[t, WS0] - px, True, boxsize, boxhalf)
         dy = _nearest(w[t, WS1] - py, True, boxsize, boxhalf)
         dz = _nearest(w[t, WS2] - pz, True, boxsize, boxhalf)
-        mass = w[t, WMASS]
+        mass = np.float64(w[t, WMASS])
         if no < npart:
             no = wi[t, WSIBLING]
         else:
@@ -1064,12 +1068,12 @@ def _ewald_walk(px, py, pz, aold, w, wi, nextnode_pseudo, domain_task, export_ro
             r2 = dx * dx + dy * dy + dz * dz
             openflag = False
             if not relative:
-                if w[t, WOPEN_BH] > r2 * theta * theta:
+                if _open_bh(w, t) > r2 * theta * theta:
                     openflag = True
-            elif w[t, WOPEN_REL] > r2 * r2 * aold:
+            elif _open_rel(w, t) > r2 * r2 * aold:
                 openflag = True
             else:
-                lim = w[t, WLIM]
+                lim = 0.60 * w[t, WLEN]
                 if abs(w[t, WC0] - px) < lim:
                     if abs(w[t, WC1] - py) < lim:
                         if abs(w[t, WC2] - pz) < lim:
@@ -1153,15 +1157,14 @@ def local_targets(P, targets, hsml=None, n_gas=0, adaptive=False) -> WalkTargets
     return WalkTargets(tpos, np.asarray(ttype, np.int32), tsoft, toldacc)
 
 
-def walk_tree(tree, P, fsoft, hsml=None, n_gas=0, domain_task=None, wide=False) -> WalkTree:
+def walk_tree(tree, P, fsoft, hsml=None, n_gas=0, domain_task=None) -> WalkTree:
     """The WalkTree of `tree` for the current particle positions (one per force computation:
-    local and imported targets walk the same copy); `wide` for the short-range and Ewald
-    walks (:func:`needs_wide_rows`)."""
+    local and imported targets walk the same copy)."""
     if hsml is None or n_gas == 0:
         hsml, n_gas = np.zeros(0, P.pos.dtype), 0
     if domain_task is None:
         domain_task = np.zeros(max(1, tree.domain_node_index.shape[0]), np.int64)
-    w, wi = walk_arrays(tree, P, wide)
+    w, wi = walk_arrays(tree, P)
     return WalkTree(w, wi, tree.maxsoft, tree.nextnode_p[tree.npart:], hsml,
                     np.asarray(domain_task, np.int64), np.asarray(fsoft, np.float64),
                     tree.npart, tree.max_nodes, int(n_gas))
@@ -1174,11 +1177,6 @@ def walk_flags(cfg, tree, want_pot, theta, mode=0) -> WalkFlags:
                      periodic=bool(cfg.PERIODIC), want_pot=bool(want_pot), relative=float(theta) == 0.0,
                      mode=int(mode), pseudo=has_pseudo_particles(tree),
                      ewald=bool(cfg.PERIODIC) and not cfg.PMGRID, shortrange=bool(cfg.PMGRID))
-
-
-def needs_wide_rows(flags: WalkFlags) -> bool:
-    """Whether the walk reads the node length (short-range and Ewald walks)."""
-    return bool(flags.shortrange or (flags.ewald and not flags.want_pot))
 
 
 def walk(view: WalkTree, targets: WalkTargets, params: WalkParams, flags: WalkFlags, ntask=1,

@@ -181,8 +181,7 @@ def walk_with_exports(run, targets, want_pot, stats: GravityWalk):
     hsml = gas_hsml(run)
     theta = st.err_tol_theta
     flags = forcetree.walk_flags(cfg, run.tree, want_pot, theta, 0)
-    view = forcetree.walk_tree(run.tree, P, st.force_softening, hsml, run.n_gas, run.domain.domain_task,
-                               wide=forcetree.needs_wide_rows(flags))
+    view = forcetree.walk_tree(run.tree, P, st.force_softening, hsml, run.n_gas, run.domain.domain_task)
     params = walk_params(run, theta)
     t0 = time.perf_counter()
     local = forcetree.walk(view, forcetree.local_targets(P, targets, hsml, run.n_gas, cfg.ADAPTIVE_GRAVSOFT_FORGAS),

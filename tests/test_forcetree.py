@@ -329,17 +329,23 @@ def test_walk_arrays_hold_the_exact_float_values(mixed_run):
     n, npart = tree.numnodes, tree.npart
     nodes, inodes = w[npart:npart + n], wi[npart:npart + n]
     nf = tree.nf[:n]
-    assert np.array_equal(nodes[:, forcetree.WS0], nf[:, forcetree.S0].astype(np.float64))
-    assert np.array_equal(nodes[:, forcetree.WC2], nf[:, forcetree.C2].astype(np.float64))
-    m = nf[:, forcetree.MASS].astype(np.float64)
-    ln = nf[:, forcetree.LEN]
-    assert np.array_equal(nodes[:, forcetree.WOPEN_REL], m * ln.astype(np.float64) * ln.astype(np.float64))
-    assert np.array_equal(nodes[:, forcetree.WOPEN_BH], (ln * ln).astype(np.float64))
+    assert w.dtype == nf.dtype and wi.dtype == np.int32  # FLOAT rows: half the bytes of doubles
+    for col, field in ((forcetree.WS0, forcetree.S0), (forcetree.WS2, forcetree.S2), (forcetree.WMASS, forcetree.MASS),
+                       (forcetree.WC0, forcetree.C0), (forcetree.WC2, forcetree.C2), (forcetree.WLEN, forcetree.LEN)):
+        assert np.array_equal(nodes[:, col], nf[:, field])
+    assert np.array_equal(inodes[:, forcetree.WBITFLAGS], tree.ni[:n, forcetree.BITFLAGS])
     assert np.array_equal(inodes[:, forcetree.WSIBLING], tree.ni[:n, forcetree.SIBLING])
     assert np.array_equal(inodes[:, forcetree.WNEXTNODE], tree.ni[:n, forcetree.NEXTNODE])
+    # the opening tests' products as GADGET-2 forms them: len² in FLOAT, m·len² in double
+    ln = nf[:, forcetree.LEN]
+    rows = np.arange(npart, npart + n)
+    assert np.array_equal([forcetree._open_bh(w, t) for t in rows[:50]], (ln * ln)[:50])
+    m = nf[:, forcetree.MASS].astype(np.float64)
+    assert np.array_equal([forcetree._open_rel(w, t) for t in rows[:50]],
+                          (m * ln.astype(np.float64) * ln.astype(np.float64))[:50])
     # particle rows: x, y, z, m in the node's s, mass columns; next item and type as ints
-    assert np.array_equal(w[:npart, forcetree.WS0:forcetree.WS2 + 1], P.pos.astype(np.float64))
-    assert np.array_equal(w[:npart, forcetree.WMASS], P.mass.astype(np.float64))
+    assert np.array_equal(w[:npart, forcetree.WS0:forcetree.WS2 + 1], P.pos)
+    assert np.array_equal(w[:npart, forcetree.WMASS], P.mass)
     assert np.array_equal(wi[:npart, forcetree.WSIBLING], tree.nextnode_p[:npart])
     assert np.array_equal(wi[:npart, forcetree.WPTYPE], P.type)
     assert w.ctypes.data % 64 == 0 and tree.nb.ctypes.data % 64 == 0
