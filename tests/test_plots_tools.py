@@ -133,3 +133,19 @@ def test_compare_runs_shows_a_difference(tmp_path):
     assert ax_de.lines[0].get_ydata()[0] == pytest.approx(0.01)
     pos_median = [line for line in ax_s.lines if line.get_label() == "POS median"][0]
     assert pos_median.get_ydata()[0] == pytest.approx(0.01, rel=1e-3)
+
+
+def test_compare_command_draws_the_runs_with_plot(tmp_path, shared_dir, capsys):
+    from pygadget2.tools import compare as compare_tool
+
+    a = os.path.join(shared_dir, "reference", "runs", "galaxy_np1", "output")
+    b = os.path.join(shared_dir, "reference", "runs", "galaxy_np2", "output")
+    png = tmp_path / "runs.png"
+    status = compare_tool.main([a, b, "--plot", str(png)])
+    assert status == 1  # different runs: the numeric report still decides the exit status
+    assert "picture: %s" % png in capsys.readouterr().out
+    image = check_png(png)
+    assert image.shape[0] > image.shape[1]  # the three stacked panels of plots.compare_runs
+    with pytest.raises(SystemExit):
+        compare_tool.main([os.path.join(a, "snapshot_000"), os.path.join(b, "snapshot_000"), "--plot", str(png)])
+

@@ -471,7 +471,12 @@ def main(argv=None) -> int:
     parser.add_argument("--log-atol", type=float, default=0.0, help="absolute tolerance of numbers in the logs")
     parser.add_argument("--strict-timings", action="store_true",
                         help="also judge the numbers of timings.txt and cpu.txt (wall-clock times)")
+    parser.add_argument("--plot", metavar="PNG",
+                        help="two OutputDirs: also draw A against B (energies, their difference, the "
+                             "snapshots' differences per field; needs the 'plots' extra)")
     args = parser.parse_args(argv)
+    if args.plot and not (os.path.isdir(args.a) and os.path.isdir(args.b)):
+        parser.error("--plot compares two runs: A and B must be OutputDirs")
     tolerances = dict(args.tol)
     try:
         if os.path.isdir(args.a) and os.path.isdir(args.b):
@@ -483,6 +488,11 @@ def main(argv=None) -> int:
         print("pygadget2-compare: %s" % err, file=sys.stderr)
         return 2
     print(rep.format())
+    if args.plot:
+        from .plots.compare_runs import compare_runs
+
+        compare_runs(args.a, args.b, args.plot, labels=(args.a, args.b))
+        print("picture: %s" % args.plot)
     return 0 if rep.ok else 1
 
 
