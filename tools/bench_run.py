@@ -123,6 +123,21 @@ def run_to_end(cmd, cwd, env):
     return first_step, wall, stderr
 
 
+def short_run_changes(case: str, fraction: float) -> dict:
+    """Parameter changes that make the case a run of a step or two (the fixed-cost run on a
+    `fraction` of the particles): a short span after TimeBegin (a factor of it for comoving runs,
+    whose time is the scale factor; there Omega0 and OmegaBaryon scaled with the particles' mass,
+    so that GADGET-2's check of the mass content passes)."""
+    words = (RUNS / case / (case + ".param")).read_text().split()
+    value = dict(zip(words, words[1:]))
+    begin = float(value["TimeBegin"])
+    if int(value.get("ComovingIntegrationOn", "0")):
+        return {"TimeMax": "%.9g" % (begin * 1.0005), "MaxSizeTimestep": "0.0002", "TimeBetSnapshot": "2",
+                "Omega0": "%.9g" % (float(value["Omega0"]) * fraction),
+                "OmegaBaryon": "%.9g" % (float(value["OmegaBaryon"]) * fraction)}
+    return {"TimeMax": "%.9g" % (begin + 0.00390625), "MaxSizeTimestep": "0.001", "TimeBetSnapshot": "1"}
+
+
 def small_ics(case: str, n: int, dest: Path):
     """The first n particles of the case's IC file (format 1), for the fixed-cost run."""
     from pygadget2 import snapformat
@@ -164,8 +179,8 @@ def main(argv=None):
         n_full = int(sum(int(x) for x in _npart_of(work, args.case)))
         ic_rel, small_file, n_small = small_ics(args.case, 1000, tmp / "small.dat")
         work_small = prepare(args.case, tmp / "small", ic_override=(ic_rel, small_file),
-                             param_changes={"TimeMax": "0.00390625", "MaxSizeTimestep": "0.001",
-                                                               "TimeBetSnapshot": "1"})
+                             param_changes=short_run_changes(args.case, _total_mass(small_file)
+                                                             / _total_mass(ICS / Path(ic_rel).name)))
         _, _, rss_small, _ = run_timed(work_small, args.case, args.threads)
     per_particle = (rss - rss_small) * 1024.0 / (n_full - n_small)
     gadget_per_particle = ref["max_rss_kb_one_rank"] * 1024.0 / n_full
@@ -188,6 +203,16 @@ def main(argv=None):
                                           per_particle / gadget_per_particle))
     print("%-34s %12.2f %12s" % ("warm start to 'Begin Step 0' [s]", first_step, "-"))
     return 0
+
+
+def _total_mass(path) -> float:
+    from pygadget2 import snapformat
+
+    snap = snapformat.read_snapshot(str(path))
+    table = [float(m) for m in snap.header["mass"]]
+    block = snap.data.get("MASS", {})
+    return sum(float(np.sum(block[t], dtype=np.float64)) if t in block else table[t] * snap.npart[t]
+               for t in range(6))
 
 
 def _npart_of(work, case):
