@@ -49,7 +49,7 @@ from .endrun import EndRun
 from .ewald import NO_TABLES, ewald_corr, ewald_pot_corr
 from .peano import daughter_shifts, leaf_of_key_shift, peano_hilbert_key
 from .rng import rnd_index
-from numba.cpython.unsafe.numbers import trailing_zeros as _lowbit
+from numba.cpython.unsafe.numbers import trailing_zeros
 
 # column indices of nf / ni
 S0, S1, S2, MASS, LEN, C0, C1, C2 = range(8)
@@ -652,6 +652,13 @@ class WalkFlags(NamedTuple):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def lowest_bit(bits):
+    """Index of the lowest set bit of a non-zero unsigned mask (of a packet walk: uint32 in
+    ngb, uint64 here)."""
+    return np.int64(trailing_zeros(bits))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _nearest(d, periodic, boxsize, boxhalf):
     if periodic:
         if d > boxhalf:
@@ -858,7 +865,7 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                             task = domain_task[no - (npart + max_nodes)]
                             mm = mask
                             while mm:
-                                export_flags[q0 + np.int64(_lowbit(mm)), task] = 1
+                                export_flags[q0 + lowest_bit(mm), task] = 1
                                 mm &= mm - np.uint64(1)
                         no = nextnode_pseudo[no - (npart + max_nodes)]
                         continue
@@ -871,7 +878,7 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                     pt = wi[t, WPTYPE]
                     mm = mask
                     while mm:
-                        j = np.int64(_lowbit(mm))
+                        j = lowest_bit(mm)
                         mm &= mm - np.uint64(1)
                         dx = _nearest(sx - px[j], periodic, boxsize, boxhalf)
                         dy = _nearest(sy - py[j], periodic, boxsize, boxhalf)
@@ -916,7 +923,7 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                 openers = np.uint64(0)
                 mm = mask
                 while mm:
-                    j = np.int64(_lowbit(mm))
+                    j = lowest_bit(mm)
                     bit = np.uint64(1) << np.uint64(j)
                     mm &= mm - np.uint64(1)
                     dx = _nearest(sx - px[j], periodic, boxsize, boxhalf)

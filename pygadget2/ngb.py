@@ -29,7 +29,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from .forcetree import C0, C1, C2, FATHER, LEN, NEXTNODE, SIBLING
+from .forcetree import C0, C1, C2, FATHER, LEN, NEXTNODE, SIBLING, lowest_bit
 
 
 class NgbTree(NamedTuple):
@@ -88,15 +88,6 @@ def nearest(d, box, half):
 
 
 PACKET = 32  # targets that walk together (the bits of a uint32 mask)
-_DEBRUIJN = np.array([0, 1, 28, 2, 29, 14, 24, 3, 30, 22, 20, 15, 25, 17, 4, 8,
-                      31, 27, 13, 23, 21, 19, 16, 7, 26, 12, 18, 6, 11, 5, 10, 9], np.int64)
-
-
-@numba.njit(cache=True, inline="always")
-def lowest_bit(bits):
-    """Index of the lowest set bit of a non-zero uint32."""
-    low = bits & (~bits + np.uint32(1))
-    return _DEBRUIJN[np.uint32(low * np.uint32(0x077CB531)) >> np.uint32(27)]
 
 
 def run_packets(kernel, *args):
