@@ -377,7 +377,7 @@ class Run:
     alloc: Allocation = field(default_factory=Allocation)
     bunch_sizes: BunchSizes = field(default_factory=BunchSizes)
     rng: Any = None  # the ranlxd1 generator (rng.Ranlxd1), seeded 42 by begrun
-    rnd_table: Optional[np.ndarray] = None  # GADGET's RndTable (RNDTABLE doubles)
+    rnd_table: Any = None  # GADGET's RndTable (rng.RandomTable: drawn when read)
     drift_tables: Any = None  # driftfac.DriftTables (comoving runs)
     header_carry: bytes = bytes(64)  # header bytes 192..255 of the last IC header read
     flag_entropy_instead_u: int = 0  # the IC header's flag (carried into snapshots)

@@ -44,7 +44,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from .allvars import BITS_PER_DIMENSION, MAXTOPNODES, RNDTABLE
+from .allvars import BITS_PER_DIMENSION, MAXTOPNODES
 from .endrun import EndRun
 from .ewald import NO_TABLES, ewald_corr, ewald_pot_corr
 from .peano import daughter_shifts, leaf_of_key_shift, peano_hilbert_key
@@ -62,6 +62,14 @@ NB_BITFLAGS, NB_SIBLING, NB_NEXTNODE, NB_FATHER = range(8, 12)
 class TreeFull(EndRun):
     """GADGET-2's `maximum number of tree-nodes reached` (MaxNodes too small): the caller may
     build again with more nodes."""
+
+
+class RandomTableNeeded(Exception):
+    """The tree build reached a node below 10^-3 of a softening (GADGET-2 then places the
+    particle by RndTable) and was given no table: the caller draws it and builds again."""
+
+
+NEEDS_RANDOM_TABLE = -2  # insert_particles' answer when it needs the table it was not given
 
 
 @dataclass
@@ -172,7 +180,9 @@ def create_empty_nodes(npart, nf, ni, suns, top_daughter, top_leaf, domain_node_
 def insert_particles(pos, ptype, pid, grav_cost, fsoft, rnd_table, notreernd, corner, fac,
                      top_daughter, top_size, top_startkey, top_leaf, domain_node_index,
                      nf, ni, suns, numnodes, max_nodes):
-    """Insertion loop of `force_treebuild_single`.  Returns (numnodes, failed particle or -1)."""
+    """Insertion loop of `force_treebuild_single`.  Returns (numnodes, failed particle or -1);
+    NEEDS_RANDOM_TABLE instead of the particle if `rnd_table` is empty and was needed (nothing
+    but the node arrays is changed then)."""
     npart = pos.shape[0]
     nfree = numnodes  # slot of the next free node
     top_shift = daughter_shifts(top_size)
@@ -222,6 +232,8 @@ def insert_particles(pos, ptype, pid, grav_cost, fsoft, rnd_table, notreernd, co
                     subnode += 4
                 if not notreernd:
                     if nf[nfree, LEN] < 1.0e-3 * epsilon:
+                        if rnd_table.shape[0] == 0:
+                            return numnodes, NEEDS_RANDOM_TABLE
                         rid = np.float32(np.float32(pid[i] & 0xffff) + grav_cost[i])
                         subnode = np.int64(8.0 * rnd_table[rnd_index(np.int64(rid))])
                         grav_cost[i] = grav_cost[i] + np.float32(1.0)
@@ -519,7 +531,7 @@ def force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal
     nf[0, C0:C2 + 1] = domain.center
     fsoft = np.asarray(fsoft, np.float64)
     if rnd_table is None:
-        rnd_table = np.zeros(RNDTABLE)
+        rnd_table = np.zeros(0)
     numnodes = create_empty_nodes(npart, nf, ni, suns, domain.top_daughter, domain.top_leaf, dni,
                                   max_nodes)
     if numnodes < 0:
@@ -530,6 +542,8 @@ def force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal
         np.asarray(domain.corner, np.float64), float(domain.fac), domain.top_daughter,
         domain.top_size, domain.top_startkey, domain.top_leaf, dni, nf, ni, suns, numnodes,
         max_nodes)
+    if failed == NEEDS_RANDOM_TABLE:
+        raise RandomTableNeeded()
     if failed >= 0:
         raise TreeFull(1, "task %d: maximum number %d of tree-nodes reached.\nfor particle %d\n"
                        % (rank, max_nodes, failed), collective=False)

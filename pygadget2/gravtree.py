@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from . import forcetree
+from . import forcetree, rng
 from .comm import export_rounds
 from .endrun import EndRun
 from .logs import c_div, c_g, d09
@@ -84,12 +84,15 @@ def build_growing(run, particles, hsml):
     st = run.state
     grav_cost = particles.grav_cost.copy()
     limit = MAX_NODES_PER_ITEM * (particles.n + run.domain.n_topnodes) + 1000
+    rnd_table = rng.table_if_drawn(run)
     while True:
         try:
             return forcetree.force_treebuild(
-                particles, hsml, run.n_gas, run.domain, st.force_softening, run.rnd_table,
+                particles, hsml, run.n_gas, run.domain, st.force_softening, rnd_table,
                 run.alloc.max_nodes, cfg.UNEQUALSOFTENINGS, cfg.ADAPTIVE_GRAVSOFT_FORGAS, cfg.NOTREERND,
                 rank=run.comm.rank)
+        except forcetree.RandomTableNeeded:
+            rnd_table = rng.random_table(run)
         except forcetree.TreeFull:
             if run.alloc.max_nodes >= limit:
                 raise

@@ -6,6 +6,12 @@ GADGET-2 seeds a `gsl_rng_ranlxd1` generator with 42 in `begrun`, fills `RndTabl
 `every_timestep_stuff`.  The table decides the FORCETEST selection, the tree's tiny-node
 re-routing, FLEXSTEPS and PSEUDOSYMMETRIC.
 
+Most runs never read it: without those options the tree reads it only for particles closer
+than 10^-3 of a softening.  So the refills are counted here and drawn when the table is read
+(:func:`random_table`): the generator then skips the draws of the refills nobody read and
+draws the last one, which gives the table GADGET-2 has at that step.  GADGET-2 spends 50 500
+recurrence steps a timestep on the refill (about 0.3 ms); most pygadget2 runs spend none.
+
 The generator is Lüscher's RANLUX in double precision (`ranlxd`), luxury level 1, as GSL
 implements it: a subtract-with-borrow sequence on 48-bit fractions
 
@@ -17,6 +23,9 @@ with the seed bits (48 bits per value, each bit the complement of the register's
 the register updated as `b[i] ^= b[i+18]`).  Every value is an integer multiple of 2^-48, so the
 recurrence is done here exactly on int64 integers and scaled at output: bit-identical to GSL.
 """
+
+from dataclasses import dataclass
+from typing import Optional
 
 import numba
 import numpy as np
@@ -89,6 +98,16 @@ def _draw(ring, state, out):
         state[2] += 1
 
 
+@numba.njit(cache=True)
+def _skip(ring, state, n):
+    """Take `n` draws without storing them (as `_draw`)."""
+    for _ in range(n):
+        if state[2] == 12:
+            _advance_cycle(ring, state)
+            state[2] = 0
+        state[2] += 1
+
+
 class Ranlxd1:
     """GSL's `gsl_rng_ranlxd1` seeded with `seed` (`gsl_rng_set`), bit-exact.
 
@@ -108,6 +127,10 @@ class Ranlxd1:
         out = np.empty(int(n), np.float64)
         _draw(self.ring, self.state, out)
         return out
+
+    def skip(self, n: int) -> None:
+        """Advance past the next n draws."""
+        _skip(self.ring, self.state, int(n))
 
     # --- GSL's in-memory state (what GADGET-2's restart files store) ---------------------
     # GSL keeps xdbl[12] (our ring / 2^48), carry (borrow * 2^-48), ir (slot of the last
@@ -139,16 +162,55 @@ class Ranlxd1:
         return gen
 
 
-def set_random_numbers(run) -> np.ndarray:
-    """GADGET's `set_random_numbers()`: refill the table with RNDTABLE new draws.
+@dataclass
+class RandomTable:
+    """GADGET's RndTable, drawn when it is read: `pending` counts the refills
+    (`set_random_numbers`) since `values` were drawn."""
 
-    The generator is `run.rng` (created seeded with 42, as `begrun` does, if absent); the
-    table is stored as a float64 array in `run.rnd_table` and returned.
-    """
+    pending: int = 0
+    values: Optional[np.ndarray] = None
+
+    @classmethod
+    def of(cls, values) -> "RandomTable":
+        """A table holding `values` (RNDTABLE doubles), nothing pending."""
+        return cls(0, np.asarray(values, np.float64))
+
+    @property
+    def drawn(self) -> bool:
+        return self.pending == 0 and self.values is not None
+
+
+def set_random_numbers(run) -> None:
+    """GADGET's `set_random_numbers()`: refill the table with RNDTABLE new draws (counted here,
+    drawn by :func:`random_table` when the table is read).
+
+    The generator is `run.rng` (created seeded with 42, as `begrun` does, if absent)."""
     if run.rng is None:
         run.rng = Ranlxd1(42)
-    run.rnd_table = run.rng.uniform_array(RNDTABLE)
-    return run.rnd_table
+    if run.rnd_table is None:
+        run.rnd_table = RandomTable()
+    run.rnd_table.pending += 1
+
+
+def random_table(run) -> np.ndarray:
+    """The RndTable of the current step (float64, RNDTABLE values): the generator skips the
+    refills not read and draws the last one."""
+    table = run.rnd_table
+    if table is None:
+        raise RuntimeError("the random-number table is read before set_random_numbers")
+    if table.pending:
+        run.rng.skip((table.pending - 1) * RNDTABLE)
+        table.values = run.rng.uniform_array(RNDTABLE)
+        table.pending = 0
+    return table.values
+
+
+def table_if_drawn(run) -> np.ndarray:
+    """The table if it is drawn, else an empty array (a kernel that needs it then says so)."""
+    table = run.rnd_table
+    if table is not None and table.drawn:
+        return table.values
+    return np.zeros(0)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -176,9 +238,9 @@ def rnd_indices(ids):
 
 def get_random_number(run, id_) -> float:
     """GADGET's `get_random_number(id)` = `RndTable[id % 3000]` (id as a C int)."""
-    return float(run.rnd_table[rnd_index(int(id_) & 0xFFFFFFFF)])
+    return float(random_table(run)[rnd_index(int(id_) & 0xFFFFFFFF)])
 
 
 def random_numbers_for(run, ids) -> np.ndarray:
     """Vectorised `get_random_number` for an array of particle IDs."""
-    return run.rnd_table[rnd_indices(np.asarray(ids))]
+    return random_table(run)[rnd_indices(np.asarray(ids))]

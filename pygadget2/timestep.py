@@ -24,12 +24,13 @@ from .allvars import RNDTABLE, TIMEBASE, gamma_of
 from .driftfac import Timeline, timeline_factor, timeline_of
 from .endrun import EndRun
 from .logs import c_div, c_g, c_int32, print_root
-from .rng import rnd_index
+from .rng import random_table, rnd_index
 
 INT_MIN = -2147483648
 
 # error codes returned by the step kernel
 _OK, _BELOW_MIN, _ZERO_STEP = 0, 1, 2
+_NO_TABLE = np.zeros(RNDTABLE)  # for assign_new_steps without PSEUDOSYMMETRIC (never read)
 
 
 def time_of_ti(state, comoving: bool, ti: int) -> float:
@@ -495,7 +496,10 @@ def _new_steps(run, active, parts, config):
     with GADGET's 818/888 messages."""
     steps = np.zeros(active.shape[0], np.int32)
     diag = np.zeros(5)
-    rnd_table = run.rnd_table if run.rnd_table is not None else np.zeros(RNDTABLE)
+    if config.pseudosymmetric:
+        rnd_table = random_table(run)
+    else:
+        rnd_table = _NO_TABLE  # not read
     status, failing = assign_new_steps(active, parts, run.P.id, run.sph_arrays(),
                                        np.asarray(run.state.softening_table, np.float64), rnd_table,
                                        config, steps, diag)

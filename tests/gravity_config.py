@@ -16,6 +16,7 @@ import numpy as np
 from configs import full_config
 from pygadget2.allvars import Allocation, Particles, Run, TimeState, Units, GRAVITY
 from pygadget2.comm import SerialComm
+from pygadget2.rng import RandomTable
 
 def make_cfg(**flags):
     """A complete option set (every flag of the generated config module; those not given are
@@ -120,7 +121,7 @@ def make_run(pos, vel, ids, mass, ptype, params, cfg):
     state.tot_n_gas = int(np.sum(ptype == 0))
     state.err_tol_theta = float(params.ErrTolTheta)
     run = Run(params=params, cfg=cfg, comm=SerialComm(), units=make_units(params), P=P, SphP=None,
-              state=state, logs=ListLogs(), rnd_table=np.zeros(3000),
+              state=state, logs=ListLogs(), rnd_table=RandomTable.of(np.zeros(3000)),
               alloc=Allocation.of(float(getattr(params, "PartAllocFactor", 1.5)),
                                   float(getattr(params, "TreeAllocFactor", 0.8)), n, state.tot_n_gas, 1))
     return run

@@ -40,7 +40,7 @@ def make_run(P, outdir, force_softening, G=1.0, forcetest=1.0, unequal=True, com
     state.force_softening = np.asarray(force_softening, dtype=np.float64)
     return types.SimpleNamespace(params=params, cfg=cfg, comm=comm or SerialComm(), P=P, state=state,
                                  units=types.SimpleNamespace(G=G, Hubble=hubble), logs=FakeLogs(),
-                                 restart_flag=0, rnd_table=np.zeros(3000), rng=None,
+                                 restart_flag=0, rnd_table=rng.RandomTable.of(np.zeros(3000)), rng=None,
                                  second=time.perf_counter)
 
 
@@ -83,10 +83,10 @@ def test_driver_selection_g_vacuum_term_and_logs(tmp_path):
     P.ti_endstep[:] = 0
     P.ti_endstep[::5] = 8  # not active
     run = make_run(P, tmp_path, [0, 0.3, 0.1, 0, 0, 0], G=2.0, forcetest=0.5, omega_lambda=0.7)
-    run.rnd_table = np.linspace(0, 1, 3000, endpoint=False)
+    run.rnd_table = rng.RandomTable.of(np.linspace(0, 1, 3000, endpoint=False))
     run.state.time, run.state.time_of_last_tree_construction = 0.25, 0.125
     ntot = ft.gravity_forcetest(run)
-    chosen = np.flatnonzero((P.ti_endstep == 0) & (run.rnd_table[P.id % 3000] < 0.5))
+    chosen = np.flatnonzero((P.ti_endstep == 0) & (run.rnd_table.values[P.id % 3000] < 0.5))
     assert ntot == chosen.size > 0
     # reference by brute force in numpy (double), then FLOAT, *G, + ΩΛ H² x
     x = P.pos.astype(np.float64)
@@ -270,7 +270,7 @@ def test_galaxy_step0_direct_forces_match_gadget(galaxy_step0):
     # both are %g prints (6 digits, <= 5e-6 relative rounding per component)
     assert rel.max() < 1e-5
     # and the stored (unprinted) values agree with the print to its precision
-    chosen = np.flatnonzero(run.rnd_table[run.P.id % 3000] < run.cfg.FORCETEST)
+    chosen = np.flatnonzero(rng.random_table(run)[run.P.id % 3000] < run.cfg.FORCETEST)
     stored = run.P.grav_accel_direct[chosen].astype(np.float64)
     printed = ours[:, 6:9]
     assert np.all(np.abs(stored - printed) <= 5e-6 * np.abs(stored) + 1e-30)

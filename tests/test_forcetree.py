@@ -9,6 +9,7 @@ import pytest
 from gravity_config import (tree_walk, galaxy_run, make_cfg, make_run, read_param_file,
                             reference_timings_blocks)
 from pygadget2 import domain, forcetree, gravtree
+from pygadget2.rng import RandomTable, Ranlxd1, set_random_numbers
 from pygadget2.endrun import EndRun
 
 
@@ -81,7 +82,7 @@ def test_bitflags_mark_top_level_nodes(galaxy):
     assert np.all(mst[~nonempty] == 7)
 
 
-def small_run(shared_dir, pos, ptype=None, tree_alloc=None, **flags):
+def small_run(shared_dir, pos, ptype=None, tree_alloc=None, rnd_table=None, generator=None, **flags):
     params = read_param_file(os.path.join(shared_dir, "reference", "runs", "galaxy_np1", "galaxy_np1.param"))
     if tree_alloc:
         params.TreeAllocFactor = tree_alloc
@@ -93,7 +94,8 @@ def small_run(shared_dir, pos, ptype=None, tree_alloc=None, **flags):
     opts.update(flags)
     run = make_run(pos.astype(np.float32), np.zeros((n, 3), np.float32), np.arange(1, n + 1, dtype=np.uint32),
                    mass, ptype, params, make_cfg(**opts))
-    run.rnd_table = rng.uniform(0, 1, 3000)
+    run.rnd_table = RandomTable.of(rng.uniform(0, 1, 3000)) if rnd_table is None else rnd_table
+    run.rng = generator
     domain.domain_decomposition(run)
     gravtree.set_softenings(run)
     gravtree.build_tree(run)
@@ -153,6 +155,34 @@ def test_identical_positions_need_random_rerouting(shared_dir):
     with pytest.raises(EndRun) as err:
         small_run(shared_dir, pos, tree_alloc=300, NOTREERND=True)
     assert err.value.code == 1 and "maximum number" in err.value.message
+
+
+def _pending_table(refills):
+    """GADGET-2's table after `refills` set_random_numbers, not drawn yet."""
+    holder = type("RunLike", (), {"rng": None, "rnd_table": None})()
+    for _ in range(refills):
+        set_random_numbers(holder)
+    return holder.rng, holder.rnd_table
+
+
+def test_tree_draws_the_random_table_only_when_it_reads_it(shared_dir):
+    """The refills are drawn when the tree re-routes a particle (identical positions): the
+    same tree and GravCost as with GADGET-2's table drawn at every refill; a tree without
+    tiny nodes leaves the table undrawn."""
+    pos = np.zeros((12, 3))
+    pos[:, 0] = np.arange(12) // 6
+    generator, pending = _pending_table(3)
+    lazy = small_run(shared_dir, pos, tree_alloc=300, rnd_table=pending, generator=generator)
+    assert pending.drawn  # drawn by the build (the rebuild after RandomTableNeeded)
+    eager = small_run(shared_dir, pos, tree_alloc=300,
+                      rnd_table=RandomTable.of(Ranlxd1(42).uniform_array(9000)[6000:]))
+    assert np.array_equal(pending.values, eager.rnd_table.values)
+    assert lazy.P.grav_cost.tobytes() == eager.P.grav_cost.tobytes()
+    assert lazy.tree.numnodes == eager.tree.numnodes
+    assert lazy.tree.nf[:lazy.tree.numnodes].tobytes() == eager.tree.nf[:eager.tree.numnodes].tobytes()
+    _generator, untouched = _pending_table(3)
+    small_run(shared_dir, np.random.default_rng(4).normal(size=(200, 3)), rnd_table=untouched)
+    assert untouched.pending == 3 and untouched.values is None
 
 
 def test_kick_drift_and_len_update(shared_dir):

@@ -60,17 +60,48 @@ def test_fresh_state_layout_matches_gsl_seeding():
 
 def test_set_random_numbers_creates_and_refills():
     run = types.SimpleNamespace(rng=None, rnd_table=None)
-    first = rng.set_random_numbers(run).copy()
-    assert run.rnd_table.dtype == np.float64 and first.shape == (3000,)
+    rng.set_random_numbers(run)
+    first = rng.random_table(run).copy()
+    assert first.dtype == np.float64 and first.shape == (3000,)
     assert first[0] == float(GSL_RANLXD1_SEED42[0])
-    second = rng.set_random_numbers(run)
+    rng.set_random_numbers(run)
+    second = rng.random_table(run)
     reference = rng.Ranlxd1(42).uniform_array(6000)
     assert np.array_equal(first, reference[:3000])
     assert np.array_equal(second, reference[3000:])
 
 
+def test_unread_refills_are_skipped_to_gadgets_table():
+    """Refills nobody reads are drawn at the next read: the table is GADGET-2's of that
+    refill, and the generator is where GADGET-2's is (the next draws agree too)."""
+    run = types.SimpleNamespace(rng=None, rnd_table=None)
+    for _ in range(5):
+        rng.set_random_numbers(run)
+    assert run.rnd_table.values is None and not run.rnd_table.drawn
+    reference = rng.Ranlxd1(42)
+    expected = reference.uniform_array(15000)[12000:]
+    assert np.array_equal(rng.random_table(run), expected)
+    assert run.rnd_table.drawn
+    assert np.array_equal(run.rng.uniform_array(7), reference.uniform_array(7))
+
+
+def test_skip_equals_drawing():
+    for taken, n in ((0, 0), (0, 1), (5, 7), (11, 25), (12, 3000)):
+        a, b = rng.Ranlxd1(9), rng.Ranlxd1(9)
+        a.uniform_array(taken)
+        b.uniform_array(taken)
+        a.skip(n)
+        b.uniform_array(n)
+        assert np.array_equal(a.state, b.state) and np.array_equal(a.ring, b.ring)
+
+
+def test_read_before_any_refill_is_an_error():
+    with pytest.raises(RuntimeError, match="before set_random_numbers"):
+        rng.random_table(types.SimpleNamespace(rng=None, rnd_table=None))
+
+
 def test_get_random_number_uses_c_int_modulo():
-    run = types.SimpleNamespace(rnd_table=np.arange(3000, dtype=np.float64))
+    run = types.SimpleNamespace(rnd_table=rng.RandomTable.of(np.arange(3000, dtype=np.float64)))
     assert rng.get_random_number(run, 3001) == 1.0
     assert rng.get_random_number(run, np.uint32(2**31 - 1)) == (2**31 - 1) % 3000
     ids = np.array([0, 2999, 3000, 123456], np.uint32)
@@ -83,7 +114,7 @@ def test_get_random_number_uses_c_int_modulo():
 def test_ids_beyond_int_max_wrap_into_the_table():
     """GADGET-2's C remainder of a negative int would index before RndTable (undefined);
     pygadget2 wraps such IDs into the table (Python's remainder of the C int)."""
-    run = types.SimpleNamespace(rnd_table=np.arange(3000, dtype=np.float64))
+    run = types.SimpleNamespace(rnd_table=rng.RandomTable.of(np.arange(3000, dtype=np.float64)))
     for pid in (2**31, 2**31 + 5, 2**32 - 1):
         c_int = pid - 2**32
         assert rng.get_random_number(run, np.uint32(pid)) == c_int % 3000
