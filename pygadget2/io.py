@@ -196,6 +196,7 @@ def _header(run, counts, totals, fmt):
     header["Omega0"] = p.Omega0
     header["OmegaLambda"] = p.OmegaLambda
     header["HubbleParam"] = p.HubbleParam
+    header["flag_cooling"] = 1 if run.cfg.COOLING else 0  # as GADGET-2, with no cooling code
     carry = bytes(run.header_carry)
     if fmt == 3:  # GADGET-2 sets the flag to 0 before writing Flag_Entropy_ICs
         carry = bytes(4) + carry[4:]

@@ -20,12 +20,12 @@ def _param_file(path):
     return values
 
 
-def _run_from_ic(shared_dir, case, snap_format, tmp_path):
+def _run_from_ic(shared_dir, case, snap_format, tmp_path, **flags):
     """A Run as after init() at TimeBegin: IC particles, zero accelerations, ordered like the
     reference snapshot_000 (which GADGET-2 wrote in Peano-Hilbert order)."""
     base = os.path.join(shared_dir, "reference/runs", case)
     par = _param_file(os.path.join(base, case + ".param"))
-    run = make_run(ic_format=1, alloc=float(par["PartAllocFactor"]))
+    run = make_run(ic_format=1, alloc=float(par["PartAllocFactor"]), **flags)
     read_ic.read_ic(run, os.path.join(base, par["InitCondFile"]))
     ref = sf.read_snapshot(sf.snapshot_files(os.path.join(base, "output", "snapshot_000"))[0])
     ref_ids = np.concatenate([ref.get("ID", t) for t in range(6) if ref.npart[t]])
@@ -61,6 +61,24 @@ def test_first_snapshot_hdf5_matches_gadget(shared_dir, tmp_path):
     io.savepositions(run, 0)
     assert _h5_description(tmp_path / "snapshot_000.hdf5") == _h5_description(os.path.join(out, "snapshot_000.hdf5"))
     assert run.header_carry[:4] == bytes(4)  # GADGET-2 zeroes the flag when writing format 3
+
+
+def test_cooling_sets_the_header_flag_as_gadget(shared_dir, tmp_path):
+    """GADGET-2 (io.c) sets flag_cooling with COOLING, although the public code has no cooling:
+    the snapshot is GADGET-2's but for that field, in format 1 and in format 3's attribute."""
+    run, out = _run_from_ic(shared_dir, "galaxy_fmt1", 1, tmp_path, COOLING=True)
+    io.savepositions(run, 0)
+    ours = (tmp_path / "snapshot_000").read_bytes()
+    ref = open(os.path.join(out, "snapshot_000"), "rb").read()
+    flag = 4 + sf.HEADER_DTYPE.fields["flag_cooling"][1]  # after the block's size marker
+    assert ref[flag:flag + 4] == bytes(4) and ours[flag:flag + 4] == (1).to_bytes(4, "little")
+    assert ours[:flag] + ours[flag + 4:] == ref[:flag] + ref[flag + 4:]
+    h5py = pytest.importorskip("h5py")
+    run3, _ = _run_from_ic(shared_dir, "galaxy_fmt3", 3, tmp_path / "h5", COOLING=True)
+    os.makedirs(tmp_path / "h5")
+    io.savepositions(run3, 0)
+    with h5py.File(tmp_path / "h5" / "snapshot_000.hdf5", "r") as handle:
+        assert int(handle["Header"].attrs["Flag_Cooling"]) == 1
 
 
 def test_header_carry_bytes_are_written(shared_dir, tmp_path):
