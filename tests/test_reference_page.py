@@ -49,7 +49,7 @@ def test_where_column_comes_from_the_code():
     assert reference.option_users("PEANOHILBERT", sources) == ["domain"]
     assert "gravtree" in reference.tag_users("SofteningBulgeMaxPhys", sources)  # getattr(p, "Softening" + ...)
     assert "logs" in reference.tag_users("EnergyFile", sources)  # named in LOG_TAGS
-    assert reference.option_users("COOLING", sources) == []
+    assert reference.option_users("CONDUCTION", sources) == []
     assert reference.option_status("SFR", []).startswith("refused:")
     assert reference.option_status("TWODIMS", ["density"]).startswith("implemented; TWODIMS requires PERIODIC")
 
