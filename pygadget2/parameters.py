@@ -392,6 +392,23 @@ RESTART_CHANGEABLE = frozenset((
 ))
 
 
+def with_values(text: str, changes: dict, width: int = 26) -> str:
+    """Parameter-file `text` with the values of the tags in `changes` replaced (a line's tag is
+    its first word, as for read_parameter_file); every tag must occur (KeyError otherwise).
+    For scripts and tests that run a reference case with a few values changed."""
+    missing = dict(changes)
+    lines = []
+    for line in text.splitlines():
+        words = line.split()
+        if words and words[0] in changes:
+            line = "%-*s %s" % (width, words[0], changes[words[0]])
+            missing.pop(words[0], None)
+        lines.append(line)
+    if missing:
+        raise KeyError("tags not in the parameter file: %s" % ", ".join(sorted(missing)))
+    return "\n".join(lines) + "\n"
+
+
 def saved_values(params: Parameters) -> dict:
     """The tag values as restart files record them (and the output list)."""
     values = params.as_dict()

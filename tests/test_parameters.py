@@ -243,3 +243,13 @@ def test_c_atof_nan_sign():
     (b"4294967297", 1), (b"2147483648", -2147483648), (b"99999999999999999999", -1)])
 def test_c_atoi(text, value):
     assert c_atoi(text) == value
+
+
+def test_with_values_replaces_tags_and_names_missing_ones():
+    from pygadget2.parameters import with_values
+
+    text = "% comment TimeMax\nTimeMax   3.0   % end\nTimeBegin 0.0\n\nOutputDir out/\n"
+    out = with_values(text, {"TimeMax": "0.5", "OutputDir": "o2/"}, width=10)
+    assert out.splitlines() == ["% comment TimeMax", "TimeMax    0.5", "TimeBegin 0.0", "", "OutputDir  o2/"]
+    with pytest.raises(KeyError, match="SofteningGas"):
+        with_values(text, {"SofteningGas": "1"})

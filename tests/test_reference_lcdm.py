@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 import cosmo_cases as cc
+from pygadget2.parameters import with_values
 from reference_runs import REFERENCE_ICS, REFERENCE_RUNS, run_case
 
 pytestmark = pytest.mark.skipif(not REFERENCE_RUNS.is_dir(),
@@ -33,14 +34,7 @@ def table_cache():
 
 
 def _edit_param(path, **values):
-    lines = []
-    for line in path.read_text().splitlines():
-        words = line.split()
-        if words and words[0] in values:
-            line = "%-26s %s" % (words[0], values.pop(words[0]))
-        lines.append(line)
-    assert not values, values
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text(with_values(path.read_text(), values))
 
 
 def _rel(a, b):

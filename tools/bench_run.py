@@ -55,14 +55,10 @@ def prepare(case: str, root: Path, ic_override=None, param_changes=None) -> Path
         if (RUNS / case / name).exists():
             shutil.copy(RUNS / case / name, work / name)
     if param_changes:
-        lines = (work / (case + ".param")).read_text().splitlines()
-        out = []
-        for line in lines:
-            words = line.split()
-            if words and words[0] in param_changes:
-                line = "%s %s" % (words[0], param_changes[words[0]])
-            out.append(line)
-        (work / (case + ".param")).write_text("\n".join(out) + "\n")
+        from pygadget2.parameters import with_values
+
+        param = work / (case + ".param")
+        param.write_text(with_values(param.read_text(), param_changes))
     return work
 
 

@@ -44,14 +44,10 @@ def parameter_file(work: Path) -> Path:
     """collision.param with the benchmark's short run, its ICs and OutputDir in `work`."""
     changes = {"InitCondFile": "ics.dat", "OutputDir": "output/", "TimeMax": "0.004",
                "MaxSizeTimestep": "0.002", "TimeBetSnapshot": "1.0", "OutputListFilename": "outputs.txt"}
-    lines = []
-    for line in (REPO / "parameterfiles" / "collision.param").read_text().splitlines():
-        words = line.split()
-        if words and words[0] in changes:
-            line = "%-22s %s" % (words[0], changes[words[0]])
-        lines.append(line)
+    from pygadget2.parameters import with_values
+
     path = work / "bench.param"
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text(with_values((REPO / "parameterfiles" / "collision.param").read_text(), changes, 22))
     (work / "outputs.txt").write_text("0.0\n")
     return path
 
