@@ -299,7 +299,7 @@ def init_drift_table(run) -> DriftTables:
 
 
 # --- lookups --------------------------------------------------------------------------
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _table_point(table, log_tb, log_tm, interval, ti):
     a = log_tb + ti * interval
     u = (a - log_tb) / (log_tm - log_tb) * table.shape[0]
@@ -311,7 +311,7 @@ def _table_point(table, log_tb, log_tm, interval, ti):
     return table[i - 1] + (table[i] - table[i - 1]) * (u - i)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def table_factor(table, log_tb, log_tm, interval, ti0, ti1):
     """The factor between integer times ti0 and ti1 from one table (numba-callable)."""
     return (_table_point(table, log_tb, log_tm, interval, ti1)
@@ -392,11 +392,13 @@ def timeline_of(run) -> Timeline:
                     tables.log_time_begin, tables.log_time_max)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def timeline_factor(comoving, table, log_tb, log_tm, interval, ti0, ti1):
     """The factor from ti0 to ti1 of one table (comoving) or `(ti1 - ti0)·interval`, for the
     kernels; they unpack their Timeline once (numba passes a tuple of arrays to a helper with
-    reference counting on every array at every call, which costs more than the lookup)."""
+    reference counting on every array at every call, which costs more than the lookup).
+    Inlined, as are table_factor and _table_point: a call that passes an array costs an atomic
+    increment and decrement of its reference count (the kick loop ran twice as fast inlined)."""
     if comoving:
         return table_factor(table, log_tb, log_tm, interval, ti0, ti1)
     return (ti1 - ti0) * interval
