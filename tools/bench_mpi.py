@@ -30,6 +30,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from pygadget2.parameters import with_values
+
 REPO = Path(__file__).resolve().parents[1]
 RUNS = REPO.parent / "shared" / "reference" / "runs"
 ICS = REPO.parent / "shared" / "reference" / "ICs"
@@ -45,7 +47,7 @@ def case_copy(root: Path, case: str, time_max):
         shutil.copy(RUNS / case / name, work / name)
     if time_max is not None:
         param = work / (case + ".param")
-        param.write_text(re.sub(r"(?m)^TimeMax\s+\S+", "TimeMax %s" % time_max, param.read_text()))
+        param.write_text(with_values(param.read_text(), {"TimeMax": time_max}))
     return work
 
 
@@ -74,7 +76,10 @@ def pygadget2(work: Path, case: str, ranks: int, threads: int):
 
 def gadget2(work: Path, case: str, ranks: int, binary: str):
     mpirun = os.environ.get("GADGET2_MPIRUN", "mpirun")
-    extra = ["--allow-run-as-root"] if os.geteuid() == 0 and "mpich" not in mpirun else []
+    extra = []
+    if "mpich" not in mpirun:  # Open MPI's mpirun: as root, and more ranks than cores
+        extra += ["--allow-run-as-root"] if os.geteuid() == 0 else []
+        extra += ["--oversubscribe"] if ranks > (os.cpu_count() or 1) else []
     command = [mpirun] + extra + ["-np", str(ranks), "/usr/bin/time", "-f", "RSS %M", binary, case + ".param"]
     return timed(command, work, dict(os.environ))
 
@@ -132,31 +137,45 @@ def main(argv=None):
     if not binary and 1 in gadget and 2 in gadget:
         print("speed-up 1 -> 2 ranks, GADGET-2 (run.json): %.2f" % (gadget[1][0] / gadget[2][0]))
     if args.weak:
-        weak_scaling()
+        weak_scaling(binary)
     return 0
 
 
-def weak_scaling(per_rank=30000, steps_time="0.02"):
-    """The two-sphere example with `per_rank` particles per rank at 1, 2 and 4 ranks."""
-    print("\nweak scaling: two Plummer spheres, %d particles per rank, TimeMax %s" % (per_rank, steps_time))
-    print("%-8s %10s %9s %12s %9s" % ("ranks", "particles", "wall [s]", "RSS/rank MB", "ex-frac"))
+def weak_case(root: Path, per_rank: int, ranks: int, steps_time: str) -> Path:
+    """A run directory of the two-sphere example with per_rank * ranks particles."""
+    work = root / ("w%d" % ranks)
+    work.mkdir()
+    subprocess.run([sys.executable, str(REPO / "tools" / "make_example_ics.py"), "ICs/c.dat", "--n",
+                    str(per_rank * ranks // 2), "--output-dir", "output"], cwd=work, check=True,
+                   capture_output=True)
+    text = with_values((REPO / "parameterfiles" / "collision.param").read_text(),
+                       {"InitCondFile": "ICs/c.dat", "OutputDir": "output/", "TimeMax": steps_time,
+                        "OutputListFilename": "none"})
+    (work / "c.param").write_text(text)
+    shutil.copy(REPO / "Makefile.options", work / "Makefile.options")
+    return work
+
+
+def weak_scaling(binary=None, per_rank=30000, steps_time="0.02"):
+    """The two-sphere example with `per_rank` particles per rank at 1, 2 and 4 ranks (1 thread
+    each; 4 ranks oversubscribe a 2-core machine), and GADGET-2 on the same files if given."""
+    print("\nweak scaling: two Plummer spheres, %d particles per rank, TimeMax %s, 1 thread per rank"
+          % (per_rank, steps_time))
+    print("%-8s %10s %9s %12s %9s %12s %13s" % ("ranks", "particles", "wall [s]", "RSS/rank MB", "ex-frac",
+                                               "G-2 wall [s]", "G-2 RSS/rank"))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for ranks in (1, 2, 4):
-            work = tmp / ("w%d" % ranks)
-            work.mkdir()
-            subprocess.run([sys.executable, str(REPO / "tools" / "make_example_ics.py"), "ICs/c.dat", "--n",
-                            str(per_rank * ranks // 2), "--output-dir", "output"], cwd=work, check=True,
-                           capture_output=True)
-            text = (REPO / "parameterfiles" / "collision.param").read_text()
-            for tag, value in (("InitCondFile", "ICs/c.dat"), ("OutputDir", "output/"), ("TimeMax", steps_time),
-                               ("OutputListFilename", "none")):
-                text = re.sub(r"(?m)^%s\s+\S+" % tag, "%s %s" % (tag, value), text)
-            (work / "c.param").write_text(text)
-            shutil.copy(REPO / "Makefile.options", work / "Makefile.options")
+            work = weak_case(tmp, per_rank, ranks, steps_time)
             wall, rss = pygadget2(work, "c", ranks, 1)
-            print("%-8d %10d %9.1f %12s %9.3f" % (ranks, per_rank * ranks, wall,
-                                                   "/".join("%.0f" % (r / 1024) for r in rss), export_fraction(work)))
+            line = "%-8d %10d %9.1f %12s %9.3f" % (ranks, per_rank * ranks, wall,
+                                                   "/".join("%.0f" % (r / 1024) for r in rss), export_fraction(work))
+            if binary:
+                shutil.rmtree(work / "output")
+                (work / "output").mkdir()
+                g_wall, g_rss = gadget2(work, "c", ranks, binary)
+                line += " %12.1f %13s" % (g_wall, "/".join("%.0f" % (r / 1024) for r in g_rss))
+            print(line, flush=True)
 
 
 def _cpu_name():
