@@ -17,6 +17,10 @@ the case's `run.json` (GADGET-2.0.7 built with mpicc -O3 on the same kind of mac
 Not a test: it measures, it does not judge.  Run it on a quiet machine:
 
     .venv/bin/python tools/bench_run.py [--case galaxy_np1] [--threads N] [--gadget PATH/Gadget2]
+    .venv/bin/python tools/bench_run.py --case gassphere_np2 --ranks 2 [--gadget PATH/Gadget2]
+
+With --ranks N both programs run at N ranks (pygadget2 with cores/N numba threads unless
+--threads says otherwise); memory is then per rank (the largest), per particle of a rank.
 """
 
 import argparse
@@ -67,11 +71,11 @@ def children_cpu():
     return usage.ru_utime + usage.ru_stime
 
 
-def run_gadget(binary: str, work: Path, case: str):
-    """Run GADGET-2 in `work` (mpirun -np 1); returns (wall seconds, CPU seconds)."""
+def run_gadget(binary: str, work: Path, case: str, ranks: int = 1):
+    """Run GADGET-2 in `work` (mpirun -np ranks); returns (wall seconds, CPU seconds)."""
     mpirun = shutil.which("mpirun") or "mpirun"
     cpu0, start = children_cpu(), time.perf_counter()
-    proc = subprocess.run([mpirun, "--allow-run-as-root", "-np", "1", binary, case + ".param"], cwd=work,
+    proc = subprocess.run([mpirun, "--allow-run-as-root", "-np", str(ranks), binary, case + ".param"], cwd=work,
                           capture_output=True, text=True)
     wall, cpu = time.perf_counter() - start, children_cpu() - cpu0
     if proc.returncode != 0:
@@ -87,8 +91,9 @@ def cpu_columns(work: Path):
     return dict(zip(CPU_COUNTERS, (float(x) for x in lines[-1].split()))), int(lines[-2].split()[1].rstrip(",")) + 1
 
 
-def run_timed(work: Path, case: str, threads):
-    """Run pygadget2; returns (wall seconds, seconds to 'Begin Step 0', peak RSS in kB, CPU seconds)."""
+def run_timed(work: Path, case: str, threads, ranks: int = 1):
+    """Run pygadget2 (under the mpich wheel's mpiexec if ranks > 1); returns (wall seconds,
+    seconds to 'Begin Step 0', peak RSS of the largest rank in kB, CPU seconds)."""
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     env.setdefault("PYGADGET2_CACHE_DIR", str(REPO / ".pygadget2-cache"))
@@ -96,9 +101,11 @@ def run_timed(work: Path, case: str, threads):
         env["NUMBA_NUM_THREADS"] = str(threads)
     cmd = ["/usr/bin/time", "-f", "%M", sys.executable, "-u", "-m", "pygadget2",
            "--options", "Makefile.options", case + ".param"]
+    if ranks > 1:
+        cmd = [str(Path(sys.executable).parent / "mpiexec"), "-n", str(ranks)] + cmd
     cpu0 = children_cpu()
     first_step, wall, stderr = run_to_end(cmd, work, env)
-    rss_kb = int(stderr.strip().splitlines()[-1])
+    rss_kb = max(int(line) for line in stderr.split() if line.isdigit())
     return wall, first_step, rss_kb, children_cpu() - cpu0
 
 
@@ -161,28 +168,35 @@ def main(argv=None):
     parser.add_argument("--case", default="galaxy_np1")
     parser.add_argument("--threads", type=int, default=None, help="numba threads (default: all cores)")
     parser.add_argument("--gadget", default=None, help="a GADGET-2 binary to time side by side")
+    parser.add_argument("--ranks", type=int, default=1, help="MPI ranks of both programs (default 1)")
     args = parser.parse_args(argv)
+    if args.ranks > 1 and args.threads is None:
+        args.threads = max(1, (os.cpu_count() or 1) // args.ranks)
     ref = json.loads((RUNS / args.case / "run.json").read_text())
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         work = prepare(args.case, tmp / "full")
-        run_timed(work, args.case, args.threads)  # fills numba's cache (if needed)
+        run_timed(work, args.case, args.threads, args.ranks)  # fills numba's cache (if needed)
         shutil.rmtree(tmp / "full")
-        gadget = run_gadget(args.gadget, prepare(args.case, tmp / "gadget"), args.case) if args.gadget else None
+        gadget = (run_gadget(args.gadget, prepare(args.case, tmp / "gadget"), args.case, args.ranks)
+                  if args.gadget else None)
         work = prepare(args.case, tmp / "full")
-        wall, first_step, rss, cpu = run_timed(work, args.case, args.threads)
+        wall, first_step, rss, cpu = run_timed(work, args.case, args.threads, args.ranks)
         columns, steps = cpu_columns(work)
         n_full = int(sum(int(x) for x in _npart_of(work, args.case)))
         ic_rel, small_file, n_small = small_ics(args.case, 1000, tmp / "small.dat")
         work_small = prepare(args.case, tmp / "small", ic_override=(ic_rel, small_file),
                              param_changes=short_run_changes(args.case, _total_mass(small_file)
                                                              / _total_mass(ICS / Path(ic_rel).name)))
-        _, _, rss_small, _ = run_timed(work_small, args.case, args.threads)
-    per_particle = (rss - rss_small) * 1024.0 / (n_full - n_small)
-    gadget_per_particle = ref["max_rss_kb_one_rank"] * 1024.0 / n_full
+        _, _, rss_small, _ = run_timed(work_small, args.case, args.threads, args.ranks)
+    per_rank = n_full / args.ranks  # memory figures are per rank (the largest)
+    per_particle = (rss - rss_small) * 1024.0 / (per_rank - n_small / args.ranks)
+    gadget_per_particle = ref["max_rss_kb_one_rank"] * 1024.0 / per_rank
     print("pygadget2 whole-run benchmark, case %s (%d particles, %s steps in GADGET-2)"
           % (args.case, n_full, ref.get("steps")))
-    print("machine: %s, %d cores, numba threads: %s" % (_cpu_name(), os.cpu_count(), args.threads or "default"))
+    print("machine: %s, %d cores, %d rank%s, numba threads: %s" % (_cpu_name(), os.cpu_count(), args.ranks,
+                                                                "s" if args.ranks > 1 else "",
+                                                                args.threads or "default"))
     print("%-34s %12s %12s %8s" % ("", "pygadget2", "GADGET-2", "ratio"))
     print("%-34s %12.1f %12.1f %8.2f" % ("wall time [s] (run.json)", wall, ref["wall_s"], wall / ref["wall_s"]))
     if gadget:
