@@ -20,7 +20,8 @@ gas particles would have its candidates reordered by GADGET-2's `ngb_clear_buf`;
 reproduced.)
 
 Arithmetic as in GADGET-2: the search cube `center ± hsml` (and `± (hsml + hdiff)`) is formed
-in FLOAT, the node extent `center ± 0.5·len` in double; periodic distances are mapped to the
+in FLOAT, the node extent `center ± 0.5·len` in double (compared in FLOAT after rounding it
+outwards, which gives the same answers: `node_extent`); periodic distances are mapped to the
 nearest image in double.
 """
 
@@ -35,7 +36,7 @@ from .forcetree import C0, C1, C2, FATHER, LEN, NEXTNODE, SIBLING, lowest_bit
 class NgbTree(NamedTuple):
     """What the neighbour search reads of a tree and of the local particles."""
 
-    extent: np.ndarray  # double (numnodes, 6): centre -/+ 0.5 len per dimension (`node_extent`)
+    extent: np.ndarray  # FLOAT (numnodes, 6): centre -/+ 0.5 len per dimension, rounded outwards (`node_extent`)
     nf: np.ndarray  # FLOAT (max_nodes, 8): node centre C0..C2 and LEN (forcetree layout)
     ni: np.ndarray  # int32 (max_nodes, 4): SIBLING, NEXTNODE, FATHER
     hmax: np.ndarray  # FLOAT (max_nodes,): largest Hsml below each node
@@ -59,7 +60,7 @@ def ngb_tree(tree, P, hsml, domain_task, periodic=False, box=(0.0, 0.0, 0.0)) ->
         domain_task = np.zeros(max(1, tree.domain_node_index.shape[0]), np.int64)
     box = np.asarray(box, np.float64)
     npart = tree.npart
-    extent = np.empty((max(tree.numnodes, 1), 6))
+    extent = np.empty((max(tree.numnodes, 1), 6), tree.nf.dtype)
     node_extent(tree.nf, tree.numnodes, extent)
     return NgbTree(extent, tree.nf, tree.ni, tree.hmax, tree.nextnode_p, tree.father_p,
                    np.asarray(tree.domain_node_index, np.int64), np.asarray(domain_task, np.int64),
@@ -69,12 +70,22 @@ def ngb_tree(tree, P, hsml, domain_task, periodic=False, box=(0.0, 0.0, 0.0)) ->
 
 @numba.njit(cache=True)
 def node_extent(nf, numnodes, out):
-    """The double values GADGET-2's tests form of a node: centre - 0.5 len, centre + 0.5 len."""
+    """The node edges GADGET-2's tests compare with, centre - 0.5 len and centre + 0.5 len
+    (double), stored in FLOAT rounded outwards: the lower edge up, the upper edge down.  For a
+    FLOAT v, `lower > v` and `upper < v` in double are then the same tests in FLOAT
+    (a double d and its FLOAT neighbours f_lo <= d <= f_hi: no FLOAT lies strictly between), so
+    the walk tests its FLOAT search cube against FLOAT edges, twice the lanes per instruction."""
     for k in range(numnodes):
         half = 0.5 * nf[k, LEN]
         for d in range(3):
-            out[k, 2 * d] = nf[k, C0 + d] - half
-            out[k, 2 * d + 1] = nf[k, C0 + d] + half
+            lower = nf[k, C0 + d] - half
+            upper = nf[k, C0 + d] + half
+            out[k, 2 * d] = lower
+            if out[k, 2 * d] < lower:
+                out[k, 2 * d] = np.nextafter(out[k, 2 * d], np.float32(np.inf))
+            out[k, 2 * d + 1] = upper
+            if out[k, 2 * d + 1] > upper:
+                out[k, 2 * d + 1] = np.nextafter(out[k, 2 * d + 1], np.float32(-np.inf))
 
 
 @numba.njit(cache=True, inline="always")
@@ -129,13 +140,6 @@ def _make_packet_walk(periodic, pairs):
         smax0 = cx + h
         smax1 = cy + h
         smax2 = cz + h
-        # the cube as doubles for the node tests of the fixed-size search (exact conversions)
-        dmin0 = smin0.astype(np.float64)
-        dmin1 = smin1.astype(np.float64)
-        dmin2 = smin2.astype(np.float64)
-        dmax0 = smax0.astype(np.float64)
-        dmax1 = smax1.astype(np.float64)
-        dmax2 = smax2.astype(np.float64)
         valid = np.uint32((1 << m) - 1)
         opened = np.empty(max(t.extent.shape[0], 1), np.uint32)  # targets that opened each node
         for i in range(PACKET):
@@ -216,8 +220,8 @@ def _make_packet_walk(periodic, pairs):
                     fail = ((e1 < smin0[i] - hdiff) | (e0 > smax0[i] + hdiff) | (e3 < smin1[i] - hdiff)
                             | (e2 > smax1[i] + hdiff) | (e5 < smin2[i] - hdiff) | (e4 > smax2[i] + hdiff))
                 else:
-                    fail = ((e1 < dmin0[i]) | (e0 > dmax0[i]) | (e3 < dmin1[i])
-                            | (e2 > dmax1[i]) | (e5 < dmin2[i]) | (e4 > dmax2[i]))
+                    fail = ((e1 < smin0[i]) | (e0 > smax0[i]) | (e3 < smin1[i])
+                            | (e2 > smax1[i]) | (e5 < smin2[i]) | (e4 > smax2[i]))
                 bits |= np.uint32(1 - np.uint32(fail)) << np.uint32(i)
             bits &= reached
             opened[k] = bits

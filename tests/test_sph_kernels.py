@@ -186,3 +186,32 @@ def test_same_bits_at_any_thread_count(clouds):
     finally:
         numba.set_num_threads(old)
     assert results[0] == results[1]
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_node_edges_in_float_answer_as_the_double_tests(dtype):
+    """node_extent stores centre -/+ 0.5 len rounded outwards in FLOAT; for every FLOAT v,
+    `lower > v` and `upper < v` must then answer as GADGET-2's double comparisons, also for v
+    one FLOAT step either side of the edges."""
+    from pygadget2.forcetree import C0, LEN
+
+    rng = np.random.default_rng(11)
+    n = 20000
+    nf = np.zeros((n, 8), dtype)
+    nf[:, C0:C0 + 3] = rng.normal(0, 100, (n, 3))
+    nf[:, LEN] = np.where(rng.uniform(size=n) < 0.1, 0, rng.uniform(0, 10, n))
+    out = np.empty((n, 6), dtype)
+    ngb.node_extent(nf, n, out)
+    half = 0.5 * nf[:, LEN].astype(np.float64)
+    for d in range(3):
+        lower = nf[:, C0 + d].astype(np.float64) - half
+        upper = nf[:, C0 + d].astype(np.float64) + half
+        near_lower = lower.astype(dtype)
+        near_upper = upper.astype(dtype)
+        for v in (near_lower, near_upper, np.nextafter(near_lower, dtype(np.inf)),
+                  np.nextafter(near_lower, dtype(-np.inf)), np.nextafter(near_upper, dtype(np.inf)),
+                  np.nextafter(near_upper, dtype(-np.inf)), nf[:, C0 + d]):
+            assert np.array_equal(lower > v.astype(np.float64), out[:, 2 * d] > v)
+            assert np.array_equal(upper < v.astype(np.float64), out[:, 2 * d + 1] < v)
+    if dtype == np.float32:  # the rounding did happen for some edges
+        assert np.any(out[:, 0].astype(np.float64) != nf[:, C0].astype(np.float64) - half)
