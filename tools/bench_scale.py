@@ -12,7 +12,7 @@ before in the same session:
 * seconds per step (cpu.txt's total at the last step over the number of steps);
 * interactions per particle (the mean `ia/part` of timings.txt);
 * peak resident memory (GNU time's %M; for several ranks the largest rank) and bytes per
-  particle above the fixed cost of the same run at 1000 particles (after a first run that
+  particle (of a rank: N / ranks) above the fixed cost of the same run at 1000 particles (after a first run that
   fills numba's cache: compiling takes memory a warm run does not);
 * the time per step over N log2 N, relative to the smallest N (GADGET-2's tree costs
   N log N: the column should stay flat).
@@ -109,14 +109,14 @@ def measure(root: Path, n: int, label: str, command, threads: int):
 
 
 def layouts(ranks: int, binary):
-    """(label, command, threads) of every program and layout measured."""
-    out = [("pygadget2 1x2", pygadget2_command(1), 2)]
+    """(label, command, threads, ranks) of every program and layout measured."""
+    out = [("pygadget2 1x2", pygadget2_command(1), 2, 1)]
     if ranks > 1:
-        out.append(("pygadget2 %dx1" % ranks, pygadget2_command(ranks), 1))
+        out.append(("pygadget2 %dx1" % ranks, pygadget2_command(ranks), 1, ranks))
     if binary:
-        out.append(("GADGET-2 1x1", gadget2_command(binary, 1), 1))
+        out.append(("GADGET-2 1x1", gadget2_command(binary, 1), 1, 1))
         if ranks > 1:
-            out.append(("GADGET-2 %dx1" % ranks, gadget2_command(binary, ranks), 1))
+            out.append(("GADGET-2 %dx1" % ranks, gadget2_command(binary, ranks), 1, ranks))
     return out
 
 
@@ -133,7 +133,7 @@ def main(argv=None):
                                          "no $GADGET2_BINARY: pygadget2's figures only"))
     with tempfile.TemporaryDirectory(prefix="pygadget2-bench-scale-") as tmp:
         root = Path(tmp)
-        for label, command, threads in layouts(args.ranks, binary):
+        for label, command, threads, ranks in layouts(args.ranks, binary):
             tag = label.replace(" ", "_")
             measure(root, FIXED_COST_N, tag + "_warm", command, threads)  # numba's cache filled first
             fixed_kb = measure(root, FIXED_COST_N, tag, command, threads)[2]
@@ -146,7 +146,8 @@ def main(argv=None):
                 growth = per_step / (n * math.log2(n))
                 base = base or growth
                 print("%10d %12.4f %10.1f %10.0f %12.0f %14.2f" % (
-                    n, per_step, ia, rss_kb / 1024, (rss_kb - fixed_kb) * 1024 / n, growth / base), flush=True)
+                    n, per_step, ia, rss_kb / 1024, (rss_kb - fixed_kb) * 1024 / (n / ranks), growth / base),
+                    flush=True)
 
 
 if __name__ == "__main__":
