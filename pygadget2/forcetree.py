@@ -27,8 +27,8 @@ Kernels (pure numba functions of arrays):
   potential, criterion and mode are compile-time constants of a closure that captures only
   those flags, so numba's disk cache finds it again in the next process), walks packets of
   64 consecutive targets together (each target still meets exactly its own walk's nodes, in
-  its own walk's order), hands the packets out one at a time, and reads a per-walk copy of the nodes and particles
-  in FLOAT rows (:func:`walk_arrays`).  Summation order (depth first, children in slot
+  its own walk's order), hands the packets out one at a time, and reads the node buffer and
+  the particle arrays in place (no per-walk copy).  Summation order (depth first, children in slot
   order, double sums), FLOAT storage and every opening test are GADGET's, so the results are
   bit for bit those of the straightforward walk (tests/test_forcetree.py has one in Python);
 * :func:`kick_nodes`, :func:`drift_nodes`, :func:`update_len`, :func:`update_hmax` – the
@@ -601,8 +601,12 @@ class WalkTargets(NamedTuple):
 class WalkTree(NamedTuple):
     """What the walk reads of the tree (:func:`walk_tree`)."""
 
-    w: np.ndarray  # FLOAT rows of the particles and nodes (see `walk_arrays`)
-    wi: np.ndarray  # their int32 links
+    nb: np.ndarray  # the tree's node buffer (FLOAT, row = no - npart)
+    nbi: np.ndarray  # its int view (NB_BITFLAGS, NB_SIBLING, NB_NEXTNODE)
+    pos: np.ndarray  # the particles' positions, masses and types (FLOAT, FLOAT, int32)
+    mass: np.ndarray
+    ptype: np.ndarray
+    nextnode_p: np.ndarray  # Nextnode of the particles (and pseudo-particles after them)
     maxsoft: np.ndarray
     nextnode_pseudo: np.ndarray  # Nextnode of the pseudo-particles
     hsml: np.ndarray  # Hsml of the local gas particles (ADAPTIVE_GRAVSOFT_FORGAS)
@@ -668,67 +672,31 @@ def _nearest(d, periodic, boxsize, boxhalf):
     return d
 
 
-# The walk reads its own copy of the particles and of the tree, made at the start of each walk
-# (:func:`walk_arrays`): rows indexed by the tree index `no` itself (particles 0..npart-1,
-# then the nodes), `w` with GADGET's FLOAT data (a node's s, mass, centre and len; a particle's
-# x, y, z, m in the columns of s and mass, so the distance is formed before the particle/node
-# branch) and `wi` with the int32 links (bitflags, sibling, nextnode; a particle's next item in
-# the sibling column, and its type).  The opening tests form their products of FLOAT values
-# (m·len², 0.6·len, len²) as they read them, in the precision GADGET-2 forms them.
-WS0, WS1, WS2, WMASS, WC0, WC1, WC2, WLEN = range(8)
-WROW = 8  # FLOAT values per row
-WBITFLAGS, WSIBLING, WNEXTNODE, WPTYPE = range(4)
-WIROW = 4  # int32 values per row
-
-
-@numba.njit(cache=True, parallel=True)
-def _fill_walk_arrays(npart, numnodes, nf, ni, pos, mass, ptype, nextnode_p, w, wi):
-    for t in numba.prange(numnodes):
-        r = npart + t
-        w[r, WS0] = nf[t, S0]
-        w[r, WS1] = nf[t, S1]
-        w[r, WS2] = nf[t, S2]
-        w[r, WMASS] = nf[t, MASS]
-        w[r, WC0] = nf[t, C0]
-        w[r, WC1] = nf[t, C1]
-        w[r, WC2] = nf[t, C2]
-        w[r, WLEN] = nf[t, LEN]
-        wi[r, WBITFLAGS] = ni[t, BITFLAGS]
-        wi[r, WSIBLING] = ni[t, SIBLING]
-        wi[r, WNEXTNODE] = ni[t, NEXTNODE]
-    for i in numba.prange(npart):
-        w[i, WS0] = pos[i, 0]
-        w[i, WS1] = pos[i, 1]
-        w[i, WS2] = pos[i, 2]
-        w[i, WMASS] = mass[i]
-        wi[i, WSIBLING] = nextnode_p[i]
-        wi[i, WPTYPE] = ptype[i]
+# The walk reads the tree's node buffer `nb` (FLOAT values) and its int view `nbi` (bitflags,
+# sibling, nextnode) in place, row `no - npart`, and a particle's x, y, z, m, type and next
+# item from the particle arrays and `nextnode_p` themselves, as GADGET-2 reads Nodes[] and
+# P[]: no per-walk copy (at 10^6 particles a copy of the rows held another 48 bytes per particle
+# and node).  The opening tests form their products of FLOAT values (m·len², 0.6·len, len²) as
+# they read them, in the precision GADGET-2 forms them.
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _open_bh(w, t):
+def _open_bh(nb, t):
     """len² in FLOAT, as `force_treeevaluate` forms it."""
-    return w[t, WLEN] * w[t, WLEN]
+    return nb[t, LEN] * nb[t, LEN]
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _open_rel(w, t):
+def _open_rel(nb, t):
     """mass·len² in double (`nop->u.d.mass * nop->len * nop->len` with a double left operand)."""
-    return np.float64(w[t, WMASS]) * w[t, WLEN] * w[t, WLEN]
+    return np.float64(nb[t, MASS]) * nb[t, LEN] * nb[t, LEN]
 
 
-def walk_arrays(tree, P):
-    """(w, wi): the rows the walk reads (see above), from the current tree and particle
-    positions (the tree may have been drifted since it was built)."""
+def check_walk_size(tree):
+    """The walk's item indices are int32 (as GADGET's): refuse a tree beyond them."""
     if tree.npart + tree.max_nodes + tree.domain_node_index.shape[0] >= 2 ** 31:
         raise EndRun(1, "pygadget2: more than 2^31 tree items (particles + nodes) are not "
                         "supported by the tree walk\n", collective=False)
-    rows = tree.npart + max(tree.numnodes, 1)
-    w = aligned_zeros((rows, WROW), tree.nf.dtype)
-    wi = aligned_zeros((rows, WIROW), np.int32)
-    _fill_walk_arrays(tree.npart, tree.numnodes, tree.nf, tree.ni, P.pos, P.mass, P.type,
-                      tree.nextnode_p, w, wi)
-    return w, wi
 
 
 PACKET = 64  # targets walking the tree together (the bits of one uint64 mask)
@@ -808,7 +776,8 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
         to the WalkResults `results`: acc / pot / cost (the number of interactions, -1 signals
         the endrun(986/988) of a massive node without softening type) / ewald_cost."""
         tpos, ttype, tsoft, toldacc = targets.pos, targets.type, targets.soft, targets.old_acc
-        w, wi, maxsoft, hsml, fsoft = tree.w, tree.wi, tree.maxsoft, tree.hsml, tree.fsoft
+        nb, nbi, maxsoft, hsml, fsoft = tree.nb, tree.nbi, tree.maxsoft, tree.hsml, tree.fsoft
+        ppos, pmass, ptype, pnext = tree.pos, tree.mass, tree.ptype, tree.nextnode_p
         nextnode_pseudo, domain_task = tree.nextnode_pseudo, tree.domain_task
         npart, max_nodes, n_gas = tree.npart, tree.max_nodes, tree.n_gas
         errtolforceacc, theta, boxsize = params.err_tol_force_acc, params.theta, params.boxsize
@@ -869,13 +838,13 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                                 mm &= mm - np.uint64(1)
                         no = nextnode_pseudo[no - (npart + max_nodes)]
                         continue
-                t = np.uint64(no)
-                sx = np.float64(w[t, WS0])
-                sy = np.float64(w[t, WS1])
-                sz = np.float64(w[t, WS2])
-                mass = np.float64(w[t, WMASS])
                 if no < npart:
-                    pt = wi[t, WPTYPE]
+                    t = np.uint64(no)
+                    sx = np.float64(ppos[t, 0])
+                    sy = np.float64(ppos[t, 1])
+                    sz = np.float64(ppos[t, 2])
+                    mass = np.float64(pmass[t])
+                    pt = ptype[t]
                     mm = mask
                     while mm:
                         j = lowest_bit(mm)
@@ -913,12 +882,17 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                             if ewald and want_pot:
                                 pt_[j] += pe
                             nint[j] += 1
-                    no = wi[t, WSIBLING]
+                    no = pnext[t]
                     continue
-                bf = wi[t, WBITFLAGS]
+                t = np.uint64(no - npart)
+                sx = np.float64(nb[t, S0])
+                sy = np.float64(nb[t, S1])
+                sz = np.float64(nb[t, S2])
+                mass = np.float64(nb[t, MASS])
+                bf = nbi[t, NB_BITFLAGS]
                 if mode == 1:
                     if (bf & 3) == 1:
-                        no = wi[t, WSIBLING]
+                        no = nbi[t, NB_SIBLING]
                         continue
                 openers = np.uint64(0)
                 mm = mask
@@ -932,21 +906,21 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                     r2 = dx * dx + dy * dy + dz * dz
                     if shortrange:
                         if want_pot or r2 > params.rcut2[tp[j]]:  # the potential walk tests every node
-                            if _outside_rcut(w[t, WC0] - px[j], w[t, WC1] - py[j], w[t, WC2] - pz[j],
-                                             params.rcut[tp[j]] + 0.5 * w[t, WLEN], periodic, boxsize, boxhalf):
+                            if _outside_rcut(nb[t, C0] - px[j], nb[t, C1] - py[j], nb[t, C2] - pz[j],
+                                             params.rcut[tp[j]] + 0.5 * nb[t, LEN], periodic, boxsize, boxhalf):
                                 continue
                     if not relative:
-                        if _open_bh(w, t) > r2 * theta * theta:
+                        if _open_bh(nb, t) > r2 * theta * theta:
                             openers |= bit
                             continue
                     else:
-                        if _open_rel(w, t) > r2 * r2 * aold[j]:
+                        if _open_rel(nb, t) > r2 * r2 * aold[j]:
                             openers |= bit
                             continue
-                        lim = 0.60 * w[t, WLEN]
-                        if abs(w[t, WC0] - px[j]) < lim:
-                            if abs(w[t, WC1] - py[j]) < lim:
-                                if abs(w[t, WC2] - pz[j]) < lim:
+                        lim = 0.60 * nb[t, LEN]
+                        if abs(nb[t, C0] - px[j]) < lim:
+                            if abs(nb[t, C1] - py[j]) < lim:
+                                if abs(nb[t, C2] - pz[j]) < lim:
                                     openers |= bit
                                     continue
                     h = h0[j]
@@ -955,8 +929,8 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                     if unequal:
                         if adaptive:
                             h = soft[j] if tp[j] == 0 else fsoft[tp[j]]
-                            if h < maxsoft[np.uint64(no - npart)]:
-                                h = np.float64(maxsoft[np.uint64(no - npart)])
+                            if h < maxsoft[t]:
+                                h = np.float64(maxsoft[t])
                                 if r2 < h * h:
                                     openers |= bit
                                     continue
@@ -992,13 +966,13 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                         nint[j] += 1
                 if openers:
                     if openers != mask:
-                        stack_node[sp] = wi[t, WSIBLING]
+                        stack_node[sp] = nbi[t, NB_SIBLING]
                         stack_mask[sp] = mask
                         sp += 1
                         mask = openers
-                    no = wi[t, WNEXTNODE]
+                    no = nbi[t, NB_NEXTNODE]
                 else:
-                    no = wi[t, WSIBLING]
+                    no = nbi[t, NB_SIBLING]
             for j in range(nq):
                 q = q0 + j
                 if failed[j]:
@@ -1010,7 +984,7 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                     acc[q, 1] = ay[j]
                     acc[q, 2] = az[j]
                     if ewald and nint[j] >= 0:
-                        ex, ey, ez, ecost = _ewald_walk(px[j], py[j], pz[j], aold[j], w, wi, nextnode_pseudo,
+                        ex, ey, ez, ecost = _ewald_walk(px[j], py[j], pz[j], aold[j], tree, nextnode_pseudo,
                                                         domain_task, export_flags[q], npart, max_nodes, theta,
                                                         boxsize, ewald_table, fac_intp, relative, mode, pseudo)
                         acc[q, 0] = acc[q, 0] + ex  # FLOAT tree sum + double correction, as C
@@ -1046,12 +1020,13 @@ def _wrap_once(u, boxsize, boxhalf):
 
 
 @numba.njit(cache=True, nogil=True)
-def _ewald_walk(px, py, pz, aold, w, wi, nextnode_pseudo, domain_task, export_row, npart, max_nodes,
+def _ewald_walk(px, py, pz, aold, tree, nextnode_pseudo, domain_task, export_row, npart, max_nodes,
                 theta, boxsize, table, fac_intp, relative, mode, pseudo):
     """GADGET's `force_treeevaluate_ewald_correction` for one target: (Σ ax, ay, az, cost).
     A node the force walk would open is still used when it lies entirely on one side of the
     periodic boundary (`|nearest(centre − x)| ≤ (BoxSize − len)/2` per coordinate) and is not
     larger than 0.2·BoxSize."""
+    nb, nbi, ppos, pmass, pnext = tree.nb, tree.nbi, tree.pos, tree.mass, tree.nextnode_p
     boxhalf = 0.5 * boxsize
     ax = 0.0
     ay = 0.0
@@ -1065,38 +1040,43 @@ def _ewald_walk(px, py, pz, aold, w, wi, nextnode_pseudo, domain_task, export_ro
                     export_row[domain_task[no - (npart + max_nodes)]] = 1
                 no = nextnode_pseudo[no - (npart + max_nodes)]
                 continue
-        t = np.uint64(no)
-        dx = _nearest(w[t, WS0] - px, True, boxsize, boxhalf)
-        dy = _nearest(w[t, WS1] - py, True, boxsize, boxhalf)
-        dz = _nearest(w[t, WS2] - pz, True, boxsize, boxhalf)
-        mass = np.float64(w[t, WMASS])
         if no < npart:
-            no = wi[t, WSIBLING]
+            t = np.uint64(no)
+            dx = _nearest(ppos[t, 0] - px, True, boxsize, boxhalf)
+            dy = _nearest(ppos[t, 1] - py, True, boxsize, boxhalf)
+            dz = _nearest(ppos[t, 2] - pz, True, boxsize, boxhalf)
+            mass = np.float64(pmass[t])
+            no = pnext[t]
         else:
-            bf = wi[t, WBITFLAGS]
+            t = np.uint64(no - npart)
+            dx = _nearest(nb[t, S0] - px, True, boxsize, boxhalf)
+            dy = _nearest(nb[t, S1] - py, True, boxsize, boxhalf)
+            dz = _nearest(nb[t, S2] - pz, True, boxsize, boxhalf)
+            mass = np.float64(nb[t, MASS])
+            bf = nbi[t, NB_BITFLAGS]
             r2 = dx * dx + dy * dy + dz * dz
             openflag = False
             if not relative:
-                if _open_bh(w, t) > r2 * theta * theta:
+                if _open_bh(nb, t) > r2 * theta * theta:
                     openflag = True
-            elif _open_rel(w, t) > r2 * r2 * aold:
+            elif _open_rel(nb, t) > r2 * r2 * aold:
                 openflag = True
             else:
-                lim = 0.60 * w[t, WLEN]
-                if abs(w[t, WC0] - px) < lim:
-                    if abs(w[t, WC1] - py) < lim:
-                        if abs(w[t, WC2] - pz) < lim:
+                lim = 0.60 * nb[t, LEN]
+                if abs(nb[t, C0] - px) < lim:
+                    if abs(nb[t, C1] - py) < lim:
+                        if abs(nb[t, C2] - pz) < lim:
                             openflag = True
             if openflag:
-                ln = w[t, WLEN]
+                ln = nb[t, LEN]
                 edge = 0.5 * (boxsize - ln)
-                if (abs(_wrap_once(w[t, WC0] - px, boxsize, boxhalf)) > edge
-                        or abs(_wrap_once(w[t, WC1] - py, boxsize, boxhalf)) > edge
-                        or abs(_wrap_once(w[t, WC2] - pz, boxsize, boxhalf)) > edge
+                if (abs(_wrap_once(nb[t, C0] - px, boxsize, boxhalf)) > edge
+                        or abs(_wrap_once(nb[t, C1] - py, boxsize, boxhalf)) > edge
+                        or abs(_wrap_once(nb[t, C2] - pz, boxsize, boxhalf)) > edge
                         or ln > 0.20 * boxsize):
-                    no = wi[t, WNEXTNODE]
+                    no = nbi[t, NB_NEXTNODE]
                     continue
-            no = wi[t, WSIBLING]
+            no = nbi[t, NB_SIBLING]
             if mode == 1:
                 if bf & 1:
                     continue
@@ -1167,14 +1147,14 @@ def local_targets(P, targets, hsml=None, n_gas=0, adaptive=False) -> WalkTargets
 
 
 def walk_tree(tree, P, fsoft, hsml=None, n_gas=0, domain_task=None) -> WalkTree:
-    """The WalkTree of `tree` for the current particle positions (one per force computation:
-    local and imported targets walk the same copy)."""
+    """The WalkTree of `tree` and the particles `P` (views, no copies: the walk reads the
+    current node data and positions)."""
     if hsml is None or n_gas == 0:
         hsml, n_gas = np.zeros(0, P.pos.dtype), 0
     if domain_task is None:
         domain_task = np.zeros(max(1, tree.domain_node_index.shape[0]), np.int64)
-    w, wi = walk_arrays(tree, P)
-    return WalkTree(w, wi, tree.maxsoft, tree.nextnode_p[tree.npart:], hsml,
+    check_walk_size(tree)
+    return WalkTree(tree.nb, tree.nbi, P.pos, P.mass, np.asarray(P.type, np.int32), tree.nextnode_p, tree.maxsoft, tree.nextnode_p[tree.npart:], hsml,
                     np.asarray(domain_task, np.int64), np.asarray(fsoft, np.float64),
                     tree.npart, tree.max_nodes, int(n_gas))
 

@@ -323,32 +323,25 @@ def test_walk_independent_of_thread_count_and_restores_chunk_size(mixed_run):
     assert numba.get_parallel_chunksize() == before
 
 
-def test_walk_arrays_hold_the_exact_float_values(mixed_run):
+def test_walk_reads_the_tree_and_particles_in_place(mixed_run):
     tree, P = mixed_run.tree, mixed_run.P
-    w, wi = forcetree.walk_arrays(tree, P)
-    n, npart = tree.numnodes, tree.npart
-    nodes, inodes = w[npart:npart + n], wi[npart:npart + n]
+    view = forcetree.walk_tree(tree, P, mixed_run.state.force_softening)
+    # no per-walk copy: the walk's arrays are the tree's node buffer and the particle arrays
+    assert view.nb is tree.nb and view.nbi is tree.nbi and view.nextnode_p is tree.nextnode_p
+    assert view.pos is P.pos and view.mass is P.mass
+    assert np.shares_memory(view.ptype, P.type)
+    n = tree.numnodes
     nf = tree.nf[:n]
-    assert w.dtype == nf.dtype and wi.dtype == np.int32  # FLOAT rows: half the bytes of doubles
-    for col, field in ((forcetree.WS0, forcetree.S0), (forcetree.WS2, forcetree.S2), (forcetree.WMASS, forcetree.MASS),
-                       (forcetree.WC0, forcetree.C0), (forcetree.WC2, forcetree.C2), (forcetree.WLEN, forcetree.LEN)):
-        assert np.array_equal(nodes[:, col], nf[:, field])
-    assert np.array_equal(inodes[:, forcetree.WBITFLAGS], tree.ni[:n, forcetree.BITFLAGS])
-    assert np.array_equal(inodes[:, forcetree.WSIBLING], tree.ni[:n, forcetree.SIBLING])
-    assert np.array_equal(inodes[:, forcetree.WNEXTNODE], tree.ni[:n, forcetree.NEXTNODE])
+    assert np.array_equal(tree.nbi[:n, forcetree.NB_BITFLAGS], tree.ni[:n, forcetree.BITFLAGS])
+    assert np.array_equal(tree.nbi[:n, forcetree.NB_SIBLING], tree.ni[:n, forcetree.SIBLING])
+    assert np.array_equal(tree.nbi[:n, forcetree.NB_NEXTNODE], tree.ni[:n, forcetree.NEXTNODE])
     # the opening tests' products as GADGET-2 forms them: len² in FLOAT, m·len² in double
     ln = nf[:, forcetree.LEN]
-    rows = np.arange(npart, npart + n)
-    assert np.array_equal([forcetree._open_bh(w, t) for t in rows[:50]], (ln * ln)[:50])
+    assert np.array_equal([forcetree._open_bh(tree.nb, t) for t in range(50)], (ln * ln)[:50])
     m = nf[:, forcetree.MASS].astype(np.float64)
-    assert np.array_equal([forcetree._open_rel(w, t) for t in rows[:50]],
+    assert np.array_equal([forcetree._open_rel(tree.nb, t) for t in range(50)],
                           (m * ln.astype(np.float64) * ln.astype(np.float64))[:50])
-    # particle rows: x, y, z, m in the node's s, mass columns; next item and type as ints
-    assert np.array_equal(w[:npart, forcetree.WS0:forcetree.WS2 + 1], P.pos)
-    assert np.array_equal(w[:npart, forcetree.WMASS], P.mass)
-    assert np.array_equal(wi[:npart, forcetree.WSIBLING], tree.nextnode_p[:npart])
-    assert np.array_equal(wi[:npart, forcetree.WPTYPE], P.type)
-    assert w.ctypes.data % 64 == 0 and tree.nb.ctypes.data % 64 == 0
+    assert tree.nb.dtype == P.pos.dtype and tree.nb.ctypes.data % 64 == 0
     assert not forcetree.has_pseudo_particles(tree)
 
 
