@@ -189,9 +189,11 @@ def walk_with_exports(run, targets, want_pot, stats: GravityWalk):
     stats.timetree += time.perf_counter() - t0
     _check_cost(local.cost, flags)
     values = local.pot.astype(fdt) if want_pot else local.acc
-    cost = (local.cost + local.ewald_cost).astype(np.float32)  # GravCost = tree + Ewald interactions
     stats.costtotal += float(local.cost.sum())
     stats.ewaldtotal += float(local.ewald_cost.sum())
+    cost = np.add(local.cost, local.ewald_cost, out=local.cost).astype(np.float32)  # GravCost = tree + Ewald
+    export_flags = local.export_flags
+    local = None  # the int64 counts go before the exports
     if comm.size > 1:
         t0 = time.perf_counter()
         comm.barrier()
@@ -235,7 +237,7 @@ def walk_with_exports(run, targets, want_pot, stats: GravityWalk):
 
     t0 = time.perf_counter()
     tree_before = stats.timetree
-    rounds, nexport = export_rounds(comm, local.export_flags, run.bunch_sizes.force, make_payload,
+    rounds, nexport = export_rounds(comm, export_flags, run.bunch_sizes.force, make_payload,
                                     evaluate_imported, add_result)
     stats.timecomm += (time.perf_counter() - t0) - (stats.timetree - tree_before)
     stats.iterations = rounds
@@ -284,8 +286,18 @@ def tree_force_once(run):
     return ntot
 
 
+FINISH_CHUNK = 1 << 16  # targets per slice of the post-walk terms (bounds their double temporaries)
+
+
 def _finish_forces(run, targets, acc):
-    """Store the walk result and apply GADGET's post-walk steps in FLOAT, in its order."""
+    """Store the walk result and apply GADGET's post-walk steps in FLOAT, in its order (slice
+    by slice: elementwise, so the bits do not depend on the slicing)."""
+    for start in range(0, targets.shape[0], FINISH_CHUNK):
+        part = slice(start, start + FINISH_CHUNK)
+        _finish_forces_slice(run, targets[part], acc[part])
+
+
+def _finish_forces_slice(run, targets, acc):
     cfg = run.cfg
     P = run.P
     fdt = P.grav_accel.dtype

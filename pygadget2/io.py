@@ -86,68 +86,108 @@ def _cosmo_factors(run):
     return 1.0, 1.0, 1.0
 
 
+CHUNK = 1 << 16  # particles per slice of the double-precision block formulas (elementwise)
+
+
+def _type_rows(P):
+    """The local indices of each type's particles, in memory order."""
+    return [np.flatnonzero(P.type == t) for t in range(sf.NTYPES)]
+
+
+def _written(run, spec, t, n_rows) -> bool:
+    """Whether block `spec` holds this rank's `n_rows` particles of type `t`."""
+    if n_rows == 0:
+        return False
+    if spec.types == "gas":
+        return t == 0 and (spec.name != "ENDT" or bool(run.cfg.OUTPUTCHANGEOFENTROPY))
+    if spec.types == "mass":
+        return run.state.mass_table[t] == 0
+    return spec.flag is None or bool(getattr(run.cfg, spec.flag))
+
+
+def block_values(run, spec, rows_by_type):
+    """{type: float32/ID array} of one block (`spec`, a snapformat.BlockSpec) of this rank's
+    particles, in memory order per type (formats.md §5 value formulas): one block at a time,
+    so that writing a snapshot holds no more than one block beyond the particle data."""
+    return {t: _values(run, spec.name, rows) for t, rows in enumerate(rows_by_type)
+            if _written(run, spec, t, rows.shape[0])}
+
+
 def local_blocks(run):
-    """{block: {type: float32/ID array}} of this rank's particles, in memory order per type
-    (formats.md §5 value formulas)."""
-    P, SphP, cfg, st = run.P, run.SphP, run.cfg, run.state
-    n_gas = SphP.n if SphP is not None else 0
-    a3inv, fac1, fac2 = _cosmo_factors(run)
-    sqrt_a3inv = math.sqrt(a3inv)
-    dk_g, dk_h = _kick_factors(run, P.ti_begstep, P.ti_endstep)
-    dk_pm = _pm_kick(run) if cfg.PMGRID else 0.0
-    gas = np.arange(P.n) < n_gas
-    hydro = np.zeros_like(P.grav_accel)
-    if n_gas:
-        hydro[:n_gas] = SphP.hydro_accel
-    # VEL: a float rounding after every partial sum
-    vel = _f32(P.vel.astype(np.float64) + P.grav_accel.astype(np.float64) * dk_g[:, None])
-    if n_gas:
-        vel[gas] = _f32(vel[gas].astype(np.float64) + hydro[gas].astype(np.float64) * dk_h[gas, None])
-    if cfg.PMGRID:
-        vel = _f32(vel.astype(np.float64) + P.grav_pm.astype(np.float64) * dk_pm)
-    vel = _f32(vel.astype(np.float64) * sqrt_a3inv)
-    values = {"POS": _positions(run), "VEL": vel, "ID": P.id, "MASS": _f32(P.mass)}
-    if n_gas:
-        gas_vals = {"U": _internal_energy(run, a3inv), "RHO": _f32(SphP.density), "HSML": _f32(SphP.hsml)}
-        if cfg.OUTPUTCHANGEOFENTROPY:
-            gas_vals["ENDT"] = _f32(SphP.dt_entropy)
-    if cfg.OUTPUTPOTENTIAL:
-        values["POT"] = _f32(P.potential)
-    if cfg.OUTPUTACCELERATION:
-        acc = _f32(fac1 * P.grav_accel.astype(np.float64))
-        if cfg.PMGRID:
-            acc = _f32(acc.astype(np.float64) + fac1 * P.grav_pm.astype(np.float64))
-        if n_gas:
-            acc[gas] = _f32(acc[gas].astype(np.float64) + fac2 * hydro[gas].astype(np.float64))
-        values["ACCE"] = acc
-    if cfg.OUTPUTTIMESTEP:
-        values["TSTP"] = _f32((P.ti_endstep.astype(np.int64) - P.ti_begstep) * st.timebase_interval)
+    """{block: {type: float32/ID array}} of this rank's particles (all blocks at once)."""
+    rows_by_type = _type_rows(run.P)
     out = {}
-    mass_table = st.mass_table
     for spec in sf.BLOCKS:
-        for t in range(sf.NTYPES):
-            idx = np.flatnonzero(P.type == t)
-            if idx.size == 0:
-                continue
-            if spec.types == "gas":
-                if t != 0 or spec.name not in gas_vals:
-                    continue
-                arr = gas_vals[spec.name][idx]  # type-0 particles are the first n_gas
-            elif spec.types == "mass":
-                if mass_table[t] != 0:
-                    continue
-                arr = values["MASS"][idx]
-            elif spec.name in values:
-                arr = values[spec.name][idx]
-            else:
-                continue
-            out.setdefault(spec.name, {})[t] = arr
+        values = block_values(run, spec, rows_by_type)
+        if values:
+            out[spec.name] = values
     return out
 
 
-def _positions(run):
+def _values(run, name, rows):
+    P, SphP, st = run.P, run.SphP, run.state
+    if name == "POS":
+        return _positions(run, rows)
+    if name == "VEL":
+        return _by_chunks(_velocities, run, rows)
+    if name == "ID":
+        return P.id[rows]
+    if name == "MASS":
+        return _f32(P.mass[rows])
+    if name == "U":  # type-0 particles are the first n_gas
+        return _internal_energy(run, _cosmo_factors(run)[0])[rows]
+    if name in ("RHO", "HSML", "ENDT"):
+        return _f32({"RHO": SphP.density, "HSML": SphP.hsml, "ENDT": SphP.dt_entropy}[name][rows])
+    if name == "POT":
+        return _f32(P.potential[rows])
+    if name == "ACCE":
+        return _by_chunks(_accelerations, run, rows)
+    if name == "TSTP":
+        return _f32((P.ti_endstep[rows].astype(np.int64) - P.ti_begstep[rows]) * st.timebase_interval)
+    raise KeyError(name)
+
+
+def _by_chunks(formula, run, rows):
+    """(len(rows), 3) float32 of `formula(run, rows slice)`, slice by slice (bounded double
+    temporaries; the formulas are elementwise, so the bits do not depend on the slicing)."""
+    out = np.empty((rows.shape[0], 3), np.float32)
+    for start in range(0, rows.shape[0], CHUNK):
+        out[start:start + CHUNK] = formula(run, rows[start:start + CHUNK])
+    return out
+
+
+def _velocities(run, rows):
+    """VEL: a float rounding after every partial sum."""
+    P, SphP, cfg = run.P, run.SphP, run.cfg
+    n_gas = SphP.n if SphP is not None else 0
+    sqrt_a3inv = math.sqrt(_cosmo_factors(run)[0])
+    dk_g, dk_h = _kick_factors(run, P.ti_begstep[rows], P.ti_endstep[rows])
+    vel = _f32(P.vel[rows].astype(np.float64) + P.grav_accel[rows].astype(np.float64) * dk_g[:, None])
+    if n_gas:
+        gas = rows < n_gas
+        hydro = SphP.hydro_accel[rows[gas]]
+        vel[gas] = _f32(vel[gas].astype(np.float64) + hydro.astype(np.float64) * dk_h[gas, None])
+    if cfg.PMGRID:
+        vel = _f32(vel.astype(np.float64) + P.grav_pm[rows].astype(np.float64) * _pm_kick(run))
+    return _f32(vel.astype(np.float64) * sqrt_a3inv)
+
+
+def _accelerations(run, rows):
+    P, SphP, cfg = run.P, run.SphP, run.cfg
+    n_gas = SphP.n if SphP is not None else 0
+    _a3inv, fac1, fac2 = _cosmo_factors(run)
+    acc = _f32(fac1 * P.grav_accel[rows].astype(np.float64))
+    if cfg.PMGRID:
+        acc = _f32(acc.astype(np.float64) + fac1 * P.grav_pm[rows].astype(np.float64))
+    if n_gas:
+        gas = rows < n_gas
+        acc[gas] = _f32(acc[gas].astype(np.float64) + fac2 * SphP.hydro_accel[rows[gas]].astype(np.float64))
+    return acc
+
+
+def _positions(run, rows):
     P, cfg, params = run.P, run.cfg, run.params
-    pos = _f32(P.pos)
+    pos = _f32(P.pos[rows])
     if not cfg.PERIODIC:
         return pos
     fdt = np.dtype(cfg.FLOAT_DTYPE)
@@ -219,38 +259,79 @@ def savepositions(run, num) -> None:
     n_type = np.bincount(run.P.type, minlength=sf.NTYPES).astype(np.int64)
     totals = comm.allreduce_sum(n_type)
     filenr, master, last = distribute_file(nfiles, 0, 0, comm.size - 1, comm.rank)
-    blocks = local_blocks(run)
     objs = [None] * comm.size
-    objs[master] = (n_type, blocks)
+    objs[master] = n_type
     received = comm.alltoall(objs)
+    counts = np.sum(received[master:last + 1], axis=0) if comm.rank == master else None
+    rows_by_type = _type_rows(run.P)
     name = snapshot_name(p, num, filenr if nfiles > 1 else None)
     nfwp = max(int(getattr(p, "NumFilesWrittenInParallel", 1)), 1)
     ngroups = nfiles // nfwp + (1 if nfiles % nfwp else 0)
     for gr in range(ngroups):
+        blocks = BlockStream(run, rows_by_type, filenr // nfwp == gr, master, last)
         if comm.rank == master and filenr // nfwp == gr:
-            _write_file(run, name, fmt, received[master:last + 1], totals)
+            _write_file(run, name, fmt, counts, totals, blocks)
+        blocks.finish()
         comm.barrier()
     if comm.rank == 0:
         _print("done with snapshot.\n")
     run.state.cpu["Snapshot"] += time.time() - t0
 
 
-def _write_file(run, name, fmt, contributions, totals):
-    counts = np.sum([c[0] for c in contributions], axis=0)
-    pieces = {}
-    for spec in sf.BLOCKS:
-        for t in range(sf.NTYPES):
-            parts = [c[1][spec.name][t] for c in contributions if t in c[1].get(spec.name, {})]
-            if parts:
-                pieces.setdefault(spec.name, {})[t] = parts[0] if len(parts) == 1 else np.concatenate(parts)
+class BlockStream:
+    """The blocks of one file as its master writes them, one at a time in GADGET-2's order:
+    every rank of the communicator steps through all of `snapformat.BLOCKS` together (the
+    master by asking for the blocks while writing, the others in :meth:`finish`); the ranks
+    of a file being written in this round compute their values of each block and send them to
+    the file's master, which gets them per type as lists in rank order (its own values are not
+    sent).  So no rank holds more than a block of its file beyond the particle data."""
+
+    def __init__(self, run, rows_by_type, writing, master, last):
+        self.run, self.rows_by_type, self.writing = run, rows_by_type, writing
+        self.master, self.last = master, last
+        self.next = 0
+
+    def get(self, name, default=None):
+        """The master's {type: [arrays]} of block `name` (`default` if no rank has any)."""
+        while True:
+            spec = sf.BLOCKS[self.next]
+            per_type = self._exchange(spec)
+            if spec.name == name:
+                return per_type or default
+
+    def finish(self):
+        while self.next < len(sf.BLOCKS):
+            self._exchange(sf.BLOCKS[self.next])
+
+    def _exchange(self, spec):
+        self.next += 1
+        comm = self.run.comm
+        mine = block_values(self.run, spec, self.rows_by_type) if self.writing else {}
+        received = None
+        if comm.size > 1:
+            objs = [None] * comm.size
+            if comm.rank != self.master and mine:
+                objs[self.master] = mine
+            received = comm.alltoall(objs)
+        if comm.rank != self.master or not self.writing:
+            return {}
+        per_type = {}
+        for task in range(self.master, self.last + 1):
+            values = mine if task == comm.rank else (received[task] or {})
+            for t, array in sorted(values.items()):
+                per_type.setdefault(t, []).append(array)
+        return dict(sorted(per_type.items()))
+
+
+def _write_file(run, name, fmt, counts, totals, blocks):
     header = _header(run, counts, totals, fmt)
     path = name + (".hdf5" if fmt == 3 else "")
     try:
         with AtomicFile(path) as tmp:
             if fmt == 3:
-                sf.write_hdf5_file(tmp, header, pieces)
+                sf.write_hdf5_file(tmp, header, blocks)
             else:
-                sf.write_binary_file(tmp, fmt, "<" if sys.byteorder == "little" else ">", header, pieces)
+                sf.write_binary_file(tmp, fmt, "<" if sys.byteorder == "little" else ">", header, blocks)
     except WriteError as err:
         raise write_error(err, run.comm.rank, fmt)
 

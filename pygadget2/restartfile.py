@@ -261,10 +261,11 @@ def _descr_items(items):
 # --------------------------------------------------------------------------------------------
 
 @numba.njit(cache=True)
-def _fletcher64(words, tail):
-    """(sum, sum of sums) of the uint64 `words` and the last bytes `tail` (< 8, as one word)."""
-    a = np.uint64(0)
-    b = np.uint64(0)
+def _fletcher64(words, tail, a, b):
+    """(sum, sum of sums) of the uint64 `words` and the last bytes `tail` (< 8, as one word),
+    continuing from the sums `a`, `b` of the bytes before them."""
+    a = np.uint64(a)
+    b = np.uint64(b)
     for k in range(words.shape[0]):
         a += words[k]
         b += a
@@ -277,11 +278,18 @@ def _fletcher64(words, tail):
     return a, b
 
 
+def _fletcher64_of(data, a=0, b=0):
+    n8 = data.shape[0] // 8 * 8
+    return _fletcher64(data[:n8].view(np.uint64), data[n8:], np.uint64(a), np.uint64(b))
+
+
+def _hex(a, b) -> str:
+    return "%016x%016x" % (int(a), int(b))
+
+
 def checksum_bytes(data) -> str:
     """The checksum of a 1-D uint8 array (contiguous), as 32 hex digits."""
-    n8 = data.shape[0] // 8 * 8
-    a, b = _fletcher64(data[:n8].view(np.uint64), data[n8:])
-    return "%016x%016x" % (int(a), int(b))
+    return _hex(*_fletcher64_of(data))
 
 
 def checksum(array) -> str:
@@ -365,19 +373,24 @@ def _write_group(h5, group: Group, prefix, views, documents) -> None:
         _write_group(h5, child, "%s/%s" % (prefix, name), views, documents)
 
 
-def _file_checksum(handle) -> str:
-    """The checksum of everything after the user block of the open file (through mmap)."""
-    import mmap
+CHECKSUM_CHUNK = 1 << 22  # bytes read at a time (a multiple of 8): the file is never held whole
 
+
+def _file_checksum(handle) -> str:
+    """The checksum of everything after the user block of the open file, read in chunks
+    (the same sums as over the whole bytes: every chunk but the last is whole words)."""
     size = os.fstat(handle.fileno()).st_size
-    if size <= USERBLOCK_SIZE:
-        return checksum_bytes(np.zeros(0, np.uint8))
-    with mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as mapped:
-        data = np.frombuffer(mapped, np.uint8)
-        try:
-            return checksum_bytes(data[USERBLOCK_SIZE:])
-        finally:
-            del data
+    handle.seek(USERBLOCK_SIZE)
+    left = max(0, size - USERBLOCK_SIZE)
+    buf = np.empty(min(CHECKSUM_CHUNK, left), np.uint8)
+    a = b = 0
+    while left > 0:
+        n = min(CHECKSUM_CHUNK, left)
+        if handle.readinto(memoryview(buf)[:n]) != n:
+            raise StateError("restart file shorter than its size while computing its checksum")
+        a, b = _fletcher64_of(buf[:n], a, b)
+        left -= n
+    return _hex(a, b)
 
 
 def seal(path, summary: dict) -> None:

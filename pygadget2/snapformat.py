@@ -887,9 +887,15 @@ def _label_record(fh, order, label, nextblock):
     fh.write(np.array([8], order + "i4").tobytes())
 
 
+def _arrays(value) -> list:
+    """A block's values of one type: an array, or a list of arrays written one after another."""
+    return list(value) if isinstance(value, (list, tuple)) else [value]
+
+
 def write_binary_file(path, fmt, order, header_le: bytes, pieces, extra=None):
     """One format-1/2 file: header, the blocks of `pieces` in GADGET-2's order, then the
-    `extra` (label, payload) records."""
+    `extra` (label, payload) records.  `pieces` maps a block name to {type: array or list of
+    arrays}; it is asked for each block once, in order (`get`), so it may make them lazily."""
     header = np.frombuffer(header_le, HEADER_DTYPE, 1).astype(header_dtype(order)).tobytes()
     with open(path, "wb") as fh:
         if fmt == 2:
@@ -899,11 +905,12 @@ def write_binary_file(path, fmt, order, header_le: bytes, pieces, extra=None):
             per_type = pieces.get(spec.name)
             if not per_type:
                 continue
-            parts = [per_type[t] for t in sorted(per_type)]
+            parts = [a for t in sorted(per_type) for a in _arrays(per_type[t])]
             nbytes = sum(p.nbytes for p in parts)
             if fmt == 2:
                 _label_record(fh, order, spec.label, nbytes + 8)
             _write_record(fh, order, parts, nbytes)
+            per_type = parts = None  # gone before the next block is made (`pieces` may be lazy)
         for label, raw in extra or ():
             if fmt == 2:
                 _label_record(fh, order, label, len(raw) + 8)
@@ -930,7 +937,10 @@ def write_hdf5_file(path, header_le: bytes, pieces):
                 value = np.asarray(header[fieldname]).astype(dtype).reshape(shape)
             group.attrs.create(attr, value, dtype=np.dtype(dtype))
         for spec in BLOCKS:
-            for t, array in sorted(pieces.get(spec.name, {}).items()):
+            for t, value in sorted(pieces.get(spec.name, {}).items()):
                 if t in groups:
+                    parts = _arrays(value)
+                    array = parts[0] if len(parts) == 1 else np.concatenate(parts)
                     native = array.dtype.newbyteorder("<")
                     groups[t].create_dataset(spec.hdf5, data=np.asarray(array, dtype=native))
+            value = parts = array = None
