@@ -54,7 +54,7 @@ class DomainState:
     work: Any = None  # DomainWork per leaf
     count: Any = None  # DomainCount per leaf
     # the Peano-Hilbert keys of the local particles, in their order (used only within the
-    # decomposition that made them: not kept in restart files)
+    # decomposition that made them, None after it: not kept in restart files)
     keys: Any = field(default=None, metadata={"restart": "rebuilt"})
 
 
@@ -422,6 +422,7 @@ def domain_decomposition(run, force: bool = False) -> bool:
         box_wrap(run.P.pos, periodic_box(run))
     st.num_forces_since_last_domain_decomp = 0
     st.tree_reconstruct_flag = True
+    run.tree = None  # stale once the particles move (rebuilt before its next use): not held at the exchange peak
     if root:
         print("domain decomposition... ", flush=True)
     check_softenings(run)
@@ -430,11 +431,11 @@ def domain_decomposition(run, force: bool = False) -> bool:
     if root:
         print("domain decomposition done. ", flush=True)
     st.cpu["Domain"] += time.perf_counter() - t0
+    domain.keys = None  # (8 bytes per particle no later step needs)
     if run.cfg.PEANOHILBERT:
         t0 = time.perf_counter()
-        keys = peano.peano_hilbert_order(run, keys)
+        peano.peano_hilbert_order(run, keys)
         st.cpu["Peano"] += time.perf_counter() - t0
-    domain.keys = keys
     run.domain = domain
     return True
 

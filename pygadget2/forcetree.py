@@ -636,7 +636,7 @@ class WalkParams(NamedTuple):
 class WalkResults(NamedTuple):
     acc: np.ndarray  # (m,3), the sums stored as acc_dtype
     pot: np.ndarray  # (m,) double
-    cost: np.ndarray  # (m,) int64 interactions
+    cost: np.ndarray  # (m,) int32 interactions (of one target's walk)
     export_flags: np.ndarray  # (m, NTask) uint8
     ewald_cost: np.ndarray  # (m,) int64 interactions of the Ewald-correction walk
 
@@ -1174,7 +1174,7 @@ def walk(view: WalkTree, targets: WalkTargets, params: WalkParams, flags: WalkFl
     `acc_dtype` (FLOAT for the caller that only keeps the rounded value: the same rounding as a
     later astype, half the memory)."""
     m = targets.pos.shape[0]
-    results = WalkResults(np.zeros((m, 3), acc_dtype), np.zeros(m, np.float64), np.zeros(m, np.int64),
+    results = WalkResults(np.zeros((m, 3), acc_dtype), np.zeros(m, np.float64), np.zeros(m, np.int32),
                           np.zeros((m, max(1, ntask)), np.uint8), np.zeros(m, np.int64))
     kernel = walk_kernel(*flags)
     old_chunk = numba.set_parallel_chunksize(1)

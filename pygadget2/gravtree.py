@@ -268,6 +268,8 @@ def tree_force_once(run):
         set_softenings(run)
     rebuild_if_flagged(run)
     targets = np.flatnonzero(active_mask(run))
+    if P.n < 2 ** 31:
+        targets = targets.astype(np.int32)  # indices only (half the bytes held through the walk)
     ntot = int(comm.allreduce_sum(int(targets.size)))
     stats = GravityWalk()
     if not cfg.NOGRAVITY:

@@ -75,7 +75,11 @@ def _pm_kick(run):
 
 
 def _f32(x):
-    return np.asarray(x, np.float64).astype(np.float32)
+    """float32 of `x` through double (for float input a single rounding: no double copy)."""
+    x = np.asarray(x)
+    if x.dtype.kind == "f" and x.dtype.itemsize <= 8:
+        return x.astype(np.float32)
+    return x.astype(np.float64).astype(np.float32)
 
 
 def _cosmo_factors(run):
@@ -91,7 +95,8 @@ CHUNK = 1 << 16  # particles per slice of the double-precision block formulas (e
 
 def _type_rows(P):
     """The local indices of each type's particles, in memory order."""
-    return [np.flatnonzero(P.type == t) for t in range(sf.NTYPES)]
+    dtype = np.int32 if P.n < 2 ** 31 else np.int64
+    return [np.flatnonzero(P.type == t).astype(dtype) for t in range(sf.NTYPES)]
 
 
 def _written(run, spec, t, n_rows) -> bool:
@@ -127,7 +132,7 @@ def local_blocks(run):
 def _values(run, name, rows):
     P, SphP, st = run.P, run.SphP, run.state
     if name == "POS":
-        return _positions(run, rows)
+        return _by_chunks(_positions, run, rows)
     if name == "VEL":
         return _by_chunks(_velocities, run, rows)
     if name == "ID":

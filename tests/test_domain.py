@@ -65,7 +65,8 @@ def test_cube_and_top_tree_properties(galaxy):
     size = d.top_size[leaves][order]
     assert start[0] == 0 and np.all(start[1:] == start[:-1] + size[:-1])
     assert start[-1] + size[-1] == peano.PEANOCELLS
-    keys = d.keys
+    assert d.keys is None  # the keys are not kept beyond the decomposition
+    keys = peano.peano_keys(run.P.pos, d.corner, d.fac)
     assert np.all(np.diff(keys[run.P.type > 0]) >= 0)
 
 
