@@ -139,6 +139,22 @@ class _Rows:
                                     if self._has_rows(getattr(self, name)) else getattr(self, name))
                              for name in self.fields()})
 
+    def keep_and_append(self, kept, records) -> None:
+        """In place: the rows `kept` (an index array) followed by `records` (of a
+        :meth:`record_dtype`), field by field, so that only one field is held twice at a time
+        (the particle exchange; the same rows as ``take(kept).concatenate(unpacked(records))``)."""
+        names = [name for name in self.fields() if self._has_rows(getattr(self, name))]
+        missing = [name for name in names if name not in records.dtype.names]
+        if missing:
+            raise ValueError("particle records without the fields %s" % ", ".join(missing))
+        k = kept.shape[0]
+        for name in names:
+            array = getattr(self, name)
+            new = np.empty((k + records.shape[0],) + array.shape[1:], array.dtype)
+            np.take(array, kept, axis=0, out=new[:k])
+            new[k:] = records[name]
+            setattr(self, name, new)
+
     def record_dtype(self) -> np.dtype:
         """A structured dtype with one record per particle (the fields that have rows): the
         unit of the particle exchange between ranks.  (Take it from a container with rows:

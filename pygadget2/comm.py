@@ -85,6 +85,9 @@ class SerialComm:
     def alltoallv_records(self, per_rank, template):
         return [np.array(per_rank[0], copy=True)]
 
+    def alltoallv_packed(self, records, send_counts):
+        return np.array(records, copy=True), np.asarray(send_counts, np.int64).copy()
+
     def sendrecv_records(self, records, partner, template):
         raise RuntimeError("SerialComm has no partner to exchange with")
 
@@ -195,6 +198,23 @@ class MPIComm:
                              [_as_bytes(out), recv_counts * size, rdispl, MPI.BYTE])
         return np.split(out, np.cumsum(recv_counts)[:-1])
 
+    def alltoallv_packed(self, records, send_counts):
+        """Send the consecutive slices of the record array `records` (`send_counts[j]` records
+        for rank j, in rank order) without another copy; returns (the records received, in
+        rank order, as one array; the counts received from each rank)."""
+        records = np.ascontiguousarray(records)
+        send_counts = np.asarray(send_counts, np.int64)
+        recv_counts = np.asarray(self._comm.alltoall(list(send_counts)), np.int64)
+        out = np.empty(int(recv_counts.sum()), records.dtype)
+        from mpi4py import MPI
+
+        size = records.dtype.itemsize
+        sdispl = np.concatenate(([0], np.cumsum(send_counts)[:-1])) * size
+        rdispl = np.concatenate(([0], np.cumsum(recv_counts)[:-1])) * size
+        self._comm.Alltoallv([_as_bytes(records), send_counts * size, sdispl, MPI.BYTE],
+                             [_as_bytes(out), recv_counts * size, rdispl, MPI.BYTE])
+        return out, recv_counts
+
     def sendrecv_records(self, records, partner, template):
         """Send `records` to `partner` and receive what it sends (one pairwise exchange)."""
         dtype = np.dtype(template)
@@ -247,7 +267,7 @@ def export_list(export_flags):
     """(target index, task) of every export, in GADGET-2's order: targets in walk order, the
     tasks of one target ascending (the `for(j = 0; j < NTask; j++) if(Exportflag[j])` loop)."""
     targets, tasks = np.nonzero(export_flags)
-    return targets.astype(np.int64), tasks.astype(np.int64)
+    return targets.astype(np.int64, copy=False), tasks.astype(np.int64, copy=False)
 
 
 def bunch_bounds(export_targets, n_targets, bunch_size, ntask):
@@ -309,11 +329,15 @@ def export_rounds(comm, export_flags, bunch_size, make_payload, evaluate_importe
             bunch_targets = bunch_tasks = np.zeros(0, np.int64)
         by_task = [bunch_targets[bunch_tasks == j] for j in range(size)]
         payload = make_payload(np.concatenate(by_task)) if bunch_targets.size else make_payload(bunch_targets)
-        split = np.cumsum([len(t) for t in by_task])[:-1]
-        imported = comm.alltoallv_records(np.split(payload, split), payload.dtype)
-        lengths = [len(x) for x in imported]
-        results = evaluate_imported(np.concatenate(imported)) if sum(lengths) else evaluate_imported(payload[:0])
-        returned = comm.alltoallv_records(np.split(results, np.cumsum(lengths)[:-1]), results.dtype)
+        # one record array per direction, no copies beyond MPI's buffers: every bunch array
+        # is gone before the next one is made
+        imported, lengths = comm.alltoallv_packed(payload, [len(t) for t in by_task])
+        payload = None
+        results = evaluate_imported(imported)
+        imported = None
+        returned, _ = comm.alltoallv_packed(results, lengths)
+        results = None
+        returned = np.split(returned, np.cumsum([len(t) for t in by_task])[:-1])
         for partner in order:
             if len(by_task[partner]):
                 add_result(by_task[partner], returned[partner])

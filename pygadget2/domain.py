@@ -681,15 +681,19 @@ def _swap(run, domain, keys, dest, partner, sphflag, send_count, recv_count):
     p_dtype = Particles.empty(1, cfg.FLOAT_DTYPE, cfg.ID_DTYPE, cfg).record_dtype()
     out_p = P.pack(sent, p_dtype)
     in_p = run.comm.sendrecv_records(out_p, partner, p_dtype)
-    moved = P.take(kept).concatenate(P.unpacked(in_p))
-    order = receive_order(kept.shape[0], n_gas, in_p.shape[0], sphflag)
-    new_keys = np.concatenate((keys[kept], peano.peano_keys(moved.pos[kept.shape[0]:], domain.corner, domain.fac)))
+    out_p = None
+    n_in = in_p.shape[0]
+    order = receive_order(kept.shape[0], n_gas, n_in, sphflag)
+    new_keys = np.concatenate((keys[kept], peano.peano_keys(np.ascontiguousarray(in_p["pos"]), domain.corner,
+                                                             domain.fac)))
     if sphflag:
         s_dtype = SphParticles.empty(1, cfg.FLOAT_DTYPE).record_dtype()
         in_s = run.comm.sendrecv_records(SphP.pack(sent, s_dtype), partner, s_dtype)
-        run.SphP = SphP.take(kept[:n_gas]).concatenate(SphP.unpacked(in_s))
-    moved.reorder(order)
-    run.P = moved
+        SphP.keep_and_append(kept[:n_gas], in_s)
+        in_s = None
+    P.keep_and_append(kept, in_p)  # in place, field by field (GADGET-2 moves the particles in place too)
+    in_p = None
+    P.reorder(order)
     new_keys = new_keys[order]
-    new_dest = np.concatenate((dest[kept], np.full(in_p.shape[0], run.comm.rank, np.int64)))[order]
+    new_dest = np.concatenate((dest[kept], np.full(n_in, run.comm.rank, np.int64)))[order]
     return new_keys, new_dest
