@@ -186,16 +186,8 @@ class MPIComm:
         records received from each rank, as a list in rank order."""
         dtype = np.dtype(template)
         send_counts = np.array([len(r) for r in per_rank], np.int64)
-        recv_counts = np.asarray(self._comm.alltoall(list(send_counts)), np.int64)
         send = np.concatenate([np.asarray(r, dtype) for r in per_rank]) if len(per_rank) else np.zeros(0, dtype)
-        out = np.empty(int(recv_counts.sum()), dtype)
-        from mpi4py import MPI
-
-        size = dtype.itemsize
-        sdispl = np.concatenate(([0], np.cumsum(send_counts)[:-1])) * size
-        rdispl = np.concatenate(([0], np.cumsum(recv_counts)[:-1])) * size
-        self._comm.Alltoallv([_as_bytes(send), send_counts * size, sdispl, MPI.BYTE],
-                             [_as_bytes(out), recv_counts * size, rdispl, MPI.BYTE])
+        out, recv_counts = self.alltoallv_packed(send, send_counts)
         return np.split(out, np.cumsum(recv_counts)[:-1])
 
     def alltoallv_packed(self, records, send_counts):
