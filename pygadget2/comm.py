@@ -325,8 +325,9 @@ def export_rounds(comm, export_flags, bunch_size, make_payload, evaluate_importe
         # is gone before the next one is made
         imported, lengths = comm.alltoallv_packed(payload, [len(t) for t in by_task])
         payload = None
-        results = evaluate_imported(imported)
+        box = [imported]
         imported = None
+        results = evaluate_imported(box.pop())  # the callee holds the only reference (may free it early)
         returned, _ = comm.alltoallv_packed(results, lengths)
         results = None
         returned = np.split(returned, np.cumsum([len(t) for t in by_task])[:-1])

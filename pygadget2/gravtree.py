@@ -217,9 +217,12 @@ def walk_with_exports(run, targets, want_pot, stats: GravityWalk):
         imported = forcetree.WalkTargets(np.ascontiguousarray(records["pos"]), np.ascontiguousarray(ttype),
                                          np.ascontiguousarray(records["soft"]),
                                          np.ascontiguousarray(records["old_acc"]))
+        n = records.shape[0]
+        records = ttype = None  # the received records go before the walk's results are made
         res = forcetree.walk(view, imported, params, flags._replace(mode=1), comm.size, fdt)
+        imported = None
         _check_cost(res.cost, flags)
-        out = np.zeros(records.shape[0], result_dtype(fdt))
+        out = np.zeros(n, result_dtype(fdt))
         out["acc"] = res.acc
         out["pot"] = res.pot
         out["ninteractions"] = res.cost + res.ewald_cost
