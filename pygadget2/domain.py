@@ -54,7 +54,7 @@ class DomainState:
     work: Any = None  # DomainWork per leaf
     count: Any = None  # DomainCount per leaf
     # the Peano-Hilbert keys of the local particles, in their order (used only within the
-    # decomposition that made them: not kept in restart files)
+    # decomposition that made them, None after it: not kept in restart files)
     keys: Any = field(default=None, metadata={"restart": "rebuilt"})
 
 
@@ -422,6 +422,7 @@ def domain_decomposition(run, force: bool = False) -> bool:
         box_wrap(run.P.pos, periodic_box(run))
     st.num_forces_since_last_domain_decomp = 0
     st.tree_reconstruct_flag = True
+    run.tree = None  # stale once the particles move (rebuilt before its next use): not held at the exchange peak
     if root:
         print("domain decomposition... ", flush=True)
     check_softenings(run)
@@ -430,11 +431,11 @@ def domain_decomposition(run, force: bool = False) -> bool:
     if root:
         print("domain decomposition done. ", flush=True)
     st.cpu["Domain"] += time.perf_counter() - t0
+    domain.keys = None  # (8 bytes per particle no later step needs)
     if run.cfg.PEANOHILBERT:
         t0 = time.perf_counter()
-        keys = peano.peano_hilbert_order(run, keys)
+        peano.peano_hilbert_order(run, keys)
         st.cpu["Peano"] += time.perf_counter() - t0
-    domain.keys = keys
     run.domain = domain
     return True
 
@@ -680,15 +681,19 @@ def _swap(run, domain, keys, dest, partner, sphflag, send_count, recv_count):
     p_dtype = Particles.empty(1, cfg.FLOAT_DTYPE, cfg.ID_DTYPE, cfg).record_dtype()
     out_p = P.pack(sent, p_dtype)
     in_p = run.comm.sendrecv_records(out_p, partner, p_dtype)
-    moved = P.take(kept).concatenate(P.unpacked(in_p))
-    order = receive_order(kept.shape[0], n_gas, in_p.shape[0], sphflag)
-    new_keys = np.concatenate((keys[kept], peano.peano_keys(moved.pos[kept.shape[0]:], domain.corner, domain.fac)))
+    out_p = None
+    n_in = in_p.shape[0]
+    order = receive_order(kept.shape[0], n_gas, n_in, sphflag)
+    new_keys = np.concatenate((keys[kept], peano.peano_keys(np.ascontiguousarray(in_p["pos"]), domain.corner,
+                                                             domain.fac)))
     if sphflag:
         s_dtype = SphParticles.empty(1, cfg.FLOAT_DTYPE).record_dtype()
         in_s = run.comm.sendrecv_records(SphP.pack(sent, s_dtype), partner, s_dtype)
-        run.SphP = SphP.take(kept[:n_gas]).concatenate(SphP.unpacked(in_s))
-    moved.reorder(order)
-    run.P = moved
+        SphP.keep_and_append(kept[:n_gas], in_s)
+        in_s = None
+    P.keep_and_append(kept, in_p)  # in place, field by field (GADGET-2 moves the particles in place too)
+    in_p = None
+    P.reorder(order)
     new_keys = new_keys[order]
-    new_dest = np.concatenate((dest[kept], np.full(in_p.shape[0], run.comm.rank, np.int64)))[order]
+    new_dest = np.concatenate((dest[kept], np.full(n_in, run.comm.rank, np.int64)))[order]
     return new_keys, new_dest
