@@ -101,9 +101,9 @@ def main(argv=None):
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        warm = case_copy(tmp / "warm", case, "0.015625")
-        pygadget2(warm, case, 2, 1)  # fills the kernel cache
         layouts = [(1, 1), (1, 2), (2, 1)] + ([(4, 1)] if args.four else [])
+        for ranks, threads in layouts:  # fill the kernel cache: one rank and several compile apart
+            pygadget2(case_copy(tmp / ("warm%dx%d" % (ranks, threads)), case, "0.015625"), case, ranks, threads)
         for ranks, threads in layouts:
             work = case_copy(tmp / ("py%dx%d" % (ranks, threads)), case, args.time_max)
             wall, rss = pygadget2(work, case, ranks, threads)
