@@ -145,8 +145,11 @@ class _Rows:
         (the particle exchange; the same rows as ``take(kept).concatenate(unpacked(records))``)."""
         names = [name for name in self.fields() if self._has_rows(getattr(self, name))]
         missing = [name for name in names if name not in records.dtype.names]
-        if missing:
+        if missing and self.n > 0:
             raise ValueError("particle records without the fields %s" % ", ".join(missing))
+        # an empty container cannot tell the fields of options that are off (no rows) from the
+        # others: those the records do not carry are the former and keep their empty arrays
+        names = [name for name in names if name in records.dtype.names]
         k = kept.shape[0]
         for name in names:
             array = getattr(self, name)

@@ -3,6 +3,7 @@
 import types
 
 import numpy as np
+import pytest
 
 from configs import full_config
 from pygadget2.allvars import OPTIONAL_FIELDS, Particles
@@ -27,3 +28,21 @@ def test_without_an_option_set_every_field_has_rows():
     P = Particles.empty(3)
     for name in OPTIONAL_FIELDS:
         assert getattr(P, name).shape[0] == 3
+
+
+def test_keep_and_append_fills_an_empty_rank_and_keeps_fields_of_options_off_empty():
+    """A rank that holds no particle yet (more ranks than particles) receives records: the
+    fields of options that are off are not in the records and keep no rows; on a rank with
+    particles a missing field is an error."""
+    cfg = full_config()  # PMGRID, FORCETEST, FLEXSTEPS, PSEUDOSYMMETRIC off
+    source = Particles.empty(3, cfg=cfg)
+    source.pos[:] = np.arange(9, dtype=np.float32).reshape(3, 3)
+    source.id[:] = [7, 8, 9]
+    records = source.pack(np.arange(3), Particles.empty(1, cfg=cfg).record_dtype())
+    empty = Particles.empty(0, cfg=cfg)
+    empty.keep_and_append(np.zeros(0, np.int64), records)
+    assert empty.n == 3 and empty.pos.tobytes() == source.pos.tobytes() and list(empty.id) == [7, 8, 9]
+    assert empty.grav_pm.shape[0] == 0
+    holder = Particles.empty(2)  # every field has rows: the records lack grav_pm
+    with pytest.raises(ValueError, match="grav_pm"):
+        holder.keep_and_append(np.arange(2), records)
