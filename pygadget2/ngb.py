@@ -74,7 +74,8 @@ def node_extent(nf, numnodes, out):
     (double), stored in FLOAT rounded outwards: the lower edge up, the upper edge down.  For a
     FLOAT v, `lower > v` and `upper < v` in double are then the same tests in FLOAT
     (a double d and its FLOAT neighbours f_lo <= d <= f_hi: no FLOAT lies strictly between), so
-    the walk tests its FLOAT search cube against FLOAT edges, twice the lanes per instruction."""
+    the walk compares its FLOAT search cube with FLOAT edges and keeps no double copy of either
+    (half the bytes per node; the walk's speed was the same, measured on gassphere at 1 thread)."""
     for k in range(numnodes):
         half = 0.5 * nf[k, LEN]
         for d in range(3):
