@@ -127,11 +127,12 @@ class _Rows:
                              for name, array in ((name, getattr(self, name)) for name in self.fields())})
 
     def reorder(self, order) -> None:
-        """Permute all arrays (used by the Peano-Hilbert sort)."""
+        """Permute all arrays (used by the Peano-Hilbert sort).  (np.take: for an (n, 3)
+        field 2-5x faster than fancy indexing, the same rows.)"""
         for name in self.fields():
             array = getattr(self, name)
             if self._has_rows(array):
-                setattr(self, name, array[order])
+                setattr(self, name, np.take(array, order, axis=0))
 
     def concatenate(self, other):
         """Rows of `self` followed by the rows of `other` (same field set)."""

@@ -20,8 +20,10 @@ ErrTolTheta lives in `run.state.err_tol_theta` (GADGET's `All.ErrTolTheta`) and 
 the first call with TypeOfOpeningCriterion 1; `init` sets it from the parameter file.
 """
 
+import math
 import time
 
+import numba
 import numpy as np
 
 from . import forcetree, rng
@@ -294,40 +296,49 @@ def tree_force_once(run):
     return ntot
 
 
-FINISH_CHUNK = 1 << 16  # targets per slice of the post-walk terms (bounds their double temporaries)
-
-
 def _finish_forces(run, targets, acc):
-    """Store the walk result and apply GADGET's post-walk steps in FLOAT, in its order (slice
-    by slice: elementwise, so the bits do not depend on the slicing)."""
-    for start in range(0, targets.shape[0], FINISH_CHUNK):
-        part = slice(start, start + FINISH_CHUNK)
-        _finish_forces_slice(run, targets[part], acc[part])
-
-
-def _finish_forces_slice(run, targets, acc):
+    """Store the walk result `acc` (FLOAT) of the particles `targets` and apply GADGET's
+    post-walk steps in its order and precision (one compiled pass, no temporaries)."""
     cfg = run.cfg
     P = run.P
-    fdt = P.grav_accel.dtype
+    p = run.params
     G = float(run.units.G)
     hubble = float(run.units.Hubble)
-    comoving = bool(run.params.ComovingIntegrationOn)
+    comoving = bool(p.ComovingIntegrationOn)
     vacuum = not cfg.PERIODIC and not cfg.PMGRID
-    ga = acc.astype(fdt)
-    pos = P.pos[targets].astype(np.float64)
-    if vacuum and comoving:
-        fac = 0.5 * hubble * hubble * float(run.params.Omega0) / G
-        ga = (ga.astype(np.float64) + fac * pos).astype(fdt)
-    a = ga.astype(np.float64)
-    if cfg.PMGRID:
-        a = a + P.grav_pm[targets].astype(np.float64) / G
-    P.old_acc[targets] = np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1] + a[:, 2] * a[:, 2]).astype(P.old_acc.dtype)
-    ga = (ga.astype(np.float64) * G).astype(fdt)
-    if vacuum and not comoving:
-        fac = float(run.params.OmegaLambda) * hubble * hubble
-        if fac != 0:
-            ga = (ga.astype(np.float64) + fac * pos).astype(fdt)
-    P.grav_accel[targets] = ga
+    fac_comoving = 0.5 * hubble * hubble * float(p.Omega0) / G
+    fac_lambda = float(p.OmegaLambda) * hubble * hubble
+    finish_forces_kernel(np.asarray(targets), acc, P.pos, P.grav_pm, P.grav_accel, P.old_acc, G,
+                         vacuum and comoving, fac_comoving, vacuum and not comoving, fac_lambda,
+                         bool(cfg.PMGRID))
+
+
+@numba.njit(cache=True)
+def finish_forces_kernel(targets, acc, pos, grav_pm, grav_accel, old_acc, G, comoving_term, fac_comoving,
+                         lambda_term, fac_lambda, use_pm):
+    """For each target i = targets[k], gravtree.c's loops after the walk, elementwise:
+    GravAccel = acc[k] (+ fac_comoving·Pos if `comoving_term`: comoving vacuum boundaries);
+    OldAcc = |GravAccel (+ GravPM/G)| in double; GravAccel *= G; (+ fac_lambda·Pos if
+    `lambda_term`: vacuum energy in physical coordinates, added even when it is zero, as C
+    does).  Every FLOAT result is stored (rounded) before its next use, as C does."""
+    for k in range(targets.shape[0]):
+        i = targets[k]
+        for d in range(3):
+            grav_accel[i, d] = acc[k, d]
+            if comoving_term:
+                grav_accel[i, d] = np.float64(grav_accel[i, d]) + fac_comoving * np.float64(pos[i, d])
+        ax = np.float64(grav_accel[i, 0])
+        ay = np.float64(grav_accel[i, 1])
+        az = np.float64(grav_accel[i, 2])
+        if use_pm:
+            ax = ax + np.float64(grav_pm[i, 0]) / G
+            ay = ay + np.float64(grav_pm[i, 1]) / G
+            az = az + np.float64(grav_pm[i, 2]) / G
+        old_acc[i] = math.sqrt(ax * ax + ay * ay + az * az)
+        for d in range(3):
+            grav_accel[i, d] = np.float64(grav_accel[i, d]) * G
+            if lambda_term:
+                grav_accel[i, d] = np.float64(grav_accel[i, d]) + fac_lambda * np.float64(pos[i, d])
 
 
 def _write_timings(run, ntot, stats: GravityWalk):

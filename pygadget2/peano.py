@@ -84,16 +84,42 @@ def _state_tables():
 _DIGIT, _NEXT = _state_tables()
 
 
+def _pair_table(digit, nxt):
+    """The automaton two levels at a time: for the 2-bit groups (px, py, pz) of x, y, z at
+    levels (l, l-1), entry `64·state + 16·px + 4·py + pz` holds the two key digits (6 bits)
+    and, above them, the state after both levels (half the dependent lookups per key)."""
+    table = np.zeros(48 * 64, np.int32)
+    for state in range(48):
+        for px in range(4):
+            for py in range(4):
+                for pz in range(4):
+                    b1 = 4 * (px >> 1) + 2 * (py >> 1) + (pz >> 1)
+                    b0 = 4 * (px & 1) + 2 * (py & 1) + (pz & 1)
+                    i1 = 8 * state + b1
+                    i0 = 8 * int(nxt[i1]) + b0
+                    digits = (int(digit[i1]) << 3) | int(digit[i0])
+                    table[64 * state + 16 * px + 4 * py + pz] = digits | (int(nxt[i0]) << 6)
+    return table
+
+
+_PAIRS = _pair_table(_DIGIT, _NEXT)
+
+
 @numba.njit(cache=True, nogil=True)
 def peano_hilbert_key(x, y, z, bits):
     """Key of the cell (x, y, z) (ints in [0, 2^bits)) on the Peano-Hilbert curve."""
     key = np.int64(0)
     state = 0
-    for level in range(bits - 1, -1, -1):
-        b = (((x >> level) & 1) << 2) | (((y >> level) & 1) << 1) | ((z >> level) & 1)
-        i = 8 * state + b
+    level = bits - 1
+    while level >= 1:  # two levels per lookup
+        shift = level - 1
+        e = _PAIRS[64 * state + (((x >> shift) & 3) << 4) + (((y >> shift) & 3) << 2) + ((z >> shift) & 3)]
+        key = (key << 6) | (e & 63)
+        state = e >> 6
+        level -= 2
+    if level == 0:
+        i = 8 * state + ((x & 1) << 2) + ((y & 1) << 1) + (z & 1)
         key = (key << 3) | _DIGIT[i]
-        state = _NEXT[i]
     return key
 
 
@@ -125,13 +151,13 @@ def cell_index(pos_k, corner_k, fac):
     return np.int64((np.float64(pos_k) - corner_k) * fac)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, parallel=True)
 def peano_keys(pos, corner, fac):
     """54-bit keys (int64) of the positions `pos` (n,3) on the cube with lower corner `corner`
     and `fac = 2^18 / DomainLen`."""
     n = pos.shape[0]
     keys = np.empty(n, np.int64)
-    for i in range(n):
+    for i in numba.prange(n):
         keys[i] = peano_hilbert_key(cell_index(pos[i, 0], corner[0], fac),
                                     cell_index(pos[i, 1], corner[1], fac),
                                     cell_index(pos[i, 2], corner[2], fac), BITS_PER_DIMENSION)

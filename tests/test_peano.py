@@ -84,3 +84,24 @@ def test_state_automaton_equals_peano_c_loop():
                 for z in range(n):
                     assert peano.peano_hilbert_key(x, y, z, bits) == \
                         peano.peano_hilbert_key_reference(x, y, z, bits)
+
+
+def test_two_level_lookup_equals_peano_c_loop_for_odd_and_even_bits():
+    # the key kernel takes two levels per lookup (and one for an odd last level)
+    rng = np.random.default_rng(11)
+    for bits in (1, 2, 5, 18):
+        cells = rng.integers(0, 1 << bits, size=(300, 3))
+        for x, y, z in cells:
+            assert peano.peano_hilbert_key(int(x), int(y), int(z), bits) == \
+                peano.peano_hilbert_key_reference(int(x), int(y), int(z), bits)
+
+
+def test_parallel_peano_keys_equal_the_scalar_key_of_each_cell():
+    rng = np.random.default_rng(3)
+    pos = rng.random((5000, 3)).astype(np.float32)
+    corner = np.array([-0.01, -0.02, 0.0])
+    fac = float(1 << 18) / 1.05
+    keys = peano.peano_keys(pos, corner, fac)
+    cells = ((pos.astype(np.float64) - corner) * fac).astype(np.int64)
+    expected = [peano.peano_hilbert_key_reference(int(x), int(y), int(z), 18) for x, y, z in cells]
+    assert keys.tolist() == expected
