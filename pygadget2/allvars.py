@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, NamedTuple, Optional
 
+import numba
 import numpy as np
 
 # --- constants of allvars.h (spec algorithms.md §1) -------------------------------------
@@ -111,6 +112,38 @@ _VECTOR_FIELDS = {"pos", "vel", "grav_accel", "grav_pm", "grav_accel_direct",
                   "hydro_accel", "vel_pred", "rot"}
 
 
+PARALLEL_GATHER_MIN = 1 << 13  # rows below which a threaded gather does not pay
+
+
+def permuted_rows(array, order):
+    """`array[order]` (rows; `order` an int64 permutation): a threaded gather for 1-d and
+    contiguous 2-d arrays of many rows, else np.take (for an (n, 3) field 2-5x faster than
+    fancy indexing).  The same rows either way."""
+    if order.shape[0] >= PARALLEL_GATHER_MIN and array.ndim in (1, 2) and array.flags.c_contiguous:
+        out = np.empty((order.shape[0],) + array.shape[1:], array.dtype)
+        if array.ndim == 1:
+            _gather_1d(array, order, out)
+        else:
+            _gather_2d(array, order, out)
+        return out
+    return np.take(array, order, axis=0)
+
+
+@numba.njit(cache=True, parallel=True)
+def _gather_1d(array, order, out):
+    for k in numba.prange(order.shape[0]):
+        out[k] = array[order[k]]
+
+
+@numba.njit(cache=True, parallel=True)
+def _gather_2d(array, order, out):
+    ncol = array.shape[1]
+    for k in numba.prange(order.shape[0]):
+        i = order[k]
+        for c in range(ncol):
+            out[k, c] = array[i, c]
+
+
 class _Rows:
     """Row operations shared by the particle containers: every field is an array whose first
     axis is the particle index (fields of options that are off have no rows and stay so)."""
@@ -127,12 +160,11 @@ class _Rows:
                              for name, array in ((name, getattr(self, name)) for name in self.fields())})
 
     def reorder(self, order) -> None:
-        """Permute all arrays (used by the Peano-Hilbert sort).  (np.take: for an (n, 3)
-        field 2-5x faster than fancy indexing, the same rows.)"""
+        """Permute all arrays (used by the Peano-Hilbert sort)."""
         for name in self.fields():
             array = getattr(self, name)
             if self._has_rows(array):
-                setattr(self, name, np.take(array, order, axis=0))
+                setattr(self, name, permuted_rows(array, order))
 
     def concatenate(self, other):
         """Rows of `self` followed by the rows of `other` (same field set)."""

@@ -27,7 +27,7 @@ from .allvars import (BITS_PER_DIMENSION, MAX_REAL_NUMBER, MAXTOPNODES, PEANOCEL
                       TOPNODEFACTOR, Particles, SphParticles)
 from .endrun import EndRun
 from .logs import c_g, d09
-from .peano import daughter_shifts, leaf_of_key_shift, log2_exact
+from .peano import daughter_shifts, leaf_of_key_shift
 
 
 @dataclass
@@ -106,6 +106,9 @@ def topsplit(item_keys, item_counts, threshold, maxtopnodes, root_count):
     pstart[0] = 0
     blocks[0] = item_keys.shape[0]
     ntop = 1
+    prefix = np.zeros(item_keys.shape[0] + 1, np.int64)  # prefix[k]: the counts of items < k
+    for p in range(item_keys.shape[0]):
+        prefix[p + 1] = prefix[p] + item_counts[p]
     stack = np.empty(8 * 64 + 8, np.int64)
     stack[0] = 0
     nstack = 1
@@ -135,17 +138,16 @@ def topsplit(item_keys, item_counts, threshold, maxtopnodes, root_count):
             startkey[sub] = startkey[node] + i * sub_size
             pstart[sub] = pstart[node]
         ntop += 8
-        s = log2_exact(sub_size)
-        for p in range(pstart[node], pstart[node] + blocks[node]):
-            if s >= 0:
-                b = (item_keys[p] - startkey[node]) >> s
-            else:
-                b = (item_keys[p] - startkey[node]) // sub_size
-            sub = daughter[node] + b
-            if blocks[sub] == 0:
-                pstart[sub] = p
-            count[sub] += item_counts[p]
-            blocks[sub] += 1
+        # the items are sorted: each daughter's items are the run between two binary searches
+        lo = pstart[node]
+        end = pstart[node] + blocks[node]
+        for i in range(8):
+            sub = daughter[node] + i
+            hi = end if i == 7 else lo + np.searchsorted(item_keys[lo:end], startkey[sub] + sub_size)
+            pstart[sub] = lo
+            blocks[sub] = hi - lo
+            count[sub] = prefix[hi] - prefix[lo]
+            lo = hi
         for i in range(7, -1, -1):
             sub = daughter[node] + i
             if count[sub] > threshold:

@@ -91,9 +91,10 @@ def prepare_process() -> None:
     # numba's OpenMP threads would otherwise spin between the parallel kernels and take the
     # CPU from the serial parts of the step (on a busy machine the run is several times slower)
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    from .system import pin_malloc_mmap_threshold
+    from .system import disable_numpy_hugepages, pin_malloc_mmap_threshold
 
     pin_malloc_mmap_threshold()
+    disable_numpy_hugepages()
 
 
 def _start(comm, flags, args) -> int:

@@ -231,7 +231,7 @@ def peano_order_permutation(keys, n_gas):
 
 def peano_hilbert_order(run, keys):
     """GADGET's `peano_hilbert_order()` for the Run: permute `run.P` (and `run.SphP`) into
-    ascending key order per block; returns the keys in the new order."""
+    ascending key order per block."""
     root = run.comm.rank == 0
     if root:
         print("begin Peano-Hilbert order...", flush=True)
@@ -241,4 +241,3 @@ def peano_hilbert_order(run, keys):
         run.SphP.reorder(order[:run.n_gas])
     if root:
         print("Peano-Hilbert done.", flush=True)
-    return np.asarray(keys)[order]

@@ -39,3 +39,23 @@ def pin_malloc_mmap_threshold(nbytes: int = 128 * 1024) -> bool:
         return bool(libc.mallopt(M_MMAP_THRESHOLD, int(nbytes)))
     except (OSError, AttributeError):
         return False
+
+
+def disable_numpy_hugepages() -> bool:
+    """Stop numpy from asking for transparent huge pages for its large arrays
+    (`madvise(MADV_HUGEPAGE)`; numpy's switch NUMPY_MADVISE_HUGEPAGE=0, which is read only when
+    numpy is imported).  Where the kernel's THP defrag setting is `madvise`, each first touch
+    of such a page compacts memory synchronously: the fresh 16-34 MB FFT meshes and their
+    dtype casts of a PM step then took 0.2 s more per step (lcdm_gas to a = 0.25: PM 23.8 s
+    against 10.9 s without, 52.5 s against 39.8 s the whole run, and 23 s against 10 s system
+    time).  Returns True if the switch was found (numpy >= 1.20)."""
+    import importlib
+
+    for module in ("numpy._core.multiarray", "numpy.core.multiarray"):
+        try:
+            setter = importlib.import_module(module)._set_madvise_hugepage
+        except (ImportError, AttributeError):
+            continue
+        setter(False)
+        return True
+    return False

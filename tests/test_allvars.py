@@ -46,3 +46,18 @@ def test_keep_and_append_fills_an_empty_rank_and_keeps_fields_of_options_off_emp
     holder = Particles.empty(2)  # every field has rows: the records lack grav_pm
     with pytest.raises(ValueError, match="grav_pm"):
         holder.keep_and_append(np.arange(2), records)
+
+
+def test_permuted_rows_threaded_gather_equals_fancy_indexing():
+    from pygadget2.allvars import PARALLEL_GATHER_MIN, permuted_rows
+
+    rng = np.random.default_rng(5)
+    n = PARALLEL_GATHER_MIN + 17
+    order = rng.permutation(n).astype(np.int64)
+    for array in (rng.random((n, 3)).astype(np.float32), rng.integers(0, 2**40, n).astype(np.uint64),
+                  rng.random(n), np.arange(n, dtype=np.int32)):
+        out = permuted_rows(array, order)
+        assert out.dtype == array.dtype and out.shape == array.shape
+        assert np.array_equal(out, array[order])
+    small = np.arange(10.0)
+    assert np.array_equal(permuted_rows(small, np.arange(10)[::-1].copy()), small[::-1])

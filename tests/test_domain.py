@@ -130,3 +130,50 @@ def test_topsplit_grows_past_its_first_allocation():
     assert np.all(count[leaves] <= 2)
     # the same split with room for one node less runs out of top nodes
     assert domain.topsplit(keys, counts, 2, ntop - 1, keys.shape[0])[4] == -1
+
+
+def _topsplit_by_items(item_keys, item_counts, threshold, root_count):
+    """domain_topsplit as GADGET-2 writes it: every item of a split node goes to the daughter
+    its key falls in (plain Python, depth first, daughters pushed 7..0)."""
+    from pygadget2.allvars import PEANOCELLS
+
+    nodes = [dict(size=PEANOCELLS, start=0, count=root_count, items=list(range(len(item_keys))), daughter=-1)]
+    stack = [0]
+    while stack:
+        no = stack.pop()
+        node = nodes[no]
+        if node["size"] < 8:
+            continue
+        node["daughter"] = len(nodes)
+        sub_size = node["size"] // 8
+        subs = [dict(size=sub_size, start=node["start"] + i * sub_size, count=0, items=[], daughter=-1)
+                for i in range(8)]
+        for p in node["items"]:
+            b = (int(item_keys[p]) - node["start"]) // sub_size
+            subs[b]["items"].append(p)
+            subs[b]["count"] += int(item_counts[p])
+        nodes.extend(subs)
+        for i in range(7, -1, -1):
+            if subs[i]["count"] > threshold:
+                stack.append(node["daughter"] + i)
+    return nodes
+
+
+def test_topsplit_daughter_runs_equal_the_per_item_split():
+    rng = np.random.default_rng(2)
+    from pygadget2.allvars import PEANOCELLS
+
+    clustered = np.concatenate([rng.integers(0, PEANOCELLS, 300),
+                                rng.integers(PEANOCELLS // 3, PEANOCELLS // 3 + 5000, 400)])
+    for keys, counts, threshold in ((np.sort(clustered), np.ones(700, np.int64), 20.0),
+                                    (np.sort(rng.integers(0, PEANOCELLS, 200)), rng.integers(1, 50, 200), 300.0)):
+        keys = keys.astype(np.int64)
+        counts = counts.astype(np.int64)
+        daughter, size, startkey, count, ntop = domain.topsplit(keys, counts, threshold, 200000,
+                                                                int(counts.sum()))
+        expected = _topsplit_by_items(keys, counts, threshold, int(counts.sum()))
+        assert ntop == len(expected) > 9
+        assert daughter.tolist() == [n["daughter"] for n in expected]
+        assert size.tolist() == [n["size"] for n in expected]
+        assert startkey.tolist() == [n["start"] for n in expected]
+        assert count.tolist() == [n["count"] for n in expected]

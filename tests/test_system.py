@@ -1,4 +1,5 @@
-"""system.py: the pinned glibc mmap threshold gives freed large arrays back to the system."""
+"""system.py: the pinned glibc mmap threshold gives freed large arrays back to the system;
+numpy's huge-page advice is off in a pygadget2 process."""
 
 import subprocess
 import sys
@@ -33,3 +34,18 @@ def test_freed_large_arrays_leave_resident_memory_only_without_the_pin():
 
     assert growth("pin") < 4000
     assert growth("adaptive") > 12000  # glibc's default: the freed 16 MB stays resident
+
+
+HUGEPAGE_PROBE = """
+from numpy._core import multiarray
+from pygadget2.main import prepare_process
+multiarray._set_madvise_hugepage(True)  # on, whatever numpy started with
+prepare_process()
+print(multiarray._set_madvise_hugepage(False))  # the previous value: off after prepare_process
+"""
+
+
+def test_prepare_process_turns_numpy_hugepage_advice_off():
+    pytest.importorskip("numpy._core.multiarray")
+    out = subprocess.run([sys.executable, "-c", HUGEPAGE_PROBE], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
