@@ -2,9 +2,10 @@
 (spec: algorithms.md §11).
 
 * :func:`peano_hilbert_key` – the 3·bits-bit key of an integer cell triplet, with the
-  rotation/sense tables of `peano.c` (a numba kernel, scalar);
+  rotation/sense tables of `peano.c` folded into an automaton read two levels per lookup (a
+  numba kernel, scalar; tested against peano.c's level-by-level loop);
 * :func:`peano_keys` – the keys of all particles on the domain cube (18 bits per dimension),
-  cell index `(int)((x - corner) * DomainFac)` with C truncation;
+  cell index `(int)((x - corner) * DomainFac)` with C truncation (threaded over particles);
 * :func:`leaf_of_key` / :func:`leaf_of_key_shift` – the top-level leaf that holds a key
   (the `while(TopNodes[no].Daughter >= 0)` descents of `domain.c` and `forcetree.c`; the
   shift form divides by powers of two as shifts);
