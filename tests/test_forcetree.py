@@ -456,3 +456,52 @@ def test_too_few_tree_nodes_are_grown_to_the_same_tree(shared_dir, capsys):
     a0, _p0, c0 = tree_walk(roomy, targets, 0.0)
     assert a1.tobytes() == a0.tobytes() and c1.tobytes() == c0.tobytes()
     assert tight.P.grav_cost.tobytes() == roomy.P.grav_cost.tobytes()
+
+
+def test_one_pass_advance_equals_steps_then_kicks_then_node_kicks(shared_dir):
+    """timestep.advance_particles (new step, kick and tree-node kick per particle, as
+    timestep.c's loop) gives the bits of the three separate passes."""
+    from pygadget2 import timestep
+    from pygadget2.allvars import SphParticles
+    from pygadget2.driftfac import Timeline
+
+    pos = np.random.default_rng(12).normal(0, 2.0, (400, 3))
+    runs = [small_run(shared_dir, pos) for _ in range(2)]
+    rng = np.random.default_rng(13)
+    acc = rng.normal(0, 30.0, (400, 3)).astype(np.float32)
+    ends = np.where(rng.random(400) < 0.6, 2048, 4096).astype(np.int32)
+    for run in runs:
+        run.P.grav_accel[:] = acc
+        run.P.vel[:] = np.float32(0.25)
+        run.P.ti_begstep[:] = 0
+        run.P.ti_endstep[:] = ends
+    soft = np.array([0, 0.05, 0, 0, 0, 0])
+    config = timestep.StepConfig(
+        err_tol_int=0.025, courant_fac=0.15, max_size=0.01, min_size=0.0, dt_displacement=0.01,
+        interval=1.0 / (1 << 28), time=0.0, ti_current=2048, present_min_step=1, present_max_step=1,
+        fac1=1.0, fac2=1.0, fac3=1.0, hubble_a=1.0, atime=1.0, comoving=False, use_pm=False,
+        adaptive_gas_soft=False, nostop=False, synchronization=True, flexsteps=False,
+        pseudosymmetric=False)
+    table = np.zeros(1)
+    kick = timestep.KickConfig(timeline=Timeline(False, 1.0 / (1 << 28), table, table, table, 0.0, 1.0),
+                               dt_gravkick_b=0.0, min_egy_spec=0.0, gamma_minus1=2.0 / 3, a3inv=1.0,
+                               use_pm=False)
+    sph = SphParticles.empty(0).arrays()
+    separate, fused = runs
+    P = separate.P
+    active = np.flatnonzero(P.ti_endstep == 2048).astype(np.int64)
+    steps = np.zeros(active.size, np.int32)
+    assert timestep.assign_new_steps(active, P.arrays(), P.id, sph, soft, timestep._NO_TABLE, config,
+                                     steps, np.zeros(5))[0] == 0
+    dv = np.zeros((active.size, 3), np.float32)
+    timestep.kick_particles(active, steps, P.arrays(), sph, kick, dv)
+    forcetree.kick_nodes(separate.tree, active, dv, P.mass)
+    Q = fused.P
+    nodes = forcetree.node_kick_arrays(fused.tree, np.float32)
+    assert timestep.advance_particles(Q.arrays(), Q.id, sph, soft, timestep._NO_TABLE, config, kick,
+                                      nodes, True, np.zeros(5))[0] == 0
+    assert 100 < active.size < 400
+    for name in ("vel", "ti_begstep", "ti_endstep"):
+        assert getattr(P, name).tobytes() == getattr(Q, name).tobytes(), name
+    assert np.any(separate.tree.vs != 0)
+    assert separate.tree.vs.tobytes() == fused.tree.vs.tobytes()
