@@ -1210,28 +1210,12 @@ def kick_nodes_kernel(npart, nf, ni, vs, father_p, idx, dv, mass):
     for q in range(idx.shape[0]):
         if idx[q] >= father_p.shape[0]:  # not in this tree (init's tree of the gas alone)
             continue
-        kick_ancestors(npart, nf, ni, vs, father_p[idx[q]], dv[q, 0], dv[q, 1], dv[q, 2], mass[q])
-
-
-def node_kick_arrays(tree, fdt):
-    """(npart, nf, ni, vs, father_p) of `tree` for :func:`kick_ancestors`' callers; without a
-    tree, empty arrays of the same types (the kernel is compiled once either way)."""
-    if tree is not None:
-        return (tree.npart, tree.nf, tree.ni, tree.vs, tree.father_p)
-    _nb, _nbi, nf, ni = _node_arrays(1, fdt)
-    return (0, nf, ni, np.zeros((0, 3), fdt), np.zeros(0, np.int32))
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
-def kick_ancestors(npart, nf, ni, vs, no, dv0, dv1, dv2, mass):
-    """`vs += dv·m/M_node` for node `no` and its ancestors, in FLOAT arithmetic (dv, m FLOAT
-    scalars; inlined into its callers, which pass the node arrays)."""
-    while no >= 0:
-        t = no - npart
-        vs[t, 0] = vs[t, 0] + dv0 * mass / nf[t, MASS]
-        vs[t, 1] = vs[t, 1] + dv1 * mass / nf[t, MASS]
-        vs[t, 2] = vs[t, 2] + dv2 * mass / nf[t, MASS]
-        no = ni[t, FATHER]
+        no = father_p[idx[q]]
+        while no >= 0:
+            t = no - npart
+            for j in range(3):
+                vs[t, j] = vs[t, j] + dv[q, j] * mass[q] / nf[t, MASS]  # FLOAT arithmetic, as in C
+            no = ni[t, FATHER]
 
 
 def kick_nodes(tree, idx, dv, mass):

@@ -23,7 +23,6 @@ from typing import NamedTuple
 from .allvars import RNDTABLE, TIMEBASE, gamma_of
 from .driftfac import Timeline, timeline_factor, timeline_of
 from .endrun import EndRun
-from .forcetree import kick_ancestors
 from .logs import c_div, c_g, c_int32, print_root
 from .rng import random_table, rnd_index
 
@@ -293,67 +292,57 @@ def assign_new_steps(active, p, ids, s, softening_table, rnd_table, c, out_steps
     Returns (status, index of the failing particle); `diag` then holds (dt, dt_courant, ac,
     dt0, ti_step) for the message.  out_steps[k] is the step of active[k].
     """
+    ptype_a, ga, gpm = p.type, p.grav_accel, p.grav_pm
+    ti_end, ti_beg, aphys_old, flex_grp = p.ti_endstep, p.ti_begstep, p.aphys_old, p.flex_step_grp
+    hyd, hsml_a, maxsig_a = s.hydro_accel, s.hsml, s.max_signal_vel
     for k in range(active.shape[0]):
         i = active[k]
-        status, ti_step = _new_step_of(i, p, ids, s, softening_table, rnd_table, c, diag)
+        ptype = ptype_a[i]
+        is_gas = ptype == 0
+        ax = c.fac1 * ga[i, 0]
+        ay = c.fac1 * ga[i, 1]
+        az = c.fac1 * ga[i, 2]
+        if c.use_pm:
+            ax += c.fac1 * gpm[i, 0]
+            ay += c.fac1 * gpm[i, 1]
+            az += c.fac1 * gpm[i, 2]
+        hsml = 0.0
+        maxsig = 0.0
+        if is_gas:
+            ax += c.fac2 * hyd[i, 0]
+            ay += c.fac2 * hyd[i, 1]
+            az += c.fac2 * hyd[i, 2]
+            hsml = hsml_a[i]
+            maxsig = maxsig_a[i]
+        aphys = math.sqrt(ax * ax + ay * ay + az * az)
+        eps = softening_table[ptype]
+        ti_step, status, dt, dtc, ac, dt0 = _timestep_of(aphys, is_gas, eps, hsml, maxsig, c)
         if status != _OK:
+            diag[0], diag[1], diag[2], diag[3], diag[4] = dt, dtc, ac, dt0, ti_step
             return status, i
+        ti_step = _power_of_two_floor(ti_step)
+        old_step = ti_end[i] - ti_beg[i]
+        if c.flexsteps:
+            ti_grp = flex_grp[i] % c.present_max_step
+            ti_grp = (ti_grp // c.present_min_step) * c.present_min_step
+            ti_step = ((ti_end[i] + ti_grp + ti_step) // ti_step) * ti_step - (ti_end[i] + ti_grp)
+        else:
+            if c.pseudosymmetric and not is_gas:
+                if ti_end[i] > ti_beg[i]:
+                    pid = np.int64(ids[i])  # (numba: uint64 + int gives a float)
+                    ti_step = _pseudosymmetric_step(ti_step, aphys, aphys_old[i], old_step, eps,
+                                                    rnd_table[rnd_index(pid)],
+                                                    rnd_table[rnd_index(pid + 1)], hsml, maxsig, c)
+                aphys_old[i] = aphys
+            if c.synchronization:
+                if ti_step > old_step and ((1 << 28) - ti_end[i]) % ti_step > 0:
+                    ti_step = old_step
+        if c.ti_current == (1 << 28):
+            ti_step = 0
+        if (1 << 28) - c.ti_current < ti_step:
+            ti_step = (1 << 28) - c.ti_current
         out_steps[k] = ti_step
     return _OK, -1
-
-
-@njit(cache=True, inline="always")
-def _new_step_of(i, p, ids, s, softening_table, rnd_table, c, diag):
-    """The new step of particle i (get_timestep, the power-of-two floor, FLEXSTEPS /
-    PSEUDOSYMMETRIC / SYNCHRONIZATION, the end of the timeline): (status, ti_step); `diag` is
-    filled when status is not _OK.  (Inlined: it takes the bundles.)"""
-    ptype = p.type[i]
-    is_gas = ptype == 0
-    ti_end = p.ti_endstep
-    ti_beg = p.ti_begstep
-    ax = c.fac1 * p.grav_accel[i, 0]
-    ay = c.fac1 * p.grav_accel[i, 1]
-    az = c.fac1 * p.grav_accel[i, 2]
-    if c.use_pm:
-        ax += c.fac1 * p.grav_pm[i, 0]
-        ay += c.fac1 * p.grav_pm[i, 1]
-        az += c.fac1 * p.grav_pm[i, 2]
-    hsml = 0.0
-    maxsig = 0.0
-    if is_gas:
-        ax += c.fac2 * s.hydro_accel[i, 0]
-        ay += c.fac2 * s.hydro_accel[i, 1]
-        az += c.fac2 * s.hydro_accel[i, 2]
-        hsml = s.hsml[i]
-        maxsig = s.max_signal_vel[i]
-    aphys = math.sqrt(ax * ax + ay * ay + az * az)
-    eps = softening_table[ptype]
-    ti_step, status, dt, dtc, ac, dt0 = _timestep_of(aphys, is_gas, eps, hsml, maxsig, c)
-    if status != _OK:
-        diag[0], diag[1], diag[2], diag[3], diag[4] = dt, dtc, ac, dt0, ti_step
-        return status, 0
-    ti_step = _power_of_two_floor(ti_step)
-    old_step = ti_end[i] - ti_beg[i]
-    if c.flexsteps:
-        ti_grp = p.flex_step_grp[i] % c.present_max_step
-        ti_grp = (ti_grp // c.present_min_step) * c.present_min_step
-        ti_step = ((ti_end[i] + ti_grp + ti_step) // ti_step) * ti_step - (ti_end[i] + ti_grp)
-    else:
-        if c.pseudosymmetric and not is_gas:
-            if ti_end[i] > ti_beg[i]:
-                pid = np.int64(ids[i])  # (numba: uint64 + int gives a float)
-                ti_step = _pseudosymmetric_step(ti_step, aphys, p.aphys_old[i], old_step, eps,
-                                                rnd_table[rnd_index(pid)],
-                                                rnd_table[rnd_index(pid + 1)], hsml, maxsig, c)
-            p.aphys_old[i] = aphys
-        if c.synchronization:
-            if ti_step > old_step and ((1 << 28) - ti_end[i]) % ti_step > 0:
-                ti_step = old_step
-    if c.ti_current == (1 << 28):
-        ti_step = 0
-    if (1 << 28) - c.ti_current < ti_step:
-        ti_step = (1 << 28) - c.ti_current
-    return _OK, ti_step
 
 
 @njit(cache=True)
@@ -396,77 +385,51 @@ def kick_particles(active, steps, p, s, k, dv_out):
     divisions); dv_out[q] (FLOAT) receives the velocity change used for the dynamic tree
     update, and the FLOAT `dv` is what is added to the FLOAT velocity, as in GADGET-2.
     """
-    for q in range(active.shape[0]):
-        _kick_one(active[q], steps[q], p, s, k, dv_out, q)
-
-
-@njit(cache=True, inline="always")
-def _kick_one(i, ti_step, p, s, k, dv_out, q):
-    """The new step `ti_step` and the kick of particle i; its FLOAT velocity change goes to
-    dv_out[q].  (Inlined: it takes the bundles.)"""
     tl = k.timeline
     comoving, interval, lb, lm = tl.comoving, tl.interval, tl.log_time_begin, tl.log_time_max
     gk, hk = tl.gravkick, tl.hydrokick
-    ti_beg, ti_end, vel, ga = p.ti_begstep, p.ti_endstep, p.vel, p.grav_accel
-    tstart = (ti_beg[i] + ti_end[i]) // 2
-    tend = ti_end[i] + ti_step // 2
-    if comoving:  # (the table helper takes an array: not called for Newtonian runs)
-        dt_gravkick = timeline_factor(True, gk, lb, lm, interval, tstart, tend)
-    else:
-        dt_gravkick = (tend - tstart) * interval
-    ti_beg[i] = ti_end[i]
-    ti_end[i] = ti_beg[i] + ti_step
-    for d in range(3):
-        dv_out[q, d] = ga[i, d] * dt_gravkick
-        vel[i, d] = vel[i, d] + dv_out[q, d]
-    if p.type[i] != 0:
-        return
+    ti_beg, ti_end, vel, ga, ptype = p.ti_begstep, p.ti_endstep, p.vel, p.grav_accel, p.type
     hyd, vel_pred, gpm = s.hydro_accel, s.vel_pred, p.grav_pm
     entropy, dt_entropy, density = s.entropy, s.dt_entropy, s.density
-    dt_hydrokick = timeline_factor(comoving, hk, lb, lm, interval, tstart, tend)
-    dt_gravkick2 = timeline_factor(comoving, gk, lb, lm, interval, ti_beg[i], tend)
-    dt_hydrokick2 = timeline_factor(comoving, hk, lb, lm, interval, ti_beg[i], tend)
-    for d in range(3):
-        dv_out[q, d] = dv_out[q, d] + hyd[i, d] * dt_hydrokick
-        vel[i, d] = vel[i, d] + hyd[i, d] * dt_hydrokick
-        vel_pred[i, d] = vel[i, d] - dt_gravkick2 * ga[i, d] - dt_hydrokick2 * hyd[i, d]
-        if k.use_pm:
-            vel_pred[i, d] = vel_pred[i, d] + gpm[i, d] * k.dt_gravkick_b
-    # entropy: stored as FLOAT at every step (array stores round, as GADGET-2's struct does)
-    dt_entr = (tend - tstart) * interval
-    if dt_entropy[i] * dt_entr > -0.5 * entropy[i]:
-        entropy[i] = entropy[i] + dt_entropy[i] * dt_entr
-    else:
-        entropy[i] = entropy[i] * 0.5
-    if k.min_egy_spec != 0:
-        minentropy = k.min_egy_spec * k.gamma_minus1 / math.pow(density[i] * k.a3inv, k.gamma_minus1)
-        if entropy[i] < minentropy:
-            entropy[i] = minentropy
-            dt_entropy[i] = 0
-    dt_entr = (ti_step // 2) * interval
-    if entropy[i] + dt_entropy[i] * dt_entr < 0.5 * entropy[i]:
-        dt_entropy[i] = -0.5 * entropy[i] / dt_entr
-
-
-@njit(cache=True, error_model="numpy")  # C semantics: x/0 gives inf/NaN, as GADGET-2
-def advance_particles(p, ids, s, softening_table, rnd_table, c, k, tree_nodes, kick_tree, diag):
-    """`advance_and_find_timesteps()`'s particle loop in one pass, as timestep.c runs it: for
-    every particle with Ti_endstep == Ti_Current, in particle order, its new step, its kick
-    and, if `kick_tree`, the kick of its ancestors' velocities (`tree_nodes` = (npart, nf, ni,
-    vs, father_p) of forcetree).  Returns (status, failing particle) as assign_new_steps."""
-    npart, nf, ni, vs, father_p = tree_nodes
-    dv = np.zeros((1, 3), vs.dtype)  # FLOAT, as timestep.c's dv[3]
-    ti_end = p.ti_endstep
-    for i in range(ti_end.shape[0]):
-        if ti_end[i] != c.ti_current:
+    for q in range(active.shape[0]):
+        i = active[q]
+        ti_step = steps[q]
+        tstart = (ti_beg[i] + ti_end[i]) // 2
+        tend = ti_end[i] + ti_step // 2
+        if comoving:  # (the table helper takes an array: not called for Newtonian runs)
+            dt_gravkick = timeline_factor(True, gk, lb, lm, interval, tstart, tend)
+        else:
+            dt_gravkick = (tend - tstart) * interval
+        ti_beg[i] = ti_end[i]
+        ti_end[i] = ti_beg[i] + ti_step
+        for d in range(3):
+            dv_out[q, d] = ga[i, d] * dt_gravkick
+            vel[i, d] = vel[i, d] + dv_out[q, d]
+        if ptype[i] != 0:
             continue
-        status, ti_step = _new_step_of(i, p, ids, s, softening_table, rnd_table, c, diag)
-        if status != _OK:
-            return status, i
-        _kick_one(i, ti_step, p, s, k, dv, 0)
-        if kick_tree and i < father_p.shape[0]:
-            kick_ancestors(npart, nf, ni, vs, father_p[i], dv[0, 0], dv[0, 1], dv[0, 2], p.mass[i])
-    return _OK, -1
+        dt_hydrokick = timeline_factor(comoving, hk, lb, lm, interval, tstart, tend)
+        dt_gravkick2 = timeline_factor(comoving, gk, lb, lm, interval, ti_beg[i], tend)
+        dt_hydrokick2 = timeline_factor(comoving, hk, lb, lm, interval, ti_beg[i], tend)
+        for d in range(3):
+            dv_out[q, d] = dv_out[q, d] + hyd[i, d] * dt_hydrokick
+            vel[i, d] = vel[i, d] + hyd[i, d] * dt_hydrokick
+            vel_pred[i, d] = vel[i, d] - dt_gravkick2 * ga[i, d] - dt_hydrokick2 * hyd[i, d]
+            if k.use_pm:
+                vel_pred[i, d] = vel_pred[i, d] + gpm[i, d] * k.dt_gravkick_b
+        # entropy: stored as FLOAT at every step (array stores round, as GADGET-2's struct does)
+        dt_entr = (tend - tstart) * interval
+        if dt_entropy[i] * dt_entr > -0.5 * entropy[i]:
+            entropy[i] = entropy[i] + dt_entropy[i] * dt_entr
+        else:
+            entropy[i] = entropy[i] * 0.5
+        if k.min_egy_spec != 0:
+            minentropy = k.min_egy_spec * k.gamma_minus1 / math.pow(density[i] * k.a3inv, k.gamma_minus1)
+            if entropy[i] < minentropy:
+                entropy[i] = minentropy
+                dt_entropy[i] = 0
+        dt_entr = (ti_step // 2) * interval
+        if entropy[i] + dt_entropy[i] * dt_entr < 0.5 * entropy[i]:
+            dt_entropy[i] = -0.5 * entropy[i] / dt_entr
 
 
 # --------------------------------------------------------------------------------------
@@ -496,13 +459,14 @@ def advance_and_find_timesteps(run) -> None:
 
         glass_displacement(run)
 
+    active = np.flatnonzero(P.ti_endstep == st.ti_current).astype(np.int64)
     config = step_config(run, (fac1, fac2, fac3, hubble_a, atime))
     if cfg.FLEXSTEPS:
-        active = np.flatnonzero(P.ti_endstep == st.ti_current).astype(np.int64)
         _update_present_steps(run, active, config)
         config = config._replace(present_min_step=st.present_min_step,
                                  present_max_step=max(st.present_max_step, 1))
-    _advance(run, config, gamma, a3inv, dt_gravkick_b)
+    steps = _new_steps(run, active, run.P.arrays(), config)
+    _kick(run, active, steps, gamma, a3inv, dt_gravkick_b)
     if cfg.PMGRID and st.pm_ti_endstep == st.ti_current:
         pm_kick(run)
     st.cpu["TimeLine"] += run.second() - t0
@@ -545,25 +509,17 @@ def _new_steps(run, active, parts, config):
     return steps
 
 
-def _advance(run, config, gamma, a3inv, dt_gravkick_b):
-    """New steps and kicks of the particles whose step ends now, and the kicks of the tree
-    nodes if the tree is kept (advance_particles on the Run); aborts with GADGET's 818/888."""
-    from .forcetree import node_kick_arrays
-
+def _kick(run, active, steps, gamma, a3inv, dt_gravkick_b):
     P = run.P
     kick = KickConfig(timeline=timeline_of(run), dt_gravkick_b=dt_gravkick_b,
                       min_egy_spec=float(run.units.MinEgySpec), gamma_minus1=gamma - 1,
                       a3inv=a3inv, use_pm=bool(run.cfg.PMGRID))
-    kick_tree = tree_is_kept(run) and run.tree is not None
-    nodes = node_kick_arrays(run.tree, P.pos.dtype)
-    rnd_table = random_table(run) if config.pseudosymmetric else _NO_TABLE
-    diag = np.zeros(5)
-    status, failing = advance_particles(P.arrays(), P.id, run.sph_arrays(),
-                                        np.asarray(run.state.softening_table, np.float64), rnd_table,
-                                        config, kick, nodes, kick_tree, diag)
-    if status != _OK:
-        raise EndRun(818 if status == _ZERO_STEP else 888, _step_error_message(run, status, failing, diag),
-                     collective=False)
+    dv = np.zeros((active.shape[0], 3), run.cfg.FLOAT_DTYPE)
+    kick_particles(active, steps, P.arrays(), run.sph_arrays(), kick, dv)
+    if tree_is_kept(run) and run.tree is not None:
+        from . import forcetree
+
+        forcetree.kick_nodes(run.tree, active, dv, P.mass)
 
 
 def _kick_factor(run, comoving, ti0, ti1) -> float:
