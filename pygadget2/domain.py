@@ -129,25 +129,20 @@ def topsplit(item_keys, item_counts, threshold, maxtopnodes, root_count):
             blocks = _grown(blocks, cap, 0)
         daughter[node] = ntop
         sub_size = size[node] // 8
-        for i in range(8):
-            sub = ntop + i
-            size[sub] = sub_size
-            count[sub] = 0
-            blocks[sub] = 0
-            daughter[sub] = -1
-            startkey[sub] = startkey[node] + i * sub_size
-            pstart[sub] = pstart[node]
-        ntop += 8
         # the items are sorted: each daughter's items are the run between two binary searches
         lo = pstart[node]
         end = pstart[node] + blocks[node]
         for i in range(8):
-            sub = daughter[node] + i
+            sub = ntop + i
+            size[sub] = sub_size
+            daughter[sub] = -1
+            startkey[sub] = startkey[node] + i * sub_size
             hi = end if i == 7 else lo + np.searchsorted(item_keys[lo:end], startkey[sub] + sub_size)
             pstart[sub] = lo
             blocks[sub] = hi - lo
             count[sub] = prefix[hi] - prefix[lo]
             lo = hi
+        ntop += 8
         for i in range(7, -1, -1):
             sub = daughter[node] + i
             if count[sub] > threshold:
