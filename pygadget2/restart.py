@@ -37,6 +37,7 @@ import dataclasses
 import os
 import re
 import socket
+import stat
 import time
 import uuid
 import zlib
@@ -186,6 +187,8 @@ def _write_rank_file(run, tmp, info, reason, marks) -> None:
     head = os.path.dirname(tmp)
     main_name = os.path.basename(restart_paths(run.params, run.comm.rank)[0])
     remove_stale_temps(head, re.escape(main_name) + r"(?:\.bak)?")
+    main, bak = restart_paths(run.params, run.comm.rank)
+    recycle_oldest(main, bak, tmp)
     summary = _summary(run, info)
     meta = dict(summary, reason=reason, pygadget2=__version__, host=socket.gethostname(),
                 written=time.strftime("%Y-%m-%d %H:%M:%S %z"), parameter_file=run.parameter_file)
@@ -196,6 +199,24 @@ def _write_rank_file(run, tmp, info, reason, marks) -> None:
     except BaseException:
         _remove(tmp)
         raise
+
+
+def recycle_oldest(main, bak, tmp) -> bool:
+    """Rename the `.bak` that this checkpoint's commit would drop to `tmp`, so that the new file
+    is written into its blocks: freeing a file's blocks and allocating as many new ones cost
+    more than writing a small checkpoint.  Only a plain file with no other link, while the
+    current file exists (the checkpoint to fall back on during the writing; GADGET-2 itself
+    moves the current file to `.bak` before writing).  Returns whether it was done."""
+    try:
+        if not os.path.exists(main) or os.path.samefile(main, bak):
+            return False
+        st = os.lstat(bak)
+        if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+            return False
+        os.replace(bak, tmp)
+    except OSError:
+        return False
+    return True
 
 
 def _summary(run, info) -> dict:

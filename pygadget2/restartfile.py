@@ -29,6 +29,7 @@ pygadget2 package and filled field by field.
 
 import dataclasses
 import importlib
+import io
 import json
 import os
 
@@ -353,11 +354,31 @@ def write_tree(h5, tree: Group) -> None:
     `/state` with, for every group path, its kind, class, JSON fields and array entries."""
     views = find_views(list(walk_arrays(tree)))
     documents = {}
-    _write_group(h5, tree, "run", views, documents)
+    _write_group(_GroupMaker(h5, "run"), tree, "run", views, documents)
     write_json(h5, STATE, documents)
 
 
-def _write_group(h5, group: Group, prefix, views, documents) -> None:
+class _GroupMaker:
+    """The HDF5 group `path`, created when its first dataset is (groups of only small arrays
+    and JSON fields have none); h5py's look-up of every intermediate group of a dataset path
+    costs more than creating the dataset."""
+
+    def __init__(self, parent, name):
+        self._parent = parent
+        self._name = name
+        self._group = None
+
+    def group(self):
+        if self._group is None:
+            parent = self._parent.group() if isinstance(self._parent, _GroupMaker) else self._parent
+            self._group = parent.create_group(self._name)
+        return self._group
+
+    def create_dataset(self, name, data):
+        return self.group().create_dataset(name, data=data)
+
+
+def _write_group(h5group: _GroupMaker, group: Group, prefix, views, documents) -> None:
     fields = dict(group.fields)
     arrays = {}
     for name, array in group.arrays.items():
@@ -366,11 +387,11 @@ def _write_group(h5, group: Group, prefix, views, documents) -> None:
             owner, offset = views[path]
             fields[name] = view_spec(array, owner, offset)
         else:
-            arrays[name] = write_array(h5, path, array)
+            arrays[name] = write_array(h5group, name, array)
     documents[prefix] = {"kind": group.kind, "class": group.cls, "fields": fields,
                          "arrays": arrays, "groups": list(group.groups)}
     for name, child in group.groups.items():
-        _write_group(h5, child, "%s/%s" % (prefix, name), views, documents)
+        _write_group(_GroupMaker(h5group, name), child, "%s/%s" % (prefix, name), views, documents)
 
 
 CHECKSUM_CHUNK = 1 << 22  # bytes read at a time (a multiple of 8): the file is never held whole
@@ -393,17 +414,22 @@ def _file_checksum(handle) -> str:
     return _hex(a, b)
 
 
+def user_block(summary: dict, nbytes: int, checksum_hex: str) -> bytes:
+    """The user block of a file of `nbytes` bytes whose HDF5 part has the checksum
+    `checksum_hex`: the magic line and a JSON object with `summary` and the format version."""
+    block = dict(summary, format=FORMAT, version=VERSION, bytes=nbytes, checksum=checksum_hex)
+    text = MAGIC + json_bytes(block) + b"\n"
+    if len(text) > USERBLOCK_SIZE:
+        raise StateError("restart file summary longer than the user block (%d bytes)" % len(text))
+    return text.ljust(USERBLOCK_SIZE, b" ")
+
+
 def seal(path, summary: dict) -> None:
-    """Write the user block of the closed HDF5 file `path`: the magic line and a JSON object
-    with `summary`, the format version, the file length and the checksum of the HDF5 part."""
+    """Write the user block of the closed HDF5 file `path` (read back for its checksum)."""
     with open(path, "r+b") as handle:
-        block = dict(summary, format=FORMAT, version=VERSION, bytes=os.fstat(handle.fileno()).st_size,
-                     checksum=_file_checksum(handle))
-        text = MAGIC + json_bytes(block) + b"\n"
-        if len(text) > USERBLOCK_SIZE:
-            raise StateError("restart file summary longer than the user block (%d bytes)" % len(text))
+        block = user_block(summary, os.fstat(handle.fileno()).st_size, _file_checksum(handle))
         handle.seek(0)
-        handle.write(text.ljust(USERBLOCK_SIZE, b" "))
+        handle.write(block)
 
 
 def check_values(values: dict) -> None:
@@ -413,15 +439,90 @@ def check_values(values: dict) -> None:
 
 def write_file(path, documents: dict, values: dict, summary: dict) -> None:
     """Write a restart file: the JSON `documents` (name -> document), the state `values`
-    under /run, and the user block with `summary`."""
+    under /run, and the user block with `summary`.  An existing file `path` is written over
+    in place, not truncated first (see OverwrittenFile)."""
     import h5py
 
     tree = build_tree(values)
-    with h5py.File(path, "w", userblock_size=USERBLOCK_SIZE) as h5:
-        for name, document in documents.items():
-            write_json(h5, name, document)
-        write_tree(h5, tree)
+    target = OverwrittenFile(path)
+    try:
+        with h5py.File(target, "w", userblock_size=USERBLOCK_SIZE) as h5:
+            for name, document in documents.items():
+                write_json(h5, name, document)
+            write_tree(h5, tree)
+        target.finish()
+    finally:
+        target.close()
     seal(path, summary)
+
+
+class OverwrittenFile(io.RawIOBase):
+    """The file object HDF5 writes a new file through (h5py's file-object driver): it starts
+    empty as far as HDF5 can tell, but its bytes go over the blocks of the file already at
+    `path` (restart.recycle_oldest puts the oldest checkpoint there).  Freeing a file's blocks
+    (truncating or replacing it) and allocating new ones cost more than writing a small
+    checkpoint.  `finish` zero-fills the gaps HDF5 left (a new file would have zeros there)
+    and cuts the file to the length HDF5 wrote."""
+
+    def __init__(self, path):
+        super().__init__()
+        self._fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        self._pos = 0
+        self._size = 0
+        self._written = []  # (start, end) of every write
+
+    def readable(self):
+        return True
+
+    def writable(self):
+        return True
+
+    def seekable(self):
+        return True
+
+    def seek(self, offset, whence=io.SEEK_SET):
+        base = {io.SEEK_SET: 0, io.SEEK_CUR: self._pos, io.SEEK_END: self._size}[whence]
+        self._pos = base + offset
+        return self._pos
+
+    def tell(self):
+        return self._pos
+
+    def readinto(self, buffer):
+        n = max(0, min(len(buffer), self._size - self._pos))
+        got = os.preadv(self._fd, [memoryview(buffer)[:n]], self._pos) if n else 0
+        self._pos += got
+        return got
+
+    def write(self, data):
+        n = os.pwrite(self._fd, data, self._pos)
+        self._written.append((self._pos, self._pos + n))
+        self._pos += n
+        self._size = max(self._size, self._pos)
+        return n
+
+    def truncate(self, size=None):
+        self._size = self._pos if size is None else size
+        return self._size
+
+    def flush(self):
+        pass
+
+    def finish(self) -> None:
+        end = 0
+        for start, stop in sorted(self._written):
+            if start > end:
+                os.pwrite(self._fd, bytes(start - end), end)
+            end = max(end, stop)
+        if end < self._size:
+            os.pwrite(self._fd, bytes(self._size - end), end)
+        os.ftruncate(self._fd, self._size)
+
+    def close(self):
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+        super().close()
 
 
 # --------------------------------------------------------------------------------------------

@@ -116,6 +116,39 @@ def test_a_flipped_byte_is_found_and_named(tmp_path):
     assert "dataset /run/P/vel does not match its checksum" in err.value.reason
 
 
+def test_a_file_written_over_an_old_one_equals_a_file_written_afresh(tmp_path):
+    """The new checkpoint goes into the blocks of the oldest one (OverwrittenFile): a longer
+    old file of other bytes leaves nothing behind, not in HDF5's gaps and not at the end."""
+    values = {"P": _particles(), "tree": _tree_like()}
+    fresh, reused = tmp_path / "fresh.0", tmp_path / "reused.0"
+    _write(fresh, values)
+    reused.write_bytes(b"\xa5" * (2 * fresh.stat().st_size + 123))
+    inode = reused.stat().st_ino
+    _write(reused, values)
+    assert reused.stat().st_ino == inode
+    assert reused.read_bytes() == fresh.read_bytes()
+    back = _read(reused, ["P"])["P"]
+    assert np.array_equal(back.id, values["P"].id)
+
+
+def test_the_oldest_checkpoint_is_recycled_only_when_nothing_else_needs_it(tmp_path):
+    from pygadget2.restart import recycle_oldest
+
+    main, bak, tmp = tmp_path / "restart.0", tmp_path / "restart.0.bak", tmp_path / ".restart.0.tmp"
+    bak.write_bytes(b"old")
+    assert not recycle_oldest(str(main), str(bak), str(tmp))  # no current file to fall back on
+    main.write_bytes(b"current")
+    link = tmp_path / "kept-by-the-user"
+    os.link(bak, link)
+    assert not recycle_oldest(str(main), str(bak), str(tmp))  # another name still holds it
+    link.unlink()
+    assert recycle_oldest(str(main), str(bak), str(tmp))
+    assert not bak.exists() and tmp.read_bytes() == b"old" and main.read_bytes() == b"current"
+    os.link(main, bak)  # a commit stopped after making the .bak: it is the current file
+    assert not recycle_oldest(str(main), str(bak), str(tmp))
+    assert main.read_bytes() == b"current"
+
+
 def test_truncated_empty_foreign_and_newer_files_are_refused_with_the_reason(tmp_path):
     path = tmp_path / "r.0"
     _write(path, {"P": _particles()})
