@@ -99,6 +99,11 @@ class SerialComm:
         raise SystemExit(code & 255)
 
 
+LOCAL_AT_ONE_RANK = ("barrier", "bcast", "allreduce_sum", "allreduce_max", "allreduce_min", "reduce_sum",
+                     "allgather", "gather", "alltoall", "alltoallv_array", "allgatherv_records",
+                     "alltoallv_records", "alltoallv_packed")
+
+
 class MPIComm:
     """A thin wrapper around an mpi4py communicator (COMM_WORLD by default)."""
 
@@ -110,6 +115,15 @@ class MPIComm:
         self._comm = comm
         self.rank = comm.Get_rank()
         self.size = comm.Get_size()
+        if self.size == 1:
+            self._answer_locally()
+
+    def _answer_locally(self):
+        """One rank: the collectives are SerialComm's identities (mpi4py would pickle every
+        scalar through MPI: 5% of a small gas run); `abort` stays MPI's."""
+        serial = SerialComm()
+        for name in LOCAL_AT_ONE_RANK:
+            setattr(self, name, getattr(serial, name))
 
     def barrier(self):
         self._comm.Barrier()
