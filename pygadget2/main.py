@@ -33,6 +33,7 @@ NOTE_ONE_TASK = ("Note: This is a massively parallel code, but you are running w
                  "Compared to an equivalent serial code, there is some unnecessary overhead.\n")
 MISSING_ARGS = "Parameters are missing.\nCall with <ParameterFile> [<RestartFlag>]\n"
 EXIT_PYGADGET2_ERROR = 1  # options-file problems, features not written yet, Python errors
+EXIT_STDOUT_CLOSED = 128 + 13  # the shell's status of a process killed by SIGPIPE (GADGET-2's fate)
 
 
 FLAG_OPTIONS = {"--options": "options", "--external-potential": "external"}
@@ -80,9 +81,14 @@ def main(argv=None) -> int:
         code = _end(comm, stop)
     except (KeyboardInterrupt, SystemExit):
         raise
+    except BrokenPipeError:
+        return _stdout_closed(comm)
     except Exception:
         code = _crash(comm)
-    sys.stdout.flush()
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        return _stdout_closed(comm)
     return code
 
 
@@ -211,6 +217,19 @@ def _abort(comm, code: int) -> None:
         time.sleep(ABORT_GRACE_S)
         comm.abort(code)
     os._exit(code & 255)
+
+
+def _stdout_closed(comm) -> int:
+    """Standard output is a pipe whose reader has gone (`| head`): GADGET-2 is killed by SIGPIPE
+    without a word; pygadget2 says so on stderr and stops with the same status.  Every output
+    file is renamed into place whole, so those written so far are complete."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())  # the interpreter's last flush must not fail again
+    os.close(devnull)
+    sys.stderr.write("pygadget2: task %d: standard output was closed (broken pipe); the run stops\n" % comm.rank)
+    if comm.size > 1:
+        _abort(comm, EXIT_STDOUT_CLOSED)
+    return EXIT_STDOUT_CLOSED
 
 
 def _crash(comm) -> int:

@@ -271,3 +271,21 @@ def test_licence_declared_consistently():
     notice = readme[readme.index("## Licence and NOTICE"):]
     for credit in ("GADGET-2.0.7", "Volker Springel", "GSL", "ranlxd", "Lüscher", "QUADPACK"):
         assert credit in notice, credit
+
+
+def test_a_closed_standard_output_stops_the_run_with_sigpipes_status_and_one_line(tmp_path, shared_dir, config_cache):
+    """`pygadget2 run.param | head`: once the reader has gone, the run stops as GADGET-2 (killed
+    by SIGPIPE: status 141) but says why on stderr, without a traceback."""
+    shutil.copy(os.path.join(GALAXY, "galaxy_np1.param"), tmp_path / "run.param")
+    shutil.copy(os.path.join(GALAXY, "Makefile.options"), tmp_path / "Makefile.options")
+    shutil.copy(os.path.join(GALAXY, "outputs.txt"), tmp_path / "outputs.txt")
+    text = (tmp_path / "run.param").read_text()
+    ics = os.path.join(SHARED, "reference", "ICs", "galaxy_littleendian.dat")
+    (tmp_path / "run.param").write_text(re.sub(r"(?m)^InitCondFile\s.*$", "InitCondFile " + ics, text))
+    (tmp_path / "output").mkdir()
+    proc = subprocess.Popen([sys.executable, "-m", "pygadget2", "--options", "Makefile.options", "run.param"],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before the first line
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 141
+    assert err.decode() == "pygadget2: task 0: standard output was closed (broken pipe); the run stops\n"
