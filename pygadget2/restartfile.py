@@ -490,9 +490,10 @@ class OverwrittenFile(io.RawIOBase):
 
     def readinto(self, buffer):
         n = max(0, min(len(buffer), self._size - self._pos))
-        got = os.preadv(self._fd, [memoryview(buffer)[:n]], self._pos) if n else 0
-        self._pos += got
-        return got
+        data = os.pread(self._fd, n, self._pos) if n else b""
+        memoryview(buffer)[:len(data)] = data
+        self._pos += len(data)
+        return len(data)
 
     def write(self, data):
         n = os.pwrite(self._fd, data, self._pos)
