@@ -184,10 +184,8 @@ def _remove(path) -> None:
 def _write_rank_file(run, tmp, info, reason, marks) -> None:
     from .parameters import saved_values
 
-    head = os.path.dirname(tmp)
-    main_name = os.path.basename(restart_paths(run.params, run.comm.rank)[0])
-    remove_stale_temps(head, re.escape(main_name) + r"(?:\.bak)?")
     main, bak = restart_paths(run.params, run.comm.rank)
+    remove_stale_temps(os.path.dirname(tmp), re.escape(os.path.basename(main)) + r"(?:\.bak)?")
     recycle_oldest(main, bak, tmp)
     summary = _summary(run, info)
     meta = dict(summary, reason=reason, pygadget2=__version__, host=socket.gethostname(),
