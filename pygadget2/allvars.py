@@ -68,8 +68,8 @@ class ParticleArrays(NamedTuple):
     """The arrays of :class:`Particles` as one argument for the numba kernels (numba compiles
     a NamedTuple of arrays into a struct of arrays: a new field is added here and in
     `Particles`, not in every kernel signature).  The IDs are not in the bundle: their type
-    changes with LONGIDS, and the few kernels that read them take them on their own, so that
-    LONGIDS does not make every kernel compile again."""
+    changes with LONGIDS, and the two kernels that read them take them as `rng.IdWords`
+    (32-bit words, one type with or without LONGIDS), so that LONGIDS compiles nothing again."""
 
     pos: np.ndarray
     mass: np.ndarray

@@ -25,7 +25,8 @@ Kernels (pure numba functions of arrays):
   1, which skips the top-level nodes as GADGET does).  The parallel kernel is compiled once
   per option set (:func:`walk_kernel`: UNEQUALSOFTENINGS, ADAPTIVE_GRAVSOFT_FORGAS, PERIODIC,
   potential, criterion and mode are compile-time constants of a closure that captures only
-  those flags, so numba's disk cache finds it again in the next process), walks packets of
+  those flags, so numba's disk cache finds it again in the next process; a force walk compiled
+  for the first time compiles its potential walk with it), walks packets of
   64 consecutive targets together (each target still meets exactly its own walk's nodes, in
   its own walk's order), hands the packets out one at a time, and reads the node buffer and
   the particle arrays in place (no per-walk copy).  Summation order (depth first, children in slot
@@ -48,7 +49,7 @@ from .allvars import BITS_PER_DIMENSION, MAXTOPNODES
 from .endrun import EndRun
 from .ewald import NO_TABLES, ewald_corr, ewald_pot_corr
 from .peano import daughter_shifts, leaf_of_key_shift, peano_hilbert_key
-from .rng import rnd_index
+from .rng import id_words, low_id, rnd_index
 from numba.cpython.unsafe.numbers import trailing_zeros
 
 # column indices of nf / ni
@@ -180,7 +181,7 @@ def create_empty_nodes(npart, nf, ni, suns, top_daughter, top_leaf, domain_node_
 def insert_particles(pos, ptype, pid, grav_cost, fsoft, rnd_table, notreernd, corner, fac,
                      top_daughter, top_size, top_startkey, top_leaf, domain_node_index,
                      nf, ni, suns, numnodes, max_nodes):
-    """Insertion loop of `force_treebuild_single`.  Returns (numnodes, failed particle or -1);
+    """Insertion loop of `force_treebuild_single` (`pid`: the IdWords of the IDs).  Returns (numnodes, failed particle or -1);
     NEEDS_RANDOM_TABLE instead of the particle if `rnd_table` is empty and was needed (nothing
     but the node arrays is changed then)."""
     npart = pos.shape[0]
@@ -234,7 +235,7 @@ def insert_particles(pos, ptype, pid, grav_cost, fsoft, rnd_table, notreernd, co
                     if nf[nfree, LEN] < 1.0e-3 * epsilon:
                         if rnd_table.shape[0] == 0:
                             return numnodes, NEEDS_RANDOM_TABLE
-                        rid = np.float32(np.float32(pid[i] & 0xffff) + grav_cost[i])
+                        rid = np.float32(np.float32(low_id(pid, i) & 0xffff) + grav_cost[i])
                         subnode = np.int64(8.0 * rnd_table[rnd_index(np.int64(rid))])
                         grav_cost[i] = grav_cost[i] + np.float32(1.0)
                         if subnode >= 8:
@@ -538,7 +539,7 @@ def force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal
         raise TreeFull(11, "task %d: maximum number %d of tree-nodes reached.\nin create empty nodes\n"
                        % (rank, max_nodes), collective=False)
     numnodes, failed = insert_particles(
-        P.pos, P.type, P.id, P.grav_cost, fsoft, np.asarray(rnd_table, np.float64), bool(notreernd),
+        P.pos, P.type, id_words(P.id), P.grav_cost, fsoft, np.asarray(rnd_table, np.float64), bool(notreernd),
         np.asarray(domain.corner, np.float64), float(domain.fac), domain.top_daughter,
         domain.top_size, domain.top_startkey, domain.top_leaf, dni, nf, ni, suns, numnodes,
         max_nodes)
@@ -1191,12 +1192,25 @@ def walk(view: WalkTree, targets: WalkTargets, params: WalkParams, flags: WalkFl
     results = WalkResults(np.zeros((m, 3), acc_dtype), np.zeros(m, np.float64), np.zeros(m, np.int32),
                           np.zeros((m, max(1, ntask)), np.uint8), np.zeros(m, np.int64))
     kernel = walk_kernel(*flags)
+    compiled_before = sum(kernel.stats.cache_misses.values())
     old_chunk = numba.set_parallel_chunksize(1)
     try:
         kernel(targets, view, params, results)
     finally:
         numba.set_parallel_chunksize(old_chunk)
+    if not flags.want_pot and sum(kernel.stats.cache_misses.values()) > compiled_before:
+        compile_potential_twin(flags, (targets, view, params, results))
     return results
+
+
+def compile_potential_twin(flags: WalkFlags, args) -> None:
+    """Compile the potential walk of a force walk that was just compiled, for the same
+    argument types.  The potential walk runs only with OUTPUTPOTENTIAL or
+    COMPUTE_POTENTIAL_ENERGY; compiled here, on the path that is compiling anyway, it is in
+    numba's disk cache when an option set with those options first runs (two parallel kernels,
+    about 8 s of compilation that run would otherwise spend; issue 7)."""
+    twin = walk_kernel(*flags._replace(want_pot=True))
+    twin.compile(tuple(numba.typeof(a) for a in args))
 
 
 # --------------------------------------------------------------------------------------------

@@ -14,6 +14,12 @@ the kernels are compiled from: the pygadget2 version, a hash of every ``.py`` fi
 installed package (numba itself only checks the modification time of each kernel's own file,
 not of the callees it compiled in from other files), and the numba, llvmlite, numpy and Python
 versions.  A cache of another version or of changed sources is therefore never used.
+Two choices keep a second option set from compiling again what the first compiled: the
+kernels that read the IDs take them as 32-bit words (`rng.IdWords`), so LONGIDS changes no
+kernel's argument types; and a tree walk compiled for the first time compiles its potential
+walk with it (`forcetree.compile_potential_twin`), so OUTPUTPOTENTIAL and
+COMPUTE_POTENTIAL_ENERGY find it compiled.  DOUBLEPRECISION changes every particle array's type
+and compiles the kernels again.
 
 What counts in an options file (options.md §1, GNU make semantics):
 

@@ -24,8 +24,9 @@ the register updated as `b[i] ^= b[i+18]`).  Every value is an integer multiple 
 recurrence is done here exactly on int64 integers and scaled at output: bit-identical to GSL.
 """
 
+import sys
 from dataclasses import dataclass
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numba
 import numpy as np
@@ -225,6 +226,30 @@ def rnd_index(pid):
     if low >= 0x80000000:
         low -= 0x100000000
     return low % RNDTABLE
+
+
+class IdWords(NamedTuple):
+    """The particle IDs as 32-bit words, for the kernels that read only an ID's low 32 bits
+    (:func:`rnd_index`, the tree's `ID & 0xffff`): the same argument type with or without
+    LONGIDS, so that LONGIDS makes none of them compile again."""
+
+    words: np.ndarray  # uint32, a view of the ID array (no copy)
+    stride: int  # words per ID: 1, or 2 with LONGIDS
+    low: int  # index of an ID's low word among its words (0 on little-endian machines)
+
+
+def id_words(ids: np.ndarray) -> IdWords:
+    """The IdWords of the native-order ID array `ids` (uint32 or uint64)."""
+    ids = np.ascontiguousarray(ids)
+    stride = ids.dtype.itemsize // 4
+    low = 0 if sys.byteorder == "little" else stride - 1
+    return IdWords(ids.view(np.uint32), stride, low)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def low_id(ids, i):
+    """The low 32 bits of ID `i` of the IdWords `ids` (int64)."""
+    return np.int64(ids.words[i * ids.stride + ids.low])
 
 
 @numba.njit(cache=True)

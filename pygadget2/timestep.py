@@ -24,7 +24,7 @@ from .allvars import RNDTABLE, TIMEBASE, gamma_of
 from .driftfac import Timeline, timeline_factor, timeline_of
 from .endrun import EndRun
 from .logs import c_div, c_g, c_int32, print_root
-from .rng import random_table, rnd_index
+from .rng import id_words, low_id, random_table, rnd_index
 
 INT_MIN = -2147483648
 
@@ -286,7 +286,7 @@ def _aphys_for_step(flag_step, eps, c):
 @njit(cache=True)
 def assign_new_steps(active, p, ids, s, softening_table, rnd_table, c, out_steps, diag):
     """New integer steps of the `active` particles (in particle order, as GADGET's loop), for
-    the particle bundle `p` (and the IDs `ids`), the SPH bundle `s`, SofteningTable, RndTable
+    the particle bundle `p` (and the IdWords `ids`), the SPH bundle `s`, SofteningTable, RndTable
     and the step constants `c` (StepConfig).
 
     Returns (status, index of the failing particle); `diag` then holds (dt, dt_courant, ac,
@@ -329,7 +329,7 @@ def assign_new_steps(active, p, ids, s, softening_table, rnd_table, c, out_steps
         else:
             if c.pseudosymmetric and not is_gas:
                 if ti_end[i] > ti_beg[i]:
-                    pid = np.int64(ids[i])  # (numba: uint64 + int gives a float)
+                    pid = low_id(ids, i)  # (rnd_index reads only the low 32 bits of ID and ID + 1)
                     ti_step = _pseudosymmetric_step(ti_step, aphys, aphys_old[i], old_step, eps,
                                                     rnd_table[rnd_index(pid)],
                                                     rnd_table[rnd_index(pid + 1)], hsml, maxsig, c)
@@ -500,7 +500,7 @@ def _new_steps(run, active, parts, config):
         rnd_table = random_table(run)
     else:
         rnd_table = _NO_TABLE  # not read
-    status, failing = assign_new_steps(active, parts, run.P.id, run.sph_arrays(),
+    status, failing = assign_new_steps(active, parts, id_words(run.P.id), run.sph_arrays(),
                                        np.asarray(run.state.softening_table, np.float64), rnd_table,
                                        config, steps, diag)
     if status != _OK:

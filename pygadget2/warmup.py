@@ -11,7 +11,9 @@ a few steps, in a temporary directory whose outputs are discarded) of ``python -
 it compiles to the shared kernel cache (:func:`pygadget2.options.kernel_cache_dir`).  The cases
 cover both opening criteria, Newtonian and comoving integration, and one and two MPI ranks
 (what several ranks add: tree walks for imported targets, the particle exchange; kernels do not
-depend on the number of ranks beyond that); the potential, FORCETEST
+depend on the number of ranks beyond that); each tree walk compiles its potential walk with it
+(forcetree.compile_potential_twin), so an option set adding OUTPUTPOTENTIAL or
+COMPUTE_POTENTIAL_ENERGY needs no new walk; FORCETEST
 and the snapshot blocks follow from the options themselves (each case writes snapshots and
 energy statistics; with PMGRID and PERIODIC the meshes, the short-range walk and the Ewald
 table follow from the options too).  A run the solver refuses (a start-up check of GADGET-2,

@@ -224,6 +224,7 @@ def test_make_compiles_and_writes_gadget2_launcher(tmp_path, config_cache):
                              capture_output=True, text=True)
         assert run.returncode == 0 or "not implemented yet: more than one MPI rank" in run.stdout, run.stderr
         assert _cache_listing(kernels) == warm, "a 2-rank run after make compiled kernels"
+    _second_options_file_compiles_no_walk_and_no_id_kernel(tmp_path, kernels, example)
     result = subprocess.run(["./Gadget2", name, "1"], cwd=tmp_path, capture_output=True, text=True)
     assert result.returncode == 190
     assert "pygadget2:   -DSYNCHRONIZATION\n" in result.stdout
@@ -234,6 +235,23 @@ def test_make_compiles_and_writes_gadget2_launcher(tmp_path, config_cache):
     assert "compiling kernels" not in failed.stdout
     subprocess.run(["make", "clean"], cwd=tmp_path, capture_output=True, check=True)
     assert not launcher.exists()
+
+
+def _second_options_file_compiles_no_walk_and_no_id_kernel(tmp_path, kernels, example):
+    """Issue 7's second options file: Makefile.options + LONGIDS + OUTPUTPOTENTIAL +
+    COMPUTE_POTENTIAL_ENERGY, run without make after make of Makefile.options, compiles no
+    tree walk (the potential walks were compiled with the force walks) and no kernel that
+    reads the IDs (they take them as 32-bit words)."""
+    options = open(os.path.join(REPO_ROOT, "Makefile.options")).read()
+    (tmp_path / "second.options").write_text(
+        options + "OPT += -DLONGIDS\nOPT += -DOUTPUTPOTENTIAL\nOPT += -DCOMPUTE_POTENTIAL_ENERGY\n")
+    before = _cache_listing(kernels)
+    run = pygadget2(["--options", "second.options", example], tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert "Begin Step 1" in run.stdout
+    changed = sorted(path for path, stamp in _cache_listing(kernels).items() if before.get(path) != stamp)
+    for kernel in ("walk_kernel", "insert_particles", "assign_new_steps", "spline_potential_factor"):
+        assert not [path for path in changed if kernel in path], (kernel, changed)
 
 
 def test_readme_commands_and_ci():

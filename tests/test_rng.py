@@ -2,6 +2,7 @@
 
 import types
 
+import numba
 import numpy as np
 import pytest
 
@@ -131,3 +132,17 @@ def test_refill_is_fast():
     for _ in range(10):
         gen.uniform_array(3000)
     assert (time.perf_counter() - t0) / 10 < 2e-3
+
+
+def test_id_words_give_the_low_32_bits_with_one_kernel_type_for_both_id_widths():
+    # the tree's re-routing and PSEUDOSYMMETRIC read only an ID's low 32 bits; passing the IDs as
+    # 32-bit words keeps those kernels' argument types the same with and without LONGIDS
+    long_ids = np.array([1, 2999, 3000, 2**31 + 5, 2**32 - 1, 2**32, 2**32 + 7, 2**63 + 2**40 + 11],
+                        np.uint64)
+    short_ids = (long_ids & np.uint64(0xFFFFFFFF)).astype(np.uint32)
+    wide, narrow = rng.id_words(long_ids), rng.id_words(short_ids)
+    assert numba.typeof(wide) == numba.typeof(narrow)
+    assert wide.words.base is not None  # a view of the IDs, not a copy
+    for i in range(long_ids.size):
+        assert rng.low_id(wide, i) == rng.low_id(narrow, i) == int(long_ids[i]) % 2**32
+        assert rng.rnd_index(rng.low_id(wide, i)) == rng.rnd_index(int(short_ids[i]))

@@ -9,6 +9,7 @@ from pygadget2 import timestep
 from pygadget2.allvars import TIMEBASE, Particles, SphParticles, TimeState
 from pygadget2.driftfac import Timeline
 from pygadget2.comm import SerialComm
+from pygadget2.rng import id_words
 from pygadget2.endrun import EndRun
 
 
@@ -79,7 +80,7 @@ def _run_kernel(P, soft, min_size=0.0, nostop=False, flexsteps=False, present=(1
         present_max_step=present[1], fac1=1.0, fac2=1.0, fac3=1.0, hubble_a=1.0, atime=1.0,
         comoving=False, use_pm=False, adaptive_gas_soft=False, nostop=nostop,
         synchronization=sync, flexsteps=flexsteps, pseudosymmetric=False)
-    status, failing = timestep.assign_new_steps(active, P.arrays(), P.id, SphParticles.empty(0).arrays(),
+    status, failing = timestep.assign_new_steps(active, P.arrays(), id_words(P.id), SphParticles.empty(0).arrays(),
                                                 np.asarray(soft, np.float64), np.zeros(3000), config,
                                                 steps, diag)
     return status, failing, steps, diag
