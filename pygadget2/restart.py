@@ -99,8 +99,28 @@ def rank_local_names(run) -> list:
             if f.name in RANK_LOCAL or f.metadata.get("restart") == "rank-local"]
 
 
-def saved_state(run) -> dict:
-    return {name: getattr(run, name) for name in saved_field_names(run)}
+def saved_state(run, with_tree: bool = True) -> dict:
+    """The run fields a restart file holds; the tree left out (None) unless `with_tree`."""
+    values = {name: getattr(run, name) for name in saved_field_names(run)}
+    if not with_tree and "tree" in values:
+        values["tree"] = None
+    return values
+
+
+def tree_needed_after_restart(run) -> bool:
+    """Whether a run continued from a checkpoint written now reads the current tree.  The
+    checkpoint is written after the kicks; the continued run first counts the next step's
+    forces, then drifts (the tree drifted along only while the count is below
+    TotNumPart·TreeDomainUpdateFrequency) and decomposes the domain when the count is above it,
+    which drops the tree before any use.  So the tree is needed unless the count will be above
+    the limit; otherwise it is left out of the file (GADGET-2 always writes its tree: a third of
+    a collisionless restart file).  Collective."""
+    from .run import next_sync_point
+
+    st = run.state
+    _, _, active = next_sync_point(run)
+    forces = st.num_forces_since_last_domain_decomp + int(run.comm.allreduce_sum(int(active.sum())))
+    return not forces > float(st.tot_num_part) * float(run.params.TreeDomainUpdateFrequency)
 
 
 def check_saveable(run) -> None:
@@ -120,8 +140,9 @@ def write_restart(run, reason: str) -> None:
     marks = comm.bcast(log_marks(run) if comm.rank == 0 else None)
     main, bak = restart_paths(params, comm.rank)
     tmp = temp_name(main)
+    values = saved_state(run, with_tree=tree_needed_after_restart(run))
     error = _in_rounds(comm, params.NumFilesWrittenInParallel,
-                       lambda: _write_rank_file(run, tmp, info, reason, marks))
+                       lambda: _write_rank_file(run, tmp, info, reason, marks, values))
     _stop_on_errors(run, error, tmp)
     _stop_on_errors(run, _attempt(lambda: commit(tmp, main, bak)), tmp)
     comm.barrier()
@@ -181,7 +202,7 @@ def _remove(path) -> None:
         pass
 
 
-def _write_rank_file(run, tmp, info, reason, marks) -> None:
+def _write_rank_file(run, tmp, info, reason, marks, values) -> None:
     from .parameters import saved_values
 
     main, bak = restart_paths(run.params, run.comm.rank)
@@ -193,7 +214,7 @@ def _write_rank_file(run, tmp, info, reason, marks) -> None:
     documents = {"meta": {"about": meta, "options": options_document(run.cfg),
                           "parameters": saved_values(run.params), "logs": marks}}
     try:
-        rf.write_file(tmp, documents, saved_state(run), summary)
+        rf.write_file(tmp, documents, values, summary)
     except BaseException:
         _remove(tmp)
         raise

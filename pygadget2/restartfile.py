@@ -28,10 +28,12 @@ pygadget2 package and filled field by field.
 """
 
 import dataclasses
+import errno
 import importlib
 import io
 import json
 import os
+from typing import Optional
 
 import numba
 import numpy as np
@@ -261,27 +263,153 @@ def _descr_items(items):
 # speed, unlike zlib's CRC-32 at ~1 GB/s)
 # --------------------------------------------------------------------------------------------
 
-@numba.njit(cache=True)
-def _fletcher64(words, tail, a, b):
-    """(sum, sum of sums) of the uint64 `words` and the last bytes `tail` (< 8, as one word),
-    continuing from the sums `a`, `b` of the bytes before them."""
-    a = np.uint64(a)
-    b = np.uint64(b)
-    for k in range(words.shape[0]):
-        a += words[k]
-        b += a
-    if tail.shape[0]:
-        last = np.uint64(0)
-        for k in range(tail.shape[0]):
-            last |= np.uint64(tail[k]) << np.uint64(8 * k)
-        a += last
-        b += a
-    return a, b
+# Both checksums below come from two sums over the 64-bit words w_k of a stream: S = sum w_k and
+# T = sum k·w_k (mod 2^64).  Fletcher-64 of n words continuing from (a0, b0) is
+# (a0 + S, b0 + n·a0 + n·S - T), and S and T of a piece follow from its bytes and its place
+# alone, whatever was written before or after it (RunningChecksum).
+
+_MASK64 = (1 << 64) - 1
+PARALLEL_WORDS = 1 << 16  # from this many words on, the two threads share the sums
+
+
+@numba.njit(cache=True, nogil=True)
+def _word_sums_serial(words, first):
+    """(S, T) of `words`, the first of them word number `first` of the stream."""
+    s = np.uint64(0)
+    t = np.uint64(0)
+    k = np.uint64(first)
+    for i in range(words.shape[0]):
+        s += words[i]
+        t += k * words[i]
+        k += np.uint64(1)
+    return s, t
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _word_sums_parallel(words, first, pieces):
+    """:func:`_word_sums_serial` in `pieces` parts at once (the sums are exact, so any
+    split gives the same bits)."""
+    n = words.shape[0]
+    s_part = np.zeros(pieces, np.uint64)
+    t_part = np.zeros(pieces, np.uint64)
+    for c in numba.prange(pieces):
+        lo = n * c // pieces
+        hi = n * (c + 1) // pieces
+        s_part[c], t_part[c] = _word_sums_serial(words[lo:hi], first + lo)
+    s = np.uint64(0)
+    t = np.uint64(0)
+    for c in range(pieces):
+        s += s_part[c]
+        t += t_part[c]
+    return s, t
+
+
+def _word_sums(words, first):
+    if words.shape[0] >= PARALLEL_WORDS:
+        return _word_sums_parallel(words, first, 2 * numba.get_num_threads())
+    return _word_sums_serial(words, first)
 
 
 def _fletcher64_of(data, a=0, b=0):
+    """Fletcher-64 (a, b) of the bytes `data` (uint8; a last partial word counts as one word,
+    zero-padded), continuing from the sums `a`, `b` of the words before them."""
     n8 = data.shape[0] // 8 * 8
-    return _fletcher64(data[:n8].view(np.uint64), data[n8:], np.uint64(a), np.uint64(b))
+    s, t = _word_sums(data[:n8].view(np.uint64), 0)
+    nwords = n8 // 8
+    if n8 < data.shape[0]:
+        ts, tt = _byte_sums(data[n8:], 0)  # the partial word as word 0 of its own ...
+        s, t = int(s) + int(ts), int(t) + nwords * int(ts) + int(tt)  # ... moved to word nwords
+        nwords += 1
+    s, t, a, b = int(s), int(t), int(a), int(b)
+    return (a + s) & _MASK64, (b + nwords * a + nwords * s - t) & _MASK64
+
+
+@numba.njit(cache=True, nogil=True)
+def _byte_sums(data, start):
+    """(sum of words, sum of word index times word) of the few bytes `data` (not whole words)
+    placed at byte `start` of a stream of little-endian 64-bit words: each byte adds its value
+    shifted to its place in its word."""
+    a = np.uint64(0)
+    t = np.uint64(0)
+    for i in range(data.shape[0]):
+        v = np.uint64(data[i]) << np.uint64(8 * ((start + i) & 7))
+        a += v
+        t += np.uint64((start + i) >> 3) * v
+    return a, t
+
+
+def _placed_sums(data, start):
+    """(sum of words, sum of word index times word) of the bytes `data` (uint8) placed at byte
+    `start` of the stream.  Both are linear in the bytes, so the Fletcher sums of a stream
+    written piece by piece, in any order and over itself, follow from them (RunningChecksum)."""
+    head = min((-start) % 8, data.shape[0])
+    nwords = (data.shape[0] - head) // 8
+    a, t = _byte_sums(data[:head], start)
+    if nwords:
+        wa, wt = _word_sums(data[head:head + 8 * nwords].view(np.uint64), (start + head) // 8)
+        a, t = int(a) + int(wa), int(t) + int(wt)
+    ta, tt = _byte_sums(data[head + 8 * nwords:], start + head + 8 * nwords)
+    return (int(a) + int(ta)) & _MASK64, (int(t) + int(tt)) & _MASK64
+
+
+
+class RunningChecksum:
+    """The checksum of everything after the user block of a file, kept up to date while the
+    file is written piece by piece (HDF5 writes its metadata more than once), so that the
+    file need not be read back for it.  Invariant: the sums count the current content of every
+    byte written so far exactly once; a write over earlier bytes first takes their content
+    (read back, a few metadata bytes) out again.  Fletcher-64 over N words w_k is
+    (a, b) = (sum w_k, sum (N - k) w_k) = (A, N·A - T) with T = sum k·w_k."""
+
+    def __init__(self, skip: int):
+        self._skip = skip  # the user block: not part of the checksum
+        self._a = 0  # (Python ints, kept modulo 2^64)
+        self._t = 0
+        self._written = []  # sorted disjoint (start, end) ranges of written bytes
+
+    def _add(self, data, start, sign):
+        if start + len(data) <= self._skip:
+            return
+        if start < self._skip:
+            data, start = data[self._skip - start:], self._skip
+        a, t = _placed_sums(data, start - self._skip)
+        self._a = (self._a + sign * a) & _MASK64
+        self._t = (self._t + sign * t) & _MASK64
+
+    def overlaps(self, start, end):
+        """The parts of [start, end) written before."""
+        return [(max(s, start), min(e, end)) for s, e in self._written if s < end and e > start]
+
+    def replace(self, start, data, old_bytes) -> None:
+        """Count `data` written at `start`; `old_bytes(lo, hi)` gives the current content of
+        earlier-written bytes it covers."""
+        end = start + len(data)
+        for lo, hi in self.overlaps(start, end):
+            self._add(np.frombuffer(old_bytes(lo, hi), np.uint8), lo, -1)
+        self._add(data, start, +1)
+        self._mark(start, end)
+
+    def cut(self, size, old_bytes) -> None:
+        """The file is cut to `size` bytes: the written bytes beyond it go out."""
+        for lo, hi in self.overlaps(size, 1 << 62):
+            self._add(np.frombuffer(old_bytes(lo, hi), np.uint8), lo, -1)
+        self._written = [(s, min(e, size)) for s, e in self._written if s < size]
+
+    def _mark(self, start, end):
+        kept = []
+        for s, e in self._written:
+            if e < start or s > end:
+                kept.append((s, e))
+            else:
+                start, end = min(s, start), max(e, end)
+        kept.append((start, end))
+        kept.sort()
+        self._written = kept
+
+    def hex(self, size) -> str:
+        """The checksum of a file of `size` bytes (the bytes never written are zeros)."""
+        words = -(-max(0, size - self._skip) // 8)
+        return _hex(self._a, (words * self._a - self._t) & _MASK64)
 
 
 def _hex(a, b) -> str:
@@ -325,9 +453,24 @@ def stored_rows(array) -> int:
     return min(array.shape[0], -(-(last + 1) // row_bytes)) if last >= 0 else 0
 
 
+def new_dataset(group, name, data):
+    """A contiguous dataset `name` of `group` holding `data`, written once: h5py's low-level
+    calls (its high-level create_dataset spends more in Python than HDF5 spends writing a
+    small array; the file is the same)."""
+    import h5py
+
+    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    dcpl.set_fill_time(h5py.h5d.FILL_TIME_NEVER)  # every byte is written right after
+    dataset = h5py.h5d.create(group.id, name.encode(), h5py.h5t.py_create(data.dtype),
+                              h5py.h5s.create_simple(data.shape), dcpl=dcpl)
+    if data.size:
+        dataset.write(h5py.h5s.ALL, h5py.h5s.ALL, data)
+    return h5py.Dataset(dataset)
+
+
 def write_json(h5, name, document) -> None:
     data = np.frombuffer(json_bytes(document), np.uint8)
-    dataset = h5.create_dataset(name, data=data)
+    dataset = new_dataset(h5, name, data)
     dataset.attrs["checksum"] = checksum_bytes(data)
 
 
@@ -342,7 +485,7 @@ def write_array(h5, name, array) -> dict:
     if data.nbytes <= INLINE_BYTES:
         entry["hex"] = data.reshape(-1).view(np.uint8).tobytes().hex()
     else:
-        h5.create_dataset(name, data=data)
+        h5.create_dataset(name, data)
     return entry
 
 
@@ -375,7 +518,7 @@ class _GroupMaker:
         return self._group
 
     def create_dataset(self, name, data):
-        return self.group().create_dataset(name, data=data)
+        return new_dataset(self.group(), name, data)
 
 
 def _write_group(h5group: _GroupMaker, group: Group, prefix, views, documents) -> None:
@@ -424,12 +567,14 @@ def user_block(summary: dict, nbytes: int, checksum_hex: str) -> bytes:
     return text.ljust(USERBLOCK_SIZE, b" ")
 
 
-def seal(path, summary: dict) -> None:
-    """Write the user block of the closed HDF5 file `path` (read back for its checksum)."""
+def seal(path, summary: dict, checksum_hex: Optional[str] = None) -> None:
+    """Write the user block of the closed HDF5 file `path`, with the checksum of its HDF5 part
+    (computed while it was written, or else read back now)."""
     with open(path, "r+b") as handle:
-        block = user_block(summary, os.fstat(handle.fileno()).st_size, _file_checksum(handle))
+        if checksum_hex is None:
+            checksum_hex = _file_checksum(handle)
         handle.seek(0)
-        handle.write(block)
+        handle.write(user_block(summary, os.fstat(handle.fileno()).st_size, checksum_hex))
 
 
 def check_values(values: dict) -> None:
@@ -451,9 +596,10 @@ def write_file(path, documents: dict, values: dict, summary: dict) -> None:
                 write_json(h5, name, document)
             write_tree(h5, tree)
         target.finish()
+        checksum_hex = target.checksum.hex(target.size)
     finally:
         target.close()
-    seal(path, summary)
+    seal(path, summary, checksum_hex)
 
 
 class OverwrittenFile(io.RawIOBase):
@@ -462,7 +608,8 @@ class OverwrittenFile(io.RawIOBase):
     `path` (restart.recycle_oldest puts the oldest checkpoint there).  Freeing a file's blocks
     (truncating or replacing it) and allocating new ones cost more than writing a small
     checkpoint.  `finish` zero-fills the gaps HDF5 left (a new file would have zeros there)
-    and cuts the file to the length HDF5 wrote."""
+    and cuts the file to the length HDF5 wrote.  `checksum` follows the writes (the user
+    block's checksum without reading the file back)."""
 
     def __init__(self, path):
         super().__init__()
@@ -470,6 +617,14 @@ class OverwrittenFile(io.RawIOBase):
         self._pos = 0
         self._size = 0
         self._written = []  # (start, end) of every write
+        self.checksum = RunningChecksum(USERBLOCK_SIZE)
+
+    @property
+    def size(self) -> int:
+        return self._size
+
+    def _current(self, lo, hi) -> bytes:
+        return os.pread(self._fd, hi - lo, lo)
 
     def readable(self):
         return True
@@ -496,7 +651,15 @@ class OverwrittenFile(io.RawIOBase):
         return len(data)
 
     def write(self, data):
-        n = os.pwrite(self._fd, data, self._pos)
+        view = np.frombuffer(data, np.uint8)
+        n = view.shape[0]
+        self.checksum.replace(self._pos, view, self._current)
+        done = 0
+        while done < n:  # (a short write is continued, as a buffered file would)
+            wrote = os.pwrite(self._fd, view[done:], self._pos + done)
+            if wrote <= 0:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            done += wrote
         self._written.append((self._pos, self._pos + n))
         self._pos += n
         self._size = max(self._size, self._pos)
@@ -517,6 +680,7 @@ class OverwrittenFile(io.RawIOBase):
             end = max(end, stop)
         if end < self._size:
             os.pwrite(self._fd, bytes(self._size - end), end)
+        self.checksum.cut(self._size, self._current)
         os.ftruncate(self._fd, self._size)
 
     def close(self):

@@ -166,6 +166,25 @@ def _resubmit(run) -> None:
     os.system(run.params.ResubmitCommand)
 
 
+def next_sync_point(run):
+    """(Ti of the next sync point, whether every particle is active there, this rank's mask of
+    the particles that get a force there): the first part of `find_next_sync_point_and_drift`,
+    which reads the state and changes nothing (collective)."""
+    P = run.P
+    st = run.state
+    local_min = int(P.ti_endstep.min()) if P.n else 2**31 - 1
+    min_glob = int(run.comm.allreduce_min(local_min))
+    local_full = int(not np.any(P.ti_endstep > min_glob))
+    full_step = bool(run.comm.allreduce_min(local_full))
+    if run.cfg.PMGRID and min_glob >= st.pm_ti_endstep:
+        min_glob = st.pm_ti_endstep
+        full_step = True
+    active = P.ti_endstep == min_glob
+    if run.cfg.SELECTIVE_NO_GRAVITY:
+        active &= ((1 << P.type) & run.cfg.SELECTIVE_NO_GRAVITY) == 0
+    return min_glob, full_step, active
+
+
 def find_next_sync_point_and_drift(run) -> None:
     """Drift to the next time at which some particle needs a force, writing due snapshots."""
     from . import io
@@ -173,21 +192,11 @@ def find_next_sync_point_and_drift(run) -> None:
 
     p = run.params
     st = run.state
-    P = run.P
     second = run.second
     t0 = second()
     comoving = bool(p.ComovingIntegrationOn)
     timeold = st.time
-    local_min = int(P.ti_endstep.min()) if P.n else 2**31 - 1
-    min_glob = int(run.comm.allreduce_min(local_min))
-    local_full = int(not np.any(P.ti_endstep > min_glob))
-    st.flag_full_step = bool(run.comm.allreduce_min(local_full))
-    if run.cfg.PMGRID and min_glob >= st.pm_ti_endstep:
-        min_glob = st.pm_ti_endstep
-        st.flag_full_step = True
-    active = P.ti_endstep == min_glob
-    if run.cfg.SELECTIVE_NO_GRAVITY:
-        active &= ((1 << P.type) & run.cfg.SELECTIVE_NO_GRAVITY) == 0
+    min_glob, st.flag_full_step, active = next_sync_point(run)
     st.num_force_update = int(active.sum())
     st.num_forces_since_last_domain_decomp += int(run.comm.allreduce_sum(st.num_force_update))
     st.cpu["Predict"] += second() - t0

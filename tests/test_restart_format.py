@@ -127,8 +127,54 @@ def test_a_file_written_over_an_old_one_equals_a_file_written_afresh(tmp_path):
     _write(reused, values)
     assert reused.stat().st_ino == inode
     assert reused.read_bytes() == fresh.read_bytes()
+    for path in (fresh, reused):  # the checksum kept while writing is that of the bytes read back
+        with open(path, "rb") as handle:
+            assert rf.read_summary(path)["checksum"] == rf._file_checksum(handle)
     back = _read(reused, ["P"])["P"]
     assert np.array_equal(back.id, values["P"].id)
+
+
+def _fletcher64_by_definition(data, a=0, b=0):
+    """docs/RESTART_FORMAT.md's checksum, word by word: a += w, b += a (mod 2^64), a last
+    partial word zero-padded."""
+    mask = (1 << 64) - 1
+    n8 = len(data) // 8 * 8
+    words = [int(w) for w in data[:n8].view(np.uint64)]
+    if n8 < len(data):
+        words.append(int.from_bytes(data[n8:].tobytes(), "little"))
+    for w in words:
+        a = (a + w) & mask
+        b = (b + a) & mask
+    return a, b
+
+
+@pytest.mark.parametrize("nbytes", [0, 5, 8, 1001, 8 * rf.PARALLEL_WORDS, 8 * rf.PARALLEL_WORDS + 8 * 777 + 3])
+def test_the_checksum_is_fletcher64_by_its_definition_serial_and_parallel(nbytes):
+    data = np.random.default_rng(nbytes).integers(0, 256, nbytes, dtype=np.uint8)
+    start = (2**63 + 12345, 2**64 - 99)
+    assert tuple(int(x) for x in rf._fletcher64_of(data, *start)) == _fletcher64_by_definition(data, *start)
+
+
+def test_the_running_checksum_follows_writes_over_earlier_bytes_and_a_cut(tmp_path):
+    """RunningChecksum against the checksum of the final bytes: pieces at odd offsets, written
+    over each other, partly inside the user block, past the end and then cut off."""
+    rng = np.random.default_rng(7)
+    path = tmp_path / "pieces"
+    path.write_bytes(rng.integers(0, 256, 5000, dtype=np.uint8).tobytes())  # old bytes to recycle
+    target = rf.OverwrittenFile(str(path))
+    for _ in range(60):
+        start = int(rng.integers(0, 4000))
+        target.seek(start)
+        target.write(rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes())
+    target.seek(3000)
+    target.write(bytes(range(256)) * 2)
+    target.truncate(3301)
+    target.finish()
+    running = target.checksum.hex(target.size)
+    target.close()
+    data = np.frombuffer(path.read_bytes(), np.uint8)
+    assert data.shape[0] == 3301
+    assert running == rf.checksum_bytes(data[rf.USERBLOCK_SIZE:].copy())
 
 
 def test_the_oldest_checkpoint_is_recycled_only_when_nothing_else_needs_it(tmp_path):

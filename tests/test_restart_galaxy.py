@@ -38,6 +38,31 @@ def test_stop_file_after_step_2_then_restart_flag_1_gives_the_uninterrupted_run(
     assert not list(out.glob(".*"))  # no temporary file left
 
 
+def _saved_tree(restart_file):
+    import h5py
+
+    with h5py.File(restart_file, "r") as h5:
+        return "tree" in h5["run"]
+
+
+def test_the_tree_is_in_a_checkpoint_exactly_when_the_continued_run_reads_it(tmp_path):
+    """With GADGET-2's galaxy parameters every step is a full step, so the domain is decomposed
+    at each: the stop file's checkpoint after step 2 has no tree (the continuation above
+    matches GADGET-2's run without it).  With TreeDomainUpdateFrequency 5 the tree is kept
+    and drifted for five steps: the checkpoint holds it, and the continued run ends as the
+    uninterrupted one."""
+    rebuilt = galaxy(tmp_path, "rebuilt")
+    ok(start(rebuilt, stop_after=2))
+    assert not _saved_tree(rebuilt / "output" / "restart.0")
+    uninterrupted, stopped = (galaxy(tmp_path, name, TreeDomainUpdateFrequency=5) for name in ("whole", "parts"))
+    whole = ok(start(uninterrupted))
+    assert whole.stdout.count("domain decomposition...") < whole.stdout.count("Begin Step") / 2
+    ok(start(stopped, stop_after=2))
+    assert _saved_tree(stopped / "output" / "restart.0")
+    ok(start(stopped, flag=1))
+    assert differing(stopped / "output", uninterrupted / "output") == []
+
+
 def test_cpu_time_limit_at_an_output_time_resubmits_and_continues_as_gadget2(tmp_path):
     """TimeLimitCPU 0 stops after step 0, where snapshot_000 was just written: GADGET-2's
     continued run finds that output time again and writes it once more (snapshot_001, at
@@ -66,11 +91,11 @@ def test_cpu_time_limit_at_an_output_time_resubmits_and_continues_as_gadget2(tmp
 
 # the kill points: the run then continues from the restart files of step 5 (step 6 killed),
 # step 7 (snapshot_002 torn), step 3 (renaming the fifth restart file) and step 1 or 2 (the
-# third or fourth restart file half written, after one of its first 50 datasets); not from an
-# output time (steps 0, 4, 8).
+# third or fourth restart file half written, after one of its first 40 arrays, of the 47 a
+# checkpoint without the tree has); not from an output time (steps 0, 4, 8).
 def _dataset_kill(seed):
     chance = random.Random(seed)
-    return "dataset:%d.%d" % (chance.randint(3, 4), chance.randint(1, 50))
+    return "dataset:%d.%d" % (chance.randint(3, 4), chance.randint(1, 40))
 
 
 KILLS = [("step", "step:7"), ("snapshot", "snapshot:3"), ("commit", "commit:4")] + \

@@ -49,10 +49,14 @@ pairs = [(timed(lambda: restart.write_restart(run, "benchmark")), timed(lambda: 
          for _ in range(%(repeat)d)]  # interleaved, so that both see the same machine load
 t_restart = min(p[0] for p in pairs)
 t_snapshot = min(p[1] for p in pairs)
+median = lambda values: sorted(values)[len(values) // 2]
+m_restart = median([p[0] for p in pairs])
+m_snapshot = median([p[1] for p in pairs])
 sys.stdout = quiet
 out = run.params.OutputDir
 print(json.dumps({"particles": int(run.state.tot_num_part), "read": t_read, "restart": t_restart,
-                  "snapshot": t_snapshot, "restart_bytes": os.path.getsize(out + "restart.0"),
+                  "snapshot": t_snapshot, "restart_median": m_restart, "snapshot_median": m_snapshot,
+                  "restart_bytes": os.path.getsize(out + "restart.0"),
                   "snapshot_bytes": os.path.getsize(out + "snapshot_900")}))
 """
 
@@ -109,9 +113,12 @@ def main(argv=None):
           % (result["restart_bytes"] / 1e6, result["restart_bytes"] / n))
     print("snapshot (format 1)                %.1f MB  (%.0f B/particle)"
           % (result["snapshot_bytes"] / 1e6, result["snapshot_bytes"] / n))
-    print("write checkpoint (best of %d)       %.3f s" % (args.repeat, result["restart"]))
-    print("write snapshot (best of %d)         %.3f s" % (args.repeat, result["snapshot"]))
-    print("checkpoint / snapshot              %.2f" % (result["restart"] / result["snapshot"]))
+    print("write checkpoint, best / median of %d   %.2f / %.2f ms"
+          % (args.repeat, 1e3 * result["restart"], 1e3 * result["restart_median"]))
+    print("write snapshot, best / median of %d     %.2f / %.2f ms"
+          % (args.repeat, 1e3 * result["snapshot"], 1e3 * result["snapshot_median"]))
+    print("checkpoint / snapshot, best / median   %.2f / %.2f"
+          % (result["restart"] / result["snapshot"], result["restart_median"] / result["snapshot_median"]))
     print("resume (begrun with RestartFlag 1) %.3f s" % result["read"])
     return 0
 
