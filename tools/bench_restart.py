@@ -6,16 +6,19 @@ Runs the galaxy case (GADGET-2's galaxy ICs, 60000 particles, or a tiled copy of
 then, in a fresh process, resumes from it (RestartFlag 1, timed: reading, checking and
 restoring the state) and times `restart.write_restart` (everything: the state, the checksums,
 the temporary file, the `.bak` rotation) and `io.savepositions` (SnapFormat 1, with the
-output-velocity kick and its temporary file), alternately, best of --repeat each, in the same
-OutputDir (both replace their previous file, as in a run).
+output-velocity kick and its temporary file), alternately, best and median of --repeat each, in
+the same OutputDir (both replace their previous file, as in a run).  At the end of step 0 the
+next step decomposes the domain, so the checkpoint leaves the tree out; --with-tree sets
+TreeDomainUpdateFrequency 5, so that the tree is kept and the checkpoint holds it.
 
-Usage: .venv/bin/python tools/bench_restart.py [--particles N] [--repeat R] [--keep DIR]
+Usage: .venv/bin/python tools/bench_restart.py [--particles N] [--repeat R] [--keep DIR] [--with-tree]
 (not a test; about half a minute for 60000 particles, a few minutes for 10^6).
 """
 
 import argparse
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -71,7 +74,7 @@ def make_ics(n, path):
     make_big(GALAXY_ICS, n, path)
 
 
-def prepare(workdir, n):
+def prepare(workdir, n, with_tree=False):
     os.makedirs(os.path.join(workdir, "output"))
     make_ics(n, os.path.join(workdir, "ics.dat"))
     shutil.copy(os.path.join(CASE, "Makefile.options"), workdir)
@@ -79,6 +82,8 @@ def prepare(workdir, n):
     with open(os.path.join(CASE, "galaxy_fmt1.param")) as handle:
         text = handle.read()
     text = text.replace("../../ICs/galaxy_littleendian.dat", "ics.dat")
+    if with_tree:  # the tree kept for several steps: the checkpoint after step 0 holds it
+        text = re.sub(r"(?m)^TreeDomainUpdateFrequency\s+\S+", "TreeDomainUpdateFrequency 5", text)
     with open(os.path.join(workdir, "bench.param"), "w") as handle:
         handle.write(text)
     open(os.path.join(workdir, "output", "stop"), "w").close()
@@ -89,12 +94,15 @@ def main(argv=None):
     parser.add_argument("--particles", type=int, default=60000)
     parser.add_argument("--repeat", type=int, default=15)
     parser.add_argument("--keep", help="work in this directory and keep it")
+    parser.add_argument("--with-tree", action="store_true",
+                        help="checkpoints that hold the tree (as after a step that keeps it; at "
+                             "the end of step 0 the tree is rebuilt next and left out)")
     args = parser.parse_args(argv)
     workdir = args.keep or tempfile.mkdtemp(prefix="bench_restart_")
     env = dict(os.environ, PYTHONPATH=REPO)
     env.setdefault("PYGADGET2_CACHE_DIR", os.path.join(REPO, ".pygadget2-cache"))
     try:
-        prepare(workdir, args.particles)
+        prepare(workdir, args.particles, args.with_tree)
         step0 = subprocess.run([sys.executable, "-m", "pygadget2", "--options", "Makefile.options", "bench.param"],
                                cwd=workdir, env=env, capture_output=True, text=True)
         if step0.returncode != 0:
