@@ -7,7 +7,8 @@ then, in a fresh process, resumes from it (RestartFlag 1, timed: reading, checki
 restoring the state) and times `restart.write_restart` (everything: the state, the checksums,
 the temporary file, the `.bak` rotation) and `io.savepositions` (SnapFormat 1, with the
 output-velocity kick and its temporary file), alternately, best and median of --repeat each, in
-the same OutputDir (both replace their previous file, as in a run).  At the end of step 0 the
+the same OutputDir (the checkpoint replaces its previous file, each snapshot is a new one, as in
+a run).  At the end of step 0 the
 next step decomposes the domain, so the checkpoint leaves the tree out; --with-tree sets
 TreeDomainUpdateFrequency 5, so that the tree is kept and the checkpoint holds it.
 
@@ -48,8 +49,10 @@ def timed(action):
     t = time.perf_counter()
     action()
     return time.perf_counter() - t
-pairs = [(timed(lambda: restart.write_restart(run, "benchmark")), timed(lambda: pio.savepositions(run, 900)))
-         for _ in range(%(repeat)d)]  # interleaved, so that both see the same machine load
+# interleaved, so that both see the same machine load; each snapshot a new file, as in a run
+# (replacing the same one would add the freeing of the old file's blocks to every write)
+pairs = [(timed(lambda: restart.write_restart(run, "benchmark")), timed(lambda: pio.savepositions(run, 900 + k)))
+         for k in range(%(repeat)d)]
 t_restart = min(p[0] for p in pairs)
 t_snapshot = min(p[1] for p in pairs)
 median = lambda values: sorted(values)[len(values) // 2]
