@@ -1220,15 +1220,22 @@ def compile_potential_twin(flags: WalkFlags, args) -> None:
 @numba.njit(cache=True, error_model="numpy")  # C semantics: x/0 gives inf/NaN, as GADGET-2
 def kick_nodes_kernel(npart, nf, ni, vs, father_p, idx, dv, mass):
     """For each kicked particle `idx[q]`, every ancestor node gets `vs += dv·m/M_node`, in the
-    FLOAT arithmetic of `advance_and_find_timesteps` (dv, m and M_node are FLOAT there)."""
+    FLOAT arithmetic of `advance_and_find_timesteps` (dv, m and M_node are FLOAT there; dv·m is
+    the same FLOAT product for every ancestor, so it is formed once).  Serial, in particle
+    order: each node's sum must be formed in GADGET-2's order.  (A version kicking the
+    subtrees below depth 3 on the two threads, each in particle order, gave the same bits but
+    no speed-up on this machine's two cores: measured and left out.)"""
     for q in range(idx.shape[0]):
         if idx[q] >= father_p.shape[0]:  # not in this tree (init's tree of the gas alone)
             continue
+        dvx, dvy, dvz = dv[q, 0] * mass[q], dv[q, 1] * mass[q], dv[q, 2] * mass[q]
         no = father_p[idx[q]]
         while no >= 0:
             t = no - npart
-            for j in range(3):
-                vs[t, j] = vs[t, j] + dv[q, j] * mass[q] / nf[t, MASS]  # FLOAT arithmetic, as in C
+            node_mass = nf[t, MASS]
+            vs[t, 0] = vs[t, 0] + dvx / node_mass  # FLOAT arithmetic, as in C
+            vs[t, 1] = vs[t, 1] + dvy / node_mass
+            vs[t, 2] = vs[t, 2] + dvz / node_mass
             no = ni[t, FATHER]
 
 
