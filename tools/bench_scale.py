@@ -40,10 +40,10 @@ REPO = Path(__file__).resolve().parents[1]
 FIXED_COST_N = 1000
 
 
-def parameter_file(work: Path) -> Path:
+def parameter_file(work: Path, time_max: str = "0.004", max_step: str = "0.002") -> Path:
     """collision.param with the benchmark's short run, its ICs and OutputDir in `work`."""
-    changes = {"InitCondFile": "ics.dat", "OutputDir": "output/", "TimeMax": "0.004",
-               "MaxSizeTimestep": "0.002", "TimeBetSnapshot": "1.0", "OutputListFilename": "outputs.txt"}
+    changes = {"InitCondFile": "ics.dat", "OutputDir": "output/", "TimeMax": time_max,
+               "MaxSizeTimestep": max_step, "TimeBetSnapshot": "1.0", "OutputListFilename": "outputs.txt"}
     from pygadget2.parameters import with_values
 
     path = work / "bench.param"
@@ -52,8 +52,9 @@ def parameter_file(work: Path) -> Path:
     return path
 
 
-def prepare(root: Path, n: int, label: str) -> Path:
-    """A fresh run directory for `label` with the example's ICs at n particles (shared per n)."""
+def prepare(root: Path, n: int, label: str, **times) -> Path:
+    """A fresh run directory for `label` with the example's ICs at n particles (shared per n);
+    `times`: parameter_file's time_max and max_step."""
     ics = root / ("ics_%d.dat" % n)
     if not ics.exists():
         subprocess.run([sys.executable, str(REPO / "tools" / "make_example_ics.py"), "--n", str(n // 2),
@@ -62,7 +63,7 @@ def prepare(root: Path, n: int, label: str) -> Path:
     (work / "output").mkdir(parents=True)
     os.symlink(ics, work / "ics.dat")
     shutil.copy(REPO / "Makefile.options", work / "Makefile.options")
-    parameter_file(work)
+    parameter_file(work, **times)
     return work
 
 

@@ -1,0 +1,103 @@
+#!/usr/bin/env python3
+"""Per-step cost against the number of active particles (issue 13 item 4): does a step with a
+handful of active particles on a 10^6-particle run cost no more than GADGET-2's, and how much
+of a step lies outside the cpu.txt categories (Python between the kernels)?
+
+The problem is bench_scale's (the bundled two-sphere example, `tools/make_example_ics.py`), at
+--particles (default 10^6) with TimeMax 0.01 and MaxSizeTimestep 0.005: two full steps and the
+sub-steps of the particles near the centres.  pygadget2 runs at 1 rank x --threads and, when
+`$GADGET2_BINARY` names a GADGET-2.0.7 built with the repository's Makefile.options, GADGET-2 at
+1 rank, one after the other.  From each run's timings.txt (the active count Nf of every step)
+and cpu.txt (WALLCLOCK seconds, cumulative, written at the start of each step) it prints, per
+group of steps by active fraction, the number of steps, the median seconds per step and the
+median share of a step outside cpu.txt's categories.  The two programs take the same steps
+(their outputs are byte-identical), so the groups hold the same steps.
+
+Not a test: it measures, it does not judge.  Usage (a quiet machine; about 5 minutes with GADGET-2):
+
+    GADGET2_BINARY=/path/to/Gadget2 .venv/bin/python tools/bench_steps.py [--particles 1000000]
+"""
+
+import argparse
+import os
+import platform
+import statistics
+import tempfile
+from pathlib import Path
+
+from bench_scale import gadget2_command, prepare, pygadget2_command, timed_run  # tools/ is on sys.path
+
+GROUPS = ((0.0, 0.001, "< 0.1% active"), (0.001, 0.01, "0.1-1% active"), (0.01, 0.5, "1-50% active"),
+          (0.5, 1.01, "> 50% active"))
+TOP_LEVEL = (1, 2, 3, 4, 5, 6, 7, 16, 17)  # Gravity Hydro Domain Potential Predict TimeLine Snapshot PM Peano
+
+
+def active_counts(timings: Path) -> dict:
+    """{step: Nf} (a step's last block: step 0 has two, the BH and the relative walk)."""
+    counts, step = {}, None
+    for line in timings.read_text().splitlines():
+        if line.startswith("Step="):
+            step = int(line.split()[1])
+        elif line.startswith("Nf=") and step is not None:
+            counts[step] = int(line.split()[1])
+    return counts
+
+
+def step_costs(cpu: Path) -> dict:
+    """{step: (seconds, seconds outside the top-level categories)} from consecutive records."""
+    lines = cpu.read_text().splitlines()
+    records = [(int(lines[k].split()[1].rstrip(",")), [float(v) for v in lines[k + 1].split()])
+               for k in range(0, len(lines) - 1, 2)]
+    costs = {}
+    for (step, before), (_next, after) in zip(records, records[1:]):
+        total = after[0] - before[0]
+        inside = sum(after[c] - before[c] for c in TOP_LEVEL)
+        costs[step] = (total, total - inside)
+    return costs
+
+
+def run(root, label, command, threads, n, time_max, max_step):
+    env = dict(os.environ, NUMBA_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads))
+    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1]) + os.pathsep + env.get("PYTHONPATH", "")
+    work = prepare(root, n, label, time_max=time_max, max_step=max_step)
+    timed_run(command, work, env)
+    return active_counts(work / "output" / "timings.txt"), step_costs(work / "output" / "cpu.txt")
+
+
+def report(label, n, counts, costs):
+    print("\n%s: %d steps" % (label, len(costs)))
+    print("  %-16s %6s %12s %14s %18s" % ("steps", "count", "median Nf", "median s/step", "outside categories"))
+    for lo, hi, name in GROUPS:
+        steps = [s for s in costs if s in counts and lo <= counts[s] / n < hi]
+        if steps:
+            rows = [costs[s] for s in steps]
+            print("  %-16s %6d %12d %14.3f %17.0f%%" % (
+                name, len(rows), statistics.median(counts[s] for s in steps), statistics.median(r[0] for r in rows),
+                100 * statistics.median(r[1] / r[0] if r[0] else 0 for r in rows)))
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--particles", type=int, default=10 ** 6)
+    parser.add_argument("--threads", type=int, default=2, help="numba threads of pygadget2's rank")
+    parser.add_argument("--time-max", default="0.01")
+    parser.add_argument("--max-step", default="0.005")
+    args = parser.parse_args(argv)
+    binary = os.environ.get("GADGET2_BINARY")
+    print("machine: %s, %d cores, load %s; %s" % (
+        platform.processor() or platform.machine(), os.cpu_count(), os.getloadavg()[0],
+        "GADGET-2: " + binary if binary else "no $GADGET2_BINARY: pygadget2's figures only"))
+    n = args.particles
+    with tempfile.TemporaryDirectory(prefix="pygadget2-bench-steps-") as tmp:
+        root = Path(tmp)
+        layouts = [("pygadget2 1 rank x %d threads" % args.threads, pygadget2_command(1), args.threads)]
+        if binary:
+            layouts.append(("GADGET-2 1 rank", gadget2_command(binary, 1), 1))
+        run(root, "warm", pygadget2_command(1), args.threads, 1000, args.time_max, args.max_step)  # numba's cache
+        for k, (label, command, threads) in enumerate(layouts):
+            counts, costs = run(root, "run%d" % k, command, threads, n, args.time_max, args.max_step)
+            report(label, n, counts, costs)
+
+
+if __name__ == "__main__":
+    main()
