@@ -40,10 +40,12 @@ REPO = Path(__file__).resolve().parents[1]
 FIXED_COST_N = 1000
 
 
-def parameter_file(work: Path, time_max: str = "0.004", max_step: str = "0.002") -> Path:
-    """collision.param with the benchmark's short run, its ICs and OutputDir in `work`."""
+def parameter_file(work: Path, time_max: str = "0.004", max_step: str = "0.002", more=None) -> Path:
+    """collision.param with the benchmark's short run, its ICs and OutputDir in `work` (and
+    the tags `more`)."""
     changes = {"InitCondFile": "ics.dat", "OutputDir": "output/", "TimeMax": time_max,
                "MaxSizeTimestep": max_step, "TimeBetSnapshot": "1.0", "OutputListFilename": "outputs.txt"}
+    changes.update(more or {})
     from pygadget2.parameters import with_values
 
     path = work / "bench.param"
@@ -54,7 +56,7 @@ def parameter_file(work: Path, time_max: str = "0.004", max_step: str = "0.002")
 
 def prepare(root: Path, n: int, label: str, **times) -> Path:
     """A fresh run directory for `label` with the example's ICs at n particles (shared per n);
-    `times`: parameter_file's time_max and max_step."""
+    `times`: parameter_file's time_max, max_step and more."""
     ics = root / ("ics_%d.dat" % n)
     if not ics.exists():
         subprocess.run([sys.executable, str(REPO / "tools" / "make_example_ics.py"), "--n", str(n // 2),

@@ -13,9 +13,15 @@ group of steps by active fraction, the number of steps, the median seconds per s
 median share of a step outside cpu.txt's categories.  The two programs take the same steps
 (their outputs are byte-identical), so the groups hold the same steps.
 
+The example has no step with fewer than 1% of its particles active.  --point-mass M puts one
+particle of mass M (type 3, softening 0.001) at the centre of the first sphere: the few particles
+that pass close to it get much smaller steps than all others, which gives steps with a handful
+of active particles.
+
 Not a test: it measures, it does not judge.  Usage (a quiet machine; about 5 minutes with GADGET-2):
 
     GADGET2_BINARY=/path/to/Gadget2 .venv/bin/python tools/bench_steps.py [--particles 1000000]
+        [--time-max 0.01] [--max-step 0.005] [--point-mass 5]
 """
 
 import argparse
@@ -25,7 +31,12 @@ import statistics
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from bench_scale import gadget2_command, prepare, pygadget2_command, timed_run  # tools/ is on sys.path
+from make_example_ics import collision_ics, write_format1_ics
+
+POINT_MASS_SOFTENING = {"SofteningBulge": "0.001", "SofteningBulgeMaxPhys": "0.001"}
 
 GROUPS = ((0.0, 0.001, "< 0.1% active"), (0.001, 0.01, "0.1-1% active"), (0.01, 0.5, "1-50% active"),
           (0.5, 1.01, "> 50% active"))
@@ -56,10 +67,29 @@ def step_costs(cpu: Path) -> dict:
     return costs
 
 
-def run(root, label, command, threads, n, time_max, max_step):
+def write_ics_with_point_mass(path: Path, n: int, point_mass: float) -> None:
+    """The example at n particles plus one type-3 particle of mass `point_mass` at rest at the
+    centre of mass of the first sphere (moving with it)."""
+    pos, vel, ids, types, mass_table = collision_ics(n // 2)
+    first = types == 1
+    pos = np.concatenate([pos, pos[first].mean(axis=0, keepdims=True)]).astype(np.float32)
+    vel = np.concatenate([vel, vel[first].mean(axis=0, keepdims=True)]).astype(np.float32)
+    ids = np.concatenate([ids, [ids.max() + 1]]).astype(ids.dtype)
+    types = np.concatenate([types, [3]]).astype(types.dtype)
+    mass_table[3] = point_mass
+    write_format1_ics(str(path), pos, vel, ids, types, mass_table)
+
+
+def run(root, label, command, threads, n, time_max, max_step, point_mass=0.0):
     env = dict(os.environ, NUMBA_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads))
     env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1]) + os.pathsep + env.get("PYTHONPATH", "")
-    work = prepare(root, n, label, time_max=time_max, max_step=max_step)
+    more = None
+    if point_mass:
+        ics = root / ("ics_%d.dat" % n)
+        if not ics.exists():
+            write_ics_with_point_mass(ics, n, point_mass)
+        more = POINT_MASS_SOFTENING
+    work = prepare(root, n, label, time_max=time_max, max_step=max_step, more=more)
     timed_run(command, work, env)
     return active_counts(work / "output" / "timings.txt"), step_costs(work / "output" / "cpu.txt")
 
@@ -82,6 +112,8 @@ def main(argv=None):
     parser.add_argument("--threads", type=int, default=2, help="numba threads of pygadget2's rank")
     parser.add_argument("--time-max", default="0.01")
     parser.add_argument("--max-step", default="0.005")
+    parser.add_argument("--point-mass", type=float, default=0.0,
+                        help="add a particle of this mass (10^10 Msun) at the first sphere's centre")
     args = parser.parse_args(argv)
     binary = os.environ.get("GADGET2_BINARY")
     print("machine: %s, %d cores, load %s; %s" % (
@@ -93,9 +125,11 @@ def main(argv=None):
         layouts = [("pygadget2 1 rank x %d threads" % args.threads, pygadget2_command(1), args.threads)]
         if binary:
             layouts.append(("GADGET-2 1 rank", gadget2_command(binary, 1), 1))
-        run(root, "warm", pygadget2_command(1), args.threads, 1000, args.time_max, args.max_step)  # numba's cache
+        run(root, "warm", pygadget2_command(1), args.threads, 1000, args.time_max, args.max_step,
+            args.point_mass)  # fills numba's cache
         for k, (label, command, threads) in enumerate(layouts):
-            counts, costs = run(root, "run%d" % k, command, threads, n, args.time_max, args.max_step)
+            counts, costs = run(root, "run%d" % k, command, threads, n, args.time_max, args.max_step,
+                                args.point_mass)
             report(label, n, counts, costs)
 
 
