@@ -181,9 +181,9 @@ def create_empty_nodes(npart, nf, ni, suns, top_daughter, top_leaf, domain_node_
 def insert_particles(pos, ptype, pid, grav_cost, fsoft, rnd_table, notreernd, corner, fac,
                      top_daughter, top_size, top_startkey, top_leaf, domain_node_index,
                      nf, ni, suns, numnodes, max_nodes):
-    """Insertion loop of `force_treebuild_single` (`pid`: the IdWords of the IDs).  Returns (numnodes, failed particle or -1);
-    NEEDS_RANDOM_TABLE instead of the particle if `rnd_table` is empty and was needed (nothing
-    but the node arrays is changed then)."""
+    """Insertion loop of `force_treebuild_single` (`pid`: the IdWords of the IDs).  Returns
+    (numnodes, failed particle or -1); NEEDS_RANDOM_TABLE instead of the particle if `rnd_table`
+    is empty and was needed (nothing but the node arrays is changed then)."""
     npart = pos.shape[0]
     nfree = numnodes  # slot of the next free node
     top_shift = daughter_shifts(top_size)

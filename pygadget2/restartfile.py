@@ -310,18 +310,18 @@ def _word_sums(words, first):
     return _word_sums_serial(words, first)
 
 
+def _fletcher_of_sums(s, t, nwords, a=0, b=0):
+    """Fletcher-64 (a, b) of `nwords` words with sums S = `s`, T = `t`, continuing from the
+    sums `a`, `b` of the words before them."""
+    a, b = int(a), int(b)
+    return (a + s) & _MASK64, (b + nwords * a + nwords * s - t) & _MASK64
+
+
 def _fletcher64_of(data, a=0, b=0):
     """Fletcher-64 (a, b) of the bytes `data` (uint8; a last partial word counts as one word,
     zero-padded), continuing from the sums `a`, `b` of the words before them."""
-    n8 = data.shape[0] // 8 * 8
-    s, t = _word_sums(data[:n8].view(np.uint64), 0)
-    nwords = n8 // 8
-    if n8 < data.shape[0]:
-        ts, tt = _byte_sums(data[n8:], 0)  # the partial word as word 0 of its own ...
-        s, t = int(s) + int(ts), int(t) + nwords * int(ts) + int(tt)  # ... moved to word nwords
-        nwords += 1
-    s, t, a, b = int(s), int(t), int(a), int(b)
-    return (a + s) & _MASK64, (b + nwords * a + nwords * s - t) & _MASK64
+    s, t = _placed_sums(data, 0)
+    return _fletcher_of_sums(s, t, -(-data.shape[0] // 8), a, b)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -352,7 +352,6 @@ def _placed_sums(data, start):
     return (int(a) + int(ta)) & _MASK64, (int(t) + int(tt)) & _MASK64
 
 
-
 class RunningChecksum:
     """The checksum of everything after the user block of a file, kept up to date while the
     file is written piece by piece (HDF5 writes its metadata more than once), so that the
@@ -375,6 +374,11 @@ class RunningChecksum:
         a, t = _placed_sums(data, start - self._skip)
         self._a = (self._a + sign * a) & _MASK64
         self._t = (self._t + sign * t) & _MASK64
+
+    @property
+    def written(self) -> list:
+        """The sorted, disjoint (start, end) ranges of the bytes written so far."""
+        return self._written
 
     def overlaps(self, start, end):
         """The parts of [start, end) written before."""
@@ -408,8 +412,7 @@ class RunningChecksum:
 
     def hex(self, size) -> str:
         """The checksum of a file of `size` bytes (the bytes never written are zeros)."""
-        words = -(-max(0, size - self._skip) // 8)
-        return _hex(self._a, (words * self._a - self._t) & _MASK64)
+        return _hex(*_fletcher_of_sums(self._a, self._t, -(-max(0, size - self._skip) // 8)))
 
 
 def _hex(a, b) -> str:
@@ -616,8 +619,7 @@ class OverwrittenFile(io.RawIOBase):
         self._fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
         self._pos = 0
         self._size = 0
-        self._written = []  # (start, end) of every write
-        self.checksum = RunningChecksum(USERBLOCK_SIZE)
+        self.checksum = RunningChecksum(USERBLOCK_SIZE)  # also the record of the written ranges
 
     @property
     def size(self) -> int:
@@ -660,7 +662,6 @@ class OverwrittenFile(io.RawIOBase):
             if wrote <= 0:
                 raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
             done += wrote
-        self._written.append((self._pos, self._pos + n))
         self._pos += n
         self._size = max(self._size, self._pos)
         return n
@@ -673,14 +674,14 @@ class OverwrittenFile(io.RawIOBase):
         pass
 
     def finish(self) -> None:
+        self.checksum.cut(self._size, self._current)
         end = 0
-        for start, stop in sorted(self._written):
+        for start, stop in self.checksum.written:
             if start > end:
                 os.pwrite(self._fd, bytes(start - end), end)
-            end = max(end, stop)
+            end = stop
         if end < self._size:
             os.pwrite(self._fd, bytes(self._size - end), end)
-        self.checksum.cut(self._size, self._current)
         os.ftruncate(self._fd, self._size)
 
     def close(self):
