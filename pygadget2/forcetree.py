@@ -19,7 +19,10 @@ Kernels (pure numba functions of arrays):
   :func:`flag_localnodes` – `force_treebuild_single` (root = domain cube, the empty top-level
   nodes first, insertion in memory order with strict `>` in FLOAT, tiny-node random re-routing
   with the RndTable) + `force_update_node_recursive` (iterative, slot order) +
-  `force_flag_localnodes`;
+  `force_flag_localnodes`.  When the particles lie in top-level-leaf order (PEANOHILBERT, no
+  gas), ranges of whole leaves are inserted on threads, their nodes moved into GADGET-2's slot
+  order (:func:`place_nodes`), and the leaves' subtrees updated on threads
+  (:func:`update_leaf_subtrees`) before the top-level nodes: the same slots and bits;
 * :func:`walk` – `force_treeevaluate` / `force_treeevaluate_potential` for a list of targets
   (local particles, or imported ones given as (position, type, softening, OldAcc) with `mode`
   1, which skips the top-level nodes as GADGET does).  The parallel kernel is compiled once
@@ -39,6 +42,8 @@ The driver :func:`force_treebuild` makes a :class:`Tree` from the Run.
 """
 
 import math
+import os
+import threading
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -48,7 +53,7 @@ import numpy as np
 from .allvars import BITS_PER_DIMENSION, MAXTOPNODES
 from .endrun import EndRun
 from .ewald import NO_TABLES, ewald_corr, ewald_pot_corr
-from .peano import daughter_shifts, leaf_of_key_shift, peano_hilbert_key
+from .peano import leaves_of_positions, peano_hilbert_key
 from .rng import id_words, low_id, rnd_index
 from numba.cpython.unsafe.numbers import trailing_zeros
 
@@ -98,8 +103,8 @@ class Tree:
 # construction
 # --------------------------------------------------------------------------------------------
 
-@numba.njit(cache=True)
-def _init_node(nf, ni, suns, k, length, cx, cy, cz):
+@numba.njit(cache=True, nogil=True, inline="always")  # a call would count references of every array
+def _init_node(nf, suns, k, length, cx, cy, cz):
     nf[k, LEN] = length
     nf[k, C0] = cx
     nf[k, C1] = cy
@@ -109,7 +114,7 @@ def _init_node(nf, ni, suns, k, length, cx, cy, cz):
 
 
 @numba.njit(cache=True)
-def create_empty_nodes(npart, nf, ni, suns, top_daughter, top_leaf, domain_node_index, max_nodes):
+def create_empty_nodes(npart, nf, suns, top_daughter, top_leaf, domain_node_index, max_nodes):
     """`force_create_empty_nodes`: the nodes of the top-level tree, created depth first with
     the children of a node in loop order i (x), j (y), k (z, innermost).  Returns the number of
     nodes (root included) or -1 when `max_nodes` is reached."""
@@ -155,7 +160,7 @@ def create_empty_nodes(npart, nf, ni, suns, top_daughter, top_leaf, domain_node_
             return -1
         suns[no, count] = npart + nextfree
         plen = np.float64(nf[no, LEN])
-        _init_node(nf, ni, suns, nextfree, 0.5 * plen,
+        _init_node(nf, suns, nextfree, 0.5 * plen,
                    np.float64(nf[no, C0]) + (2 * i - 1) * 0.25 * plen,
                    np.float64(nf[no, C1]) + (2 * j - 1) * 0.25 * plen,
                    np.float64(nf[no, C2]) + (2 * k - 1) * 0.25 * plen)
@@ -177,23 +182,19 @@ def create_empty_nodes(npart, nf, ni, suns, top_daughter, top_leaf, domain_node_
     return nodecount
 
 
-@numba.njit(cache=True)
-def insert_particles(pos, ptype, pid, grav_cost, fsoft, rnd_table, notreernd, corner, fac,
-                     top_daughter, top_size, top_startkey, top_leaf, domain_node_index,
-                     nf, ni, suns, numnodes, max_nodes):
-    """Insertion loop of `force_treebuild_single` (`pid`: the IdWords of the IDs).  Returns
-    (numnodes, failed particle or -1); NEEDS_RANDOM_TABLE instead of the particle if `rnd_table`
-    is empty and was needed (nothing but the node arrays is changed then)."""
+@numba.njit(cache=True, nogil=True)
+def insert_particles(pos, ptype, pid, grav_cost, fsoft, rnd_table, notreernd, leaf_of, lo, hi,
+                     domain_node_index, nf, suns, numnodes, max_nodes):
+    """Insertion loop of `force_treebuild_single` for the particles `lo .. hi-1` (`pid`: the
+    IdWords of the IDs; `leaf_of`: their top-level leaves, peano.leaves_of_positions); new
+    nodes take the slots from `numnodes` on.  Returns (numnodes, failed particle or -1);
+    NEEDS_RANDOM_TABLE instead of the particle if `rnd_table` is empty and was needed (nothing
+    but the node arrays is changed then)."""
     npart = pos.shape[0]
     nfree = numnodes  # slot of the next free node
-    top_shift = daughter_shifts(top_size)
-    for i in range(npart):
+    for i in range(lo, hi):
         epsilon = fsoft[ptype[i]]
-        key = peano_hilbert_key(np.int64((np.float64(pos[i, 0]) - corner[0]) * fac),
-                                np.int64((np.float64(pos[i, 1]) - corner[1]) * fac),
-                                np.int64((np.float64(pos[i, 2]) - corner[2]) * fac),
-                                BITS_PER_DIMENSION)
-        leaf = leaf_of_key_shift(key, top_daughter, top_shift, top_size, top_startkey, top_leaf)
+        leaf = leaf_of[i]
         th = domain_node_index[leaf]
         parent = -1
         subnode = 0
@@ -223,7 +224,7 @@ def insert_particles(pos, ptype, pid, grav_cost, fsoft, rnd_table, notreernd, co
                 cx = np.float64(nf[pt, C0]) + (lenhalf if subnode & 1 else -lenhalf)
                 cy = np.float64(nf[pt, C1]) + (lenhalf if subnode & 2 else -lenhalf)
                 cz = np.float64(nf[pt, C2]) + (lenhalf if subnode & 4 else -lenhalf)
-                _init_node(nf, ni, suns, nfree, 0.5 * plen, cx, cy, cz)
+                _init_node(nf, suns, nfree, 0.5 * plen, cx, cy, cz)
                 subnode = 0
                 if pos[th, 0] > nf[nfree, C0]:
                     subnode += 1
@@ -284,35 +285,122 @@ def insert_pseudo_particles(npart, max_nodes, nf, suns, domain_node_index, my_st
     return 0
 
 
-@numba.njit(cache=True)
-def _link(last, no, npart, max_nodes, ni, nextnode_p):
-    if last >= 0:
-        if last >= npart:
-            if last >= npart + max_nodes:
-                nextnode_p[last - max_nodes] = no
-            else:
-                ni[last - npart, NEXTNODE] = no
+@numba.njit(cache=True, nogil=True, inline="always")  # a call would count references of every array
+def _node_moments(t, npart, max_nodes, nf, ni, suns, vs, hmax, maxsoft, pos, mass, vel, ptype,
+                  hsml, n_gas, fsoft, unequal, adaptive):
+    """The moments of node `t` from its children (all done): centre of mass, mass, velocity,
+    hmax, softening flags (double sums of FLOAT products in slot order, stored as FLOAT)."""
+    m = 0.0
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    v0 = 0.0
+    v1 = 0.0
+    v2 = 0.0
+    hm = 0.0
+    ms = 0.0
+    maxsofttype = 7
+    diffsoftflag = 0
+    for j in range(8):
+        p = suns[t, j]
+        if p < 0:
+            continue
+        if p >= npart:
+            if p >= npart + max_nodes:
+                continue  # pseudo particle: mass still zero
+            q = p - npart
+            pm = nf[q, MASS]
+            m += pm
+            s0 += pm * nf[q, S0]
+            s1 += pm * nf[q, S1]
+            s2 += pm * nf[q, S2]
+            v0 += pm * vs[q, 0]
+            v1 += pm * vs[q, 1]
+            v2 += pm * vs[q, 2]
+            if hmax[q] > hm:
+                hm = hmax[q]
+            if unequal:
+                if adaptive:
+                    if maxsoft[q] > ms:
+                        ms = maxsoft[q]
+                else:
+                    bf = ni[q, BITFLAGS]
+                    diffsoftflag |= (bf >> 5) & 1
+                    cst = (bf >> 2) & 7
+                    if maxsofttype == 7:
+                        maxsofttype = cst
+                    elif cst != 7:
+                        if fsoft[cst] > fsoft[maxsofttype]:
+                            maxsofttype = cst
+                            diffsoftflag = 1
+                        elif fsoft[cst] < fsoft[maxsofttype]:
+                            diffsoftflag = 1
         else:
-            nextnode_p[last] = no
+            pm = mass[p]
+            m += pm
+            s0 += pm * pos[p, 0]
+            s1 += pm * pos[p, 1]
+            s2 += pm * pos[p, 2]
+            v0 += pm * vel[p, 0]
+            v1 += pm * vel[p, 1]
+            v2 += pm * vel[p, 2]
+            tp = ptype[p]
+            if unequal:
+                if adaptive:
+                    if tp == 0 and p < n_gas:
+                        if hsml[p] > ms:
+                            ms = hsml[p]
+                    elif fsoft[tp] > ms:
+                        ms = fsoft[tp]
+                else:
+                    if maxsofttype == 7:
+                        maxsofttype = tp
+                    elif fsoft[tp] > fsoft[maxsofttype]:
+                        maxsofttype = tp
+                        diffsoftflag = 1
+                    elif fsoft[tp] < fsoft[maxsofttype]:
+                        diffsoftflag = 1
+            if tp == 0 and p < n_gas:
+                if hsml[p] > hm:
+                    hm = hsml[p]
+    if m != 0.0:
+        s0 /= m
+        s1 /= m
+        s2 /= m
+        v0 /= m
+        v1 /= m
+        v2 /= m
+    else:
+        s0 = nf[t, C0]
+        s1 = nf[t, C1]
+        s2 = nf[t, C2]
+    nf[t, S0] = s0
+    nf[t, S1] = s1
+    nf[t, S2] = s2
+    nf[t, MASS] = m
+    if unequal and not adaptive:
+        ni[t, BITFLAGS] = 4 * maxsofttype + 32 * diffsoftflag
+    else:
+        ni[t, BITFLAGS] = 0
+    maxsoft[t] = ms
+    vs[t, 0] = v0
+    vs[t, 1] = v1
+    vs[t, 2] = v2
+    hmax[t] = hm
 
 
-@numba.njit(cache=True)
-def update_node_data(npart, max_nodes, nf, ni, suns, vs, hmax, maxsoft, pos, mass, vel, ptype,
-                     hsml, n_gas, fsoft, unequal, adaptive, nextnode_p, father_p):
-    """`force_update_node_recursive(root, -1, -1)` without recursion: node moments in slot
-    order (double sums of FLOAT products, stored as FLOAT), bitflags, sibling / nextnode /
-    father and the particles' Nextnode / Father; the last item of the walk gets -1."""
+@numba.njit(cache=True, nogil=True)
+def _update_below(start, last, done_last, npart, max_nodes, nf, ni, suns, vs, hmax, maxsoft, pos,
+                  mass, vel, ptype, hsml, n_gas, fsoft, unequal, adaptive, nextnode_p, father_p):
+    """`force_update_node_recursive` below node `start` (already entered: its sibling and father
+    set, `last` the walk's item before its first child), without recursion; returns the walk's
+    last item.  A node `q` with `done_last[q - npart] >= 0` (rows beyond `done_last` have none)
+    was done already: it is linked in, and the walk goes on from its last item."""
     depth_max = 128
     st_no = np.empty(depth_max, np.int64)
     st_c = np.empty(depth_max, np.int64)
-    last = -1
-    # enter root
-    _link(last, npart, npart, max_nodes, ni, nextnode_p)
-    last = npart
-    ni[0, SIBLING] = -1
-    ni[0, FATHER] = -1
     sp = 0
-    st_no[0] = npart
+    st_no[0] = start
     st_c[0] = 0
     while sp >= 0:
         no = st_no[sp]
@@ -327,116 +415,45 @@ def update_node_data(npart, max_nodes, nf, ni, suns, vs, hmax, maxsoft, pos, mas
             while jj < 8 and suns[t, jj] < 0:
                 jj += 1
             nextsib = suns[t, jj] if jj < 8 else ni[t, SIBLING]
-            _link(last, p, npart, max_nodes, ni, nextnode_p)
+            # link `last` to `p` (written out: a call in this loop would count array references)
+            if last >= npart + max_nodes:
+                nextnode_p[last - max_nodes] = p
+            elif last >= npart:
+                ni[last - npart, NEXTNODE] = p
+            else:
+                nextnode_p[last] = p
             last = p
             if p >= npart and p < npart + max_nodes:
-                ni[p - npart, SIBLING] = nextsib
-                ni[p - npart, FATHER] = no
-                sp += 1
-                st_no[sp] = p
-                st_c[sp] = 0
+                q = p - npart
+                ni[q, SIBLING] = nextsib
+                ni[q, FATHER] = no
+                if q < done_last.shape[0] and done_last[q] >= 0:
+                    last = done_last[q]
+                else:
+                    sp += 1
+                    st_no[sp] = p
+                    st_c[sp] = 0
             elif p < npart:
                 father_p[p] = no
             continue
-        # all children done: moments of `no`
-        m = 0.0
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        v0 = 0.0
-        v1 = 0.0
-        v2 = 0.0
-        hm = 0.0
-        ms = 0.0
-        maxsofttype = 7
-        diffsoftflag = 0
-        for j in range(8):
-            p = suns[t, j]
-            if p < 0:
-                continue
-            if p >= npart:
-                if p >= npart + max_nodes:
-                    continue  # pseudo particle: mass still zero
-                q = p - npart
-                pm = nf[q, MASS]
-                m += pm
-                s0 += pm * nf[q, S0]
-                s1 += pm * nf[q, S1]
-                s2 += pm * nf[q, S2]
-                v0 += pm * vs[q, 0]
-                v1 += pm * vs[q, 1]
-                v2 += pm * vs[q, 2]
-                if hmax[q] > hm:
-                    hm = hmax[q]
-                if unequal:
-                    if adaptive:
-                        if maxsoft[q] > ms:
-                            ms = maxsoft[q]
-                    else:
-                        bf = ni[q, BITFLAGS]
-                        diffsoftflag |= (bf >> 5) & 1
-                        cst = (bf >> 2) & 7
-                        if maxsofttype == 7:
-                            maxsofttype = cst
-                        elif cst != 7:
-                            if fsoft[cst] > fsoft[maxsofttype]:
-                                maxsofttype = cst
-                                diffsoftflag = 1
-                            elif fsoft[cst] < fsoft[maxsofttype]:
-                                diffsoftflag = 1
-            else:
-                pm = mass[p]
-                m += pm
-                s0 += pm * pos[p, 0]
-                s1 += pm * pos[p, 1]
-                s2 += pm * pos[p, 2]
-                v0 += pm * vel[p, 0]
-                v1 += pm * vel[p, 1]
-                v2 += pm * vel[p, 2]
-                tp = ptype[p]
-                if unequal:
-                    if adaptive:
-                        if tp == 0 and p < n_gas:
-                            if hsml[p] > ms:
-                                ms = hsml[p]
-                        elif fsoft[tp] > ms:
-                            ms = fsoft[tp]
-                    else:
-                        if maxsofttype == 7:
-                            maxsofttype = tp
-                        elif fsoft[tp] > fsoft[maxsofttype]:
-                            maxsofttype = tp
-                            diffsoftflag = 1
-                        elif fsoft[tp] < fsoft[maxsofttype]:
-                            diffsoftflag = 1
-                if tp == 0 and p < n_gas:
-                    if hsml[p] > hm:
-                        hm = hsml[p]
-        if m != 0.0:
-            s0 /= m
-            s1 /= m
-            s2 /= m
-            v0 /= m
-            v1 /= m
-            v2 /= m
-        else:
-            s0 = nf[t, C0]
-            s1 = nf[t, C1]
-            s2 = nf[t, C2]
-        nf[t, S0] = s0
-        nf[t, S1] = s1
-        nf[t, S2] = s2
-        nf[t, MASS] = m
-        if unequal and not adaptive:
-            ni[t, BITFLAGS] = 4 * maxsofttype + 32 * diffsoftflag
-        else:
-            ni[t, BITFLAGS] = 0
-        maxsoft[t] = ms
-        vs[t, 0] = v0
-        vs[t, 1] = v1
-        vs[t, 2] = v2
-        hmax[t] = hm
+        _node_moments(t, npart, max_nodes, nf, ni, suns, vs, hmax, maxsoft, pos, mass, vel, ptype,
+                      hsml, n_gas, fsoft, unequal, adaptive)
         sp -= 1
+    return last
+
+
+@numba.njit(cache=True)
+def update_node_data(npart, max_nodes, nf, ni, suns, vs, hmax, maxsoft, pos, mass, vel, ptype,
+                     hsml, n_gas, fsoft, unequal, adaptive, nextnode_p, father_p, done_last):
+    """`force_update_node_recursive(root, -1, -1)`: node moments in slot order, bitflags,
+    sibling / nextnode / father and the particles' Nextnode / Father; the last item of the walk
+    gets -1.  Subtrees marked in `done_last` (see :func:`update_leaf_subtrees`) are linked in,
+    not done again."""
+    ni[0, SIBLING] = -1
+    ni[0, FATHER] = -1
+    last = _update_below(npart, npart, done_last, npart, max_nodes, nf, ni, suns, vs, hmax,
+                         maxsoft, pos, mass, vel, ptype, hsml, n_gas, fsoft, unequal, adaptive,
+                         nextnode_p, father_p)
     # terminate the walk
     if last >= npart:
         if last >= npart + max_nodes:
@@ -445,6 +462,40 @@ def update_node_data(npart, max_nodes, nf, ni, suns, vs, hmax, maxsoft, pos, mas
             ni[last - npart, NEXTNODE] = -1
     else:
         nextnode_p[last] = -1
+
+
+@numba.njit(cache=True)
+def set_top_siblings(npart, n_top, ni, suns):
+    """Sibling and father of every top-level node (rows `0 .. n_top-1`, each created after its
+    father), as the walk of :func:`update_node_data` sets them."""
+    ni[0, SIBLING] = -1
+    ni[0, FATHER] = -1
+    for t in range(n_top):
+        for c in range(8):
+            p = suns[t, c]
+            if p < npart or p >= npart + n_top:
+                continue
+            jj = c + 1
+            while jj < 8 and suns[t, jj] < 0:
+                jj += 1
+            ni[p - npart, SIBLING] = suns[t, jj] if jj < 8 else ni[t, SIBLING]
+            ni[p - npart, FATHER] = npart + t
+
+
+@numba.njit(cache=True, nogil=True)
+def update_leaf_subtrees(leaf_lo, leaf_hi, domain_node_index, done_last, npart, max_nodes, nf, ni,
+                         suns, vs, hmax, maxsoft, pos, mass, vel, ptype, hsml, n_gas, fsoft, unequal,
+                         adaptive, nextnode_p, father_p):
+    """The walk of :func:`update_node_data` below the top-level leaves `leaf_lo .. leaf_hi-1`
+    (their siblings set by :func:`set_top_siblings`), each leaf's last item kept in `done_last`.
+    Subtrees of different leaves share no node and no particle, so threads may take disjoint
+    ranges of leaves."""
+    empty = np.full(0, -1, np.int64)
+    for leaf in range(leaf_lo, leaf_hi):
+        no = domain_node_index[leaf]
+        done_last[no - npart] = _update_below(no, no, empty, npart, max_nodes, nf, ni, suns, vs,
+                                              hmax, maxsoft, pos, mass, vel, ptype, hsml, n_gas,
+                                              fsoft, unequal, adaptive, nextnode_p, father_p)
 
 
 @numba.njit(cache=True)
@@ -507,13 +558,131 @@ def _node_arrays(max_nodes, fdt):
     return nb, nbi, nb[:, :8], nbi[:, 8:12]
 
 
+@numba.njit(cache=True, nogil=True)
+def place_nodes(npart, n_top, count, dest, nf_src, suns_src, nf, suns, domain_node_index, leaf_lo,
+                leaf_hi):
+    """Move the nodes `n_top .. n_top+count-1` that one thread built for the top-level leaves
+    `leaf_lo .. leaf_hi-1` to the slots `dest ..` of the tree, with every reference to them
+    renumbered, and the daughters of those leaves with them."""
+    shift = dest - n_top
+    first = npart + n_top  # the first node the thread made
+    for k in range(count):
+        src = n_top + k
+        for col in range(LEN, C2 + 1):
+            nf[dest + k, col] = nf_src[src, col]
+        for j in range(8):
+            v = suns_src[src, j]
+            suns[dest + k, j] = v + shift if v >= first else v
+    for leaf in range(leaf_lo, leaf_hi):
+        row = domain_node_index[leaf] - npart
+        for j in range(8):
+            v = suns_src[row, j]
+            suns[row, j] = v + shift if v >= first else v
+
+
+# The threaded construction splits the particles into ranges of whole top-level leaves; below
+# this many particles per thread the threads cost more than they save.  make's warm-up sets the
+# environment variable to 1, so that it compiles the threaded construction on its tiny runs.
+MIN_PARTICLES_PER_THREAD = int(os.environ.get("PYGADGET2_TREE_MIN_PER_THREAD", "20000"))
+
+
+def thread_cuts(leaf_of, descents, nthreads, min_per_thread=None):
+    """Particle cuts `[0, c1, .., n]` for building the tree on several threads, or None.  The
+    tree's slots are numbered in insertion order; when every top-level leaf's particles are
+    contiguous (`descents == 0`, the Peano-Hilbert order of a collisionless run), the nodes of
+    the leaves of one range of particles take consecutive slots, so a thread can build them
+    alone and the slots be shifted afterwards.  Cuts fall between leaves."""
+    n = leaf_of.shape[0]
+    minimum = MIN_PARTICLES_PER_THREAD if min_per_thread is None else min_per_thread
+    nparts = min(nthreads, n // max(1, minimum))
+    if descents or nparts < 2:
+        return None
+    cuts = [0]
+    for part in range(1, nparts):
+        leaf = leaf_of[part * n // nparts]
+        cut = int(np.searchsorted(leaf_of, leaf, side="left"))
+        if cut <= cuts[-1]:
+            cut = int(np.searchsorted(leaf_of, leaf, side="right"))
+        if cuts[-1] < cut < n:
+            cuts.append(cut)
+    cuts.append(n)
+    return cuts if len(cuts) > 2 else None
+
+
+def leaf_ranges(leaf_of, cuts):
+    """The top-level leaves of each range of particles (consecutive, from the first leaf with
+    particles to the last)."""
+    bounds = [int(leaf_of[c]) for c in cuts[:-1]] + [int(leaf_of[-1]) + 1]
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
+def in_threads(task, n):
+    """[task(0), .., task(n-1)]: task(0) in this thread, each other one in a thread of its own
+    (the kernels they call release the GIL)."""
+    results = [None] * n
+    errors = []
+
+    def run(part):
+        try:
+            results[part] = task(part)
+        except BaseException as error:  # re-raised in the caller's thread
+            errors.append(error)
+
+    threads = [threading.Thread(target=run, args=(part,)) for part in range(1, n)]
+    for thread in threads:
+        thread.start()
+    run(0)
+    for thread in threads:
+        thread.join()
+    if errors:
+        raise errors[0]
+    return results
+
+
+def _insert_in_threads(P, pid, fsoft, rnd_table, notreernd, leaf_of, cuts, leaves, dni, nf, suns,
+                       n_top, max_nodes):
+    """`insert_particles` for the ranges of `cuts`, one thread each: the first range builds in
+    place, the others in scratch node arrays (with a copy of the top-level nodes) whose nodes
+    then move behind the earlier ones.  Returns the number of nodes, or None if the tree is
+    full (the caller builds again on one thread, for GADGET-2's failing particle)."""
+    nparts = len(cuts) - 1
+    arrays = [(nf, suns)]
+    for _part in range(1, nparts):
+        nf_part = np.empty((max_nodes, NODE_WIDTH), nf.dtype)[:, :8]  # the type of nf: one compiled kernel
+        suns_part = np.empty((max_nodes, 8), np.int32)
+        nf_part[:n_top] = nf[:n_top]
+        suns_part[:n_top] = suns[:n_top]
+        arrays.append((nf_part, suns_part))
+
+    def insert(part):
+        return insert_particles(P.pos, P.type, pid, P.grav_cost, fsoft, rnd_table, notreernd, leaf_of,
+                                cuts[part], cuts[part + 1], dni, arrays[part][0], arrays[part][1],
+                                n_top, max_nodes)
+
+    results = in_threads(insert, nparts)
+    if any(failed == NEEDS_RANDOM_TABLE for _n, failed in results):
+        raise RandomTableNeeded()
+    counts = [numnodes - n_top for numnodes, _failed in results]
+    if any(failed >= 0 for _n, failed in results) or n_top + sum(counts) >= max_nodes:
+        return None
+    dest = n_top + counts[0]
+    for part in range(1, nparts):
+        place_nodes(P.n, n_top, counts[part], dest, arrays[part][0], arrays[part][1], nf, suns, dni,
+                    leaves[part][0], leaves[part][1])
+        dest += counts[part]
+    return dest
+
+
 def force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal, adaptive,
-                    notreernd, rank=0):
+                    notreernd, rank=0, nthreads=None):
     """`force_treebuild_single`: the local tree of the particles `P` (a `Particles`) on the
     cube and top-level tree of `domain` (a `domain.DomainState`), with the other ranks'
     top-level leaves as (still massless) pseudo-particles.  `P.grav_cost` is updated by the
     tiny-node re-routing.  The caller then updates the pseudo-particles
-    (:func:`update_pseudoparticles`) and flags the top-level nodes (:func:`flag_local`)."""
+    (:func:`update_pseudoparticles`) and flags the top-level nodes (:func:`flag_local`).
+    With `nthreads` (default numba's) above 1 and whole leaves in particle ranges
+    (:func:`thread_cuts`), the insertion and the node moments run on threads: the same
+    slots, the same tree, the same bits."""
     npart = P.n
     fdt = P.pos.dtype
     nb, nbi, nf, ni = _node_arrays(max_nodes, fdt)
@@ -531,31 +700,51 @@ def force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal
     nf[0, LEN] = domain.length
     nf[0, C0:C2 + 1] = domain.center
     fsoft = np.asarray(fsoft, np.float64)
-    if rnd_table is None:
-        rnd_table = np.zeros(0)
-    numnodes = create_empty_nodes(npart, nf, ni, suns, domain.top_daughter, domain.top_leaf, dni,
-                                  max_nodes)
-    if numnodes < 0:
+    rnd_table = np.zeros(0) if rnd_table is None else np.asarray(rnd_table, np.float64)
+    n_top = create_empty_nodes(npart, nf, suns, domain.top_daughter, domain.top_leaf, dni, max_nodes)
+    if n_top < 0:
         raise TreeFull(11, "task %d: maximum number %d of tree-nodes reached.\nin create empty nodes\n"
                        % (rank, max_nodes), collective=False)
-    numnodes, failed = insert_particles(
-        P.pos, P.type, id_words(P.id), P.grav_cost, fsoft, np.asarray(rnd_table, np.float64), bool(notreernd),
-        np.asarray(domain.corner, np.float64), float(domain.fac), domain.top_daughter,
-        domain.top_size, domain.top_startkey, domain.top_leaf, dni, nf, ni, suns, numnodes,
-        max_nodes)
-    if failed == NEEDS_RANDOM_TABLE:
-        raise RandomTableNeeded()
-    if failed >= 0:
-        raise TreeFull(1, "task %d: maximum number %d of tree-nodes reached.\nfor particle %d\n"
-                       % (rank, max_nodes, failed), collective=False)
+    leaf_of, descents = leaves_of_positions(P.pos, np.asarray(domain.corner, np.float64),
+                                            float(domain.fac), domain.top_daughter, domain.top_size,
+                                            domain.top_startkey, domain.top_leaf)
+    pid = id_words(P.id)
+    cuts = thread_cuts(leaf_of, descents, numba.get_num_threads() if nthreads is None else nthreads)
+    if cuts is not None:
+        leaves = leaf_ranges(leaf_of, cuts)
+        grav_cost = P.grav_cost.copy() if rnd_table.shape[0] and not notreernd else None
+        numnodes = _insert_in_threads(P, pid, fsoft, rnd_table, bool(notreernd), leaf_of, cuts, leaves,
+                                      dni, nf, suns, n_top, max_nodes)
+        if numnodes is None:  # full: GADGET-2's failing particle comes from the one-thread build
+            if grav_cost is not None:
+                P.grav_cost[:] = grav_cost
+            return force_treebuild(P, hsml, n_gas, domain, fsoft, rnd_table, max_nodes, unequal,
+                                   adaptive, notreernd, rank, nthreads=1)
+    else:
+        numnodes, failed = insert_particles(P.pos, P.type, pid, P.grav_cost, fsoft, rnd_table,
+                                            bool(notreernd), leaf_of, 0, npart, dni, nf, suns, n_top,
+                                            max_nodes)
+        if failed == NEEDS_RANDOM_TABLE:
+            raise RandomTableNeeded()
+        if failed >= 0:
+            raise TreeFull(1, "task %d: maximum number %d of tree-nodes reached.\nfor particle %d\n"
+                           % (rank, max_nodes, failed), collective=False)
     status = insert_pseudo_particles(npart, max_nodes, nf, suns, dni, domain.my_start,
                                      domain.my_last)
     if status:
         raise EndRun(status, "", collective=False)
     if hsml is None or n_gas == 0:
         hsml = np.zeros(0, fdt)
-    update_node_data(npart, max_nodes, nf, ni, suns, vs, hmax, maxsoft, P.pos, P.mass, P.vel,
-                     P.type, hsml, n_gas, fsoft, bool(unequal), bool(adaptive), nextnode_p, father_p)
+    moments = (P.pos, P.mass, P.vel, P.type, hsml, n_gas, fsoft, bool(unequal), bool(adaptive),
+               nextnode_p, father_p)
+    done_last = np.full(0, -1, np.int64)
+    if cuts is not None:
+        done_last = np.full(n_top, -1, np.int64)
+        set_top_siblings(npart, n_top, ni, suns)
+        in_threads(lambda part: update_leaf_subtrees(leaves[part][0], leaves[part][1], dni, done_last,
+                                                     npart, max_nodes, nf, ni, suns, vs, hmax, maxsoft,
+                                                     *moments), len(leaves))
+    update_node_data(npart, max_nodes, nf, ni, suns, vs, hmax, maxsoft, *moments, done_last)
     return Tree(npart=npart, max_nodes=max_nodes, numnodes=int(numnodes), nf=nf, ni=ni, vs=vs,
                 nb=nb, nbi=nbi,
                 hmax=hmax, maxsoft=maxsoft, nextnode_p=nextnode_p, father_p=father_p,

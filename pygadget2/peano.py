@@ -8,7 +8,8 @@
   cell index `(int)((x - corner) * DomainFac)` with C truncation (threaded over particles);
 * :func:`leaf_of_key` / :func:`leaf_of_key_shift` – the top-level leaf that holds a key
   (the `while(TopNodes[no].Daughter >= 0)` descents of `domain.c` and `forcetree.c`; the
-  shift form divides by powers of two as shifts);
+  shift form divides by powers of two as shifts); :func:`leaves_of_positions` – the leaf of
+  every particle (threaded), for the tree construction;
 * :func:`peano_hilbert_order` – the driver of `peano_hilbert_order()`: the gas block
   `[0, N_gas)` and the rest `[N_gas, N)` are sorted separately by key with a *stable* sort
   (glibc's qsort is a merge sort, so particles sharing a cell keep their order), and the
@@ -219,6 +220,26 @@ def leaf_of_key_shift(key, daughter, shift, size, startkey, leaf):
             b = 7
         no = daughter[no] + b
     return leaf[no]
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def leaves_of_positions(pos, corner, fac, daughter, size, startkey, leaf):
+    """(leaf of each position (int32), number of i with leaf[i] < leaf[i-1]): the key and
+    leaf lookup of `force_treebuild_single`'s insertion loop for all particles at once
+    (threaded); no descents means each top-level leaf's particles are contiguous."""
+    n = pos.shape[0]
+    out = np.empty(n, np.int32)
+    shift = daughter_shifts(size)
+    for i in numba.prange(n):
+        key = peano_hilbert_key(cell_index(pos[i, 0], corner[0], fac),
+                                cell_index(pos[i, 1], corner[1], fac),
+                                cell_index(pos[i, 2], corner[2], fac), BITS_PER_DIMENSION)
+        out[i] = leaf_of_key_shift(key, daughter, shift, size, startkey, leaf)
+    descents = 0
+    for i in numba.prange(1, n):
+        if out[i] < out[i - 1]:
+            descents += 1
+    return out, descents
 
 
 def peano_order_permutation(keys, n_gas):

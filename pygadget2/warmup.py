@@ -201,7 +201,10 @@ def run_case(case: Case, options_file: str, cfg, shared: Optional[str] = None) -
             handle.write(parameter_text(case, cfg))
         _copy_tables(shared, work)
         start = time.perf_counter()
-        result = subprocess.run(command, cwd=work, capture_output=True, text=True)
+        # the tiny runs build their trees on threads too, so that the threaded construction
+        # is compiled (forcetree.MIN_PARTICLES_PER_THREAD)
+        env = dict(os.environ, PYGADGET2_TREE_MIN_PER_THREAD="1")
+        result = subprocess.run(command, cwd=work, capture_output=True, text=True, env=env)
         seconds = time.perf_counter() - start
         _copy_tables(work, shared)
     return judge(result.returncode, result.stdout, result.stderr, seconds)
