@@ -35,6 +35,7 @@ sys.path.insert(0, os.path.join(HERE, ".."))
 
 from gravity_config import galaxy_run, reference_timings_blocks  # noqa: E402
 from pygadget2 import domain, forcetree, gravtree  # noqa: E402
+from pygadget2.main import prepare_process  # noqa: E402
 
 CPU_COLUMNS = ("Total", "Gravity", "Hydro", "Domain", "Potential", "Predict", "TimeLine",
                "Snapshot", "TreeWalk", "TreeConstruction", "CommSum", "Imbalance",
@@ -113,6 +114,7 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--threads", default="1,2")
     args = ap.parse_args(argv)
+    prepare_process()  # as a pygadget2 run: OpenMP threads sleep between the parallel kernels
     run = galaxy_run(args.shared, "galaxy_np1")
     with contextlib.redirect_stdout(io.StringIO()):
         domain.domain_decomposition(run)
@@ -146,13 +148,15 @@ def main(argv=None):
     numba.set_num_threads(1)
     with contextlib.redirect_stdout(io.StringIO()):
         t_dom = best_of(args.repeat, lambda: domain.domain_decomposition(run, force=True))
-        t_build = best_of(args.repeat, lambda: gravtree.build_tree(run))
     print("%-26s %10.1f ms   GADGET-2 %.1f ms   ratio %.2f (target <= 1)" % (
         "domain decomposition", 1e3 * t_dom, 1e3 * ref["domain_per_call"],
         t_dom / ref["domain_per_call"]))
-    print("%-26s %10.1f ms   GADGET-2 %.1f ms   ratio %.2f (target <= 1)" % (
-        "tree construction", 1e3 * t_build, 1e3 * ref["build_per_call"],
-        t_build / ref["build_per_call"]))
+    for threads in [int(t) for t in args.threads.split(",") if int(t) <= numba.config.NUMBA_NUM_THREADS]:
+        numba.set_num_threads(threads)  # the tree is built on numba's thread count
+        t_build = best_of(args.repeat, lambda: gravtree.build_tree(run))
+        print("%-26s %10.1f ms   GADGET-2 %.1f ms   ratio %.2f (target <= 1)" % (
+            "tree construction, %d thr." % threads, 1e3 * t_build, 1e3 * ref["build_per_call"],
+            t_build / ref["build_per_call"]))
     return 0
 
 

@@ -18,16 +18,21 @@ particle of mass M (type 3, softening 0.001) at the centre of the first sphere: 
 that pass close to it get much smaller steps than all others, which gives steps with a handful
 of active particles.
 
+--kernels runs pygadget2 through `tools/kernel_clock.py` and adds, per group, the median seconds
+of a step inside pygadget2's compiled kernels and outside them (the Python between the kernels:
+numpy calls, dispatch, allocation, logs), and the kernel calls per step.
+
 Not a test: it measures, it does not judge.  Usage (a quiet machine; about 5 minutes with GADGET-2):
 
     GADGET2_BINARY=/path/to/Gadget2 .venv/bin/python tools/bench_steps.py [--particles 1000000]
-        [--time-max 0.01] [--max-step 0.005] [--point-mass 5]
+        [--time-max 0.01] [--max-step 0.005] [--point-mass 5] [--kernels]
 """
 
 import argparse
 import os
 import platform
 import statistics
+import sys
 import tempfile
 from pathlib import Path
 
@@ -91,19 +96,66 @@ def run(root, label, command, threads, n, time_max, max_step, point_mass=0.0):
         more = POINT_MASS_SOFTENING
     work = prepare(root, n, label, time_max=time_max, max_step=max_step, more=more)
     timed_run(command, work, env)
-    return active_counts(work / "output" / "timings.txt"), step_costs(work / "output" / "cpu.txt")
+    clock = work / "kernel_clock.txt"
+    return (active_counts(work / "output" / "timings.txt"), step_costs(work / "output" / "cpu.txt"),
+            kernel_seconds(clock) if clock.exists() else None)
 
 
-def report(label, n, counts, costs):
+def kernel_seconds(clock: Path) -> dict:
+    """{step: (wall seconds, seconds inside kernels, kernel calls, {phase: (wall, kernels)})} from
+    kernel_clock.py's lines."""
+    rows = [line.split() for line in clock.read_text().splitlines()]
+
+    def phases(row):
+        return {name: tuple(float(v) for v in value.split("/"))
+                for name, value in (item.split("=") for item in row[4:])}
+
+    steps = {}
+    for a, b in zip(rows, rows[1:]):
+        pa, pb = phases(a), phases(b)
+        steps[int(a[0])] = (float(b[1]) - float(a[1]), float(b[2]) - float(a[2]), int(b[3]) - int(a[3]),
+                            {name: (pb[name][0] - pa[name][0], pb[name][1] - pa[name][1]) for name in pb})
+    return steps
+
+
+def report_phases(n, counts, kernels):
+    """Per group of steps: the median milliseconds of each phase outside the kernels."""
+    names = list(next(iter(kernels.values()))[3])
+    print("  outside the kernels, median ms per step and phase:")
+    print("  %-16s" % "steps" + "".join(" %9s" % name[:9] for name in names) + " %9s" % "between")
+    for lo, hi, group in GROUPS:
+        steps = [s for s in kernels if s in counts and lo <= counts[s] / n < hi]
+        if not steps:
+            continue
+        line = "  %-16s" % group
+        for name in names:
+            line += " %9.2f" % (1e3 * statistics.median(kernels[s][3][name][0] - kernels[s][3][name][1]
+                                                        for s in steps))
+        between = [kernels[s][0] - sum(w for w, _k in kernels[s][3].values()) for s in steps]
+        print(line + " %9.2f" % (1e3 * statistics.median(between)))
+
+
+def report(label, n, counts, costs, kernels=None):
     print("\n%s: %d steps" % (label, len(costs)))
-    print("  %-16s %6s %12s %14s %18s" % ("steps", "count", "median Nf", "median s/step", "outside categories"))
+    head = "  %-16s %6s %12s %14s %18s" % ("steps", "count", "median Nf", "median s/step", "outside categories")
+    if kernels:
+        head += " %15s %16s %13s" % ("in kernels, s", "outside them, s", "kernel calls")
+    print(head)
     for lo, hi, name in GROUPS:
         steps = [s for s in costs if s in counts and lo <= counts[s] / n < hi]
         if steps:
             rows = [costs[s] for s in steps]
-            print("  %-16s %6d %12d %14.3f %17.0f%%" % (
+            line = "  %-16s %6d %12d %14.3f %17.0f%%" % (
                 name, len(rows), statistics.median(counts[s] for s in steps), statistics.median(r[0] for r in rows),
-                100 * statistics.median(r[1] / r[0] if r[0] else 0 for r in rows)))
+                100 * statistics.median(r[1] / r[0] if r[0] else 0 for r in rows))
+            clocked = [kernels[s] for s in steps if kernels and s in kernels]
+            if clocked:
+                line += " %15.4f %16.4f %13d" % (statistics.median(c[1] for c in clocked),
+                                                 statistics.median(c[0] - c[1] for c in clocked),
+                                                 statistics.median(c[2] for c in clocked))
+            print(line)
+    if kernels:
+        report_phases(n, counts, kernels)
 
 
 def main(argv=None):
@@ -114,6 +166,8 @@ def main(argv=None):
     parser.add_argument("--max-step", default="0.005")
     parser.add_argument("--point-mass", type=float, default=0.0,
                         help="add a particle of this mass (10^10 Msun) at the first sphere's centre")
+    parser.add_argument("--kernels", action="store_true",
+                        help="clock pygadget2's compiled kernels (tools/kernel_clock.py)")
     args = parser.parse_args(argv)
     binary = os.environ.get("GADGET2_BINARY")
     print("machine: %s, %d cores, load %s; %s" % (
@@ -122,15 +176,19 @@ def main(argv=None):
     n = args.particles
     with tempfile.TemporaryDirectory(prefix="pygadget2-bench-steps-") as tmp:
         root = Path(tmp)
-        layouts = [("pygadget2 1 rank x %d threads" % args.threads, pygadget2_command(1), args.threads)]
+        command = pygadget2_command(1)
+        if args.kernels:
+            clock = str(Path(__file__).resolve().parent / "kernel_clock.py")
+            command = [sys.executable, clock, "kernel_clock.txt"] + command[3:]  # after `python -m pygadget2`
+        layouts = [("pygadget2 1 rank x %d threads" % args.threads, command, args.threads)]
         if binary:
             layouts.append(("GADGET-2 1 rank", gadget2_command(binary, 1), 1))
         run(root, "warm", pygadget2_command(1), args.threads, 1000, args.time_max, args.max_step,
             args.point_mass)  # fills numba's cache
         for k, (label, command, threads) in enumerate(layouts):
-            counts, costs = run(root, "run%d" % k, command, threads, n, args.time_max, args.max_step,
-                                args.point_mass)
-            report(label, n, counts, costs)
+            counts, costs, kernels = run(root, "run%d" % k, command, threads, n, args.time_max,
+                                         args.max_step, args.point_mass)
+            report(label, n, counts, costs, kernels)
 
 
 if __name__ == "__main__":
