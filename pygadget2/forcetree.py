@@ -41,9 +41,9 @@ Kernels (pure numba functions of arrays):
 The driver :func:`force_treebuild` makes a :class:`Tree` from the Run.
 """
 
+import concurrent.futures
 import math
 import os
-import threading
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -616,27 +616,27 @@ def leaf_ranges(leaf_of, cuts):
     return list(zip(bounds[:-1], bounds[1:]))
 
 
+_WORKERS = {"pool": None, "size": 0}  # threads kept from one tree build to the next
+
+
+def _worker_pool(size):
+    """A pool of at least `size` threads (starting a thread costs a few tenths of a millisecond,
+    a noticeable part of a small tree's construction)."""
+    if _WORKERS["size"] < size:
+        _WORKERS["pool"] = concurrent.futures.ThreadPoolExecutor(size, thread_name_prefix="pygadget2-tree")
+        _WORKERS["size"] = size
+    return _WORKERS["pool"]
+
+
 def in_threads(task, n):
-    """[task(0), .., task(n-1)]: task(0) in this thread, each other one in a thread of its own
-    (the kernels they call release the GIL)."""
-    results = [None] * n
-    errors = []
-
-    def run(part):
-        try:
-            results[part] = task(part)
-        except BaseException as error:  # re-raised in the caller's thread
-            errors.append(error)
-
-    threads = [threading.Thread(target=run, args=(part,)) for part in range(1, n)]
-    for thread in threads:
-        thread.start()
-    run(0)
-    for thread in threads:
-        thread.join()
-    if errors:
-        raise errors[0]
-    return results
+    """[task(0), .., task(n-1)]: task(0) in this thread, the others on the worker threads (the
+    kernels they call release the GIL).  Returns when all are done, also when one raised."""
+    futures = [_worker_pool(n - 1).submit(task, part) for part in range(1, n)]
+    try:
+        first = task(0)
+    finally:
+        concurrent.futures.wait(futures)
+    return [first] + [future.result() for future in futures]
 
 
 def _insert_in_threads(P, pid, fsoft, rnd_table, notreernd, leaf_of, cuts, leaves, dni, nf, suns,
