@@ -392,7 +392,7 @@ def kick_particles(active, steps, p, s, k, dv_out):
     hyd, vel_pred, gpm = s.hydro_accel, s.vel_pred, p.grav_pm
     entropy, dt_entropy, density = s.entropy, s.dt_entropy, s.density
     for q in range(active.shape[0]):
-        i = active[q]
+        i = np.uint64(active[q])  # unsigned: no negative-index wrap test on each access
         ti_step = steps[q]
         tstart = (ti_beg[i] + ti_end[i]) // 2
         tend = ti_end[i] + ti_step // 2
