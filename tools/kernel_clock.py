@@ -7,7 +7,8 @@ the time a step spends outside the kernels").
 Runs `python -m pygadget2 ARGUMENTS` in this process with a clock around every call of a numba
 kernel made from Python (numba's CPUDispatcher; calls from one kernel to another run inside the
 first and are not counted twice; kernels made by factories, such as the tree walks, are counted
-too).  At every `Begin Step` (`run.every_timestep_stuff`, the moment cpu.txt gets its record)
+too; kernels that run at the same time on the tree construction's worker threads count once, as
+wall time).  At every `Begin Step` (`run.every_timestep_stuff`, the moment cpu.txt gets its record)
 it appends to CLOCK.txt a line
 
     step  wall seconds since the start  seconds inside kernels  kernel calls  phase=wall/kernels ...
