@@ -122,7 +122,7 @@ def test_tiny_node_rerouting_on_threads(shared_dir):
     assert_same_tree(one, build(run, 2))
 
 
-def test_no_threads_when_leaves_are_interleaved(galaxy):
+def test_no_threads_when_leaves_are_interleaved():
     """Particles not in leaf order (no Peano-Hilbert order, or gas and collisionless blocks)
     are built on one thread: there the slots of different leaves interleave."""
     leaf_of = np.array([0, 0, 1, 1, 2, 2, 0, 3], np.int32)

@@ -118,13 +118,18 @@ def kernel_seconds(clock: Path) -> dict:
     return steps
 
 
+def steps_in_group(steps, counts, n, lo, hi):
+    """The steps of `steps` whose active fraction Nf / n lies in [lo, hi)."""
+    return [s for s in steps if s in counts and lo <= counts[s] / n < hi]
+
+
 def report_phases(n, counts, kernels):
     """Per group of steps: the median milliseconds of each phase outside the kernels."""
     names = list(next(iter(kernels.values()))[3])
     print("  outside the kernels, median ms per step and phase:")
     print("  %-16s" % "steps" + "".join(" %9s" % name[:9] for name in names) + " %9s" % "between")
     for lo, hi, group in GROUPS:
-        steps = [s for s in kernels if s in counts and lo <= counts[s] / n < hi]
+        steps = steps_in_group(kernels, counts, n, lo, hi)
         if not steps:
             continue
         line = "  %-16s" % group
@@ -142,7 +147,7 @@ def report(label, n, counts, costs, kernels=None):
         head += " %15s %16s %13s" % ("in kernels, s", "outside them, s", "kernel calls")
     print(head)
     for lo, hi, name in GROUPS:
-        steps = [s for s in costs if s in counts and lo <= counts[s] / n < hi]
+        steps = steps_in_group(costs, counts, n, lo, hi)
         if steps:
             rows = [costs[s] for s in steps]
             line = "  %-16s %6d %12d %14.3f %17.0f%%" % (
