@@ -1387,9 +1387,16 @@ def walk(view: WalkTree, targets: WalkTargets, params: WalkParams, flags: WalkFl
         kernel(targets, view, params, results)
     finally:
         numba.set_parallel_chunksize(old_chunk)
-    if not flags.want_pot and sum(kernel.stats.cache_misses.values()) > compiled_before:
+    if (not flags.want_pot and sum(kernel.stats.cache_misses.values()) > compiled_before
+            and potential_twins_wanted()):
         compile_potential_twin(flags, (targets, view, params, results))
     return results
+
+
+def potential_twins_wanted() -> bool:
+    """False when PYGADGET2_POTENTIAL_TWINS=0: no potential walk is compiled ahead (the test
+    suite sets this; it compiles some fifty walk variants, few of which ever need a potential)."""
+    return os.environ.get("PYGADGET2_POTENTIAL_TWINS", "1") != "0"
 
 
 def compile_potential_twin(flags: WalkFlags, args) -> None:

@@ -1,6 +1,10 @@
 """Shared test fixtures: the read-only GADGET-2 reference material next to the repository."""
 
 import os
+import shutil
+import subprocess
+import sys
+from typing import NamedTuple
 
 import pytest
 
@@ -9,6 +13,11 @@ SHARED = os.path.join(os.path.dirname(REPO_ROOT), "shared")
 
 
 UNDER_CI = os.environ.get("CI", "").lower() == "true"
+
+# The suite's runs compile some fifty tree-walk variants; compiling each one's potential twin
+# ahead as well (forcetree.compile_potential_twin, for later runs with OUTPUTPOTENTIAL) would
+# add minutes.  The tests of make (made_example) turn it back on.
+os.environ.setdefault("PYGADGET2_POTENTIAL_TWINS", "0")
 
 
 def missing_reference(what: str):
@@ -59,3 +68,27 @@ def config_cache(tmp_path, monkeypatch):
     path = tmp_path / "pygadget2-cache"
     monkeypatch.setenv("PYGADGET2_CACHE_DIR", str(path))
     return path
+
+
+class MadeExample(NamedTuple):
+    """A directory where `make` ran on the repository's Makefile and Makefile.options."""
+
+    work: object  # pathlib.Path: Makefile, Makefile.options, ./Gadget2
+    cache: object  # pathlib.Path: its own PYGADGET2_CACHE_DIR, filled by make
+    built: subprocess.CompletedProcess  # make's result (text stdout/stderr)
+
+
+@pytest.fixture(scope="session")
+def made_example(tmp_path_factory):
+    """`make` with a kernel cache of its own, done once per session: the cold compilation of
+    every kernel Makefile.options uses takes minutes, and the tests of make and of repeated
+    warm-ups (tests/test_cli.py) both start from it."""
+    if shutil.which("make") is None:
+        pytest.skip("make not installed")
+    work = tmp_path_factory.mktemp("made")
+    for name in ("Makefile", "Makefile.options"):
+        shutil.copy(os.path.join(REPO_ROOT, name), work / name)
+    cache = work / "pygadget2-cache"
+    built = subprocess.run(["make", "PYTHON=%s" % sys.executable], cwd=work, capture_output=True, text=True,
+                           env=dict(os.environ, PYGADGET2_CACHE_DIR=str(cache), PYGADGET2_POTENTIAL_TWINS="1"))
+    return MadeExample(work, cache, built)

@@ -197,20 +197,18 @@ def _bundled_example(tmp_path, time_max="0.02", criterion="1"):
     return name
 
 
-def test_make_compiles_and_writes_gadget2_launcher(tmp_path, config_cache):
+def test_make_compiles_and_writes_gadget2_launcher(made_example, monkeypatch):
     """`make` compiles the kernels its options file uses: after it, runs of the bundled
     example (both opening criteria) compile nothing, and ./Gadget2 runs."""
-    if shutil.which("make") is None:
-        pytest.skip("make not installed")
-    shutil.copy(os.path.join(REPO_ROOT, "Makefile"), tmp_path)
+    tmp_path, built = made_example.work, made_example.built
+    monkeypatch.setenv("PYGADGET2_CACHE_DIR", str(made_example.cache))
+    monkeypatch.setenv("PYGADGET2_POTENTIAL_TWINS", "1")
     name = _param_file(tmp_path)
-    built = subprocess.run(["make", "PYTHON=%s" % sys.executable], cwd=tmp_path,
-                           capture_output=True, text=True)
     assert built.returncode == 0, built.stderr
     assert built.stdout.count("compiling kernels: ") == len(warmup.CASES), built.stdout
     launcher = tmp_path / "Gadget2"
     assert os.access(launcher, os.X_OK)
-    kernels = config_cache / "kernels"
+    kernels = made_example.cache / "kernels"
     warm = _cache_listing(kernels)
     assert sum(path.endswith(".nbi") for path in warm) > 30
     for criterion in ("1", "0"):
@@ -237,6 +235,25 @@ def test_make_compiles_and_writes_gadget2_launcher(tmp_path, config_cache):
     assert not launcher.exists()
 
 
+def test_repeated_warmup_compiles_nothing_until_a_source_changes(tmp_path, made_example, monkeypatch):
+    """After make of Makefile.options (the session's made_example), warming that file again
+    compiles nothing; another options file (a TreePM box) is compiled, all its cases run."""
+    monkeypatch.setenv("PYGADGET2_CACHE_DIR", str(made_example.cache))
+    monkeypatch.setenv("PYGADGET2_POTENTIAL_TWINS", "1")
+    assert made_example.built.returncode == 0, made_example.built.stderr
+    assert made_example.built.stdout.count("compiling kernels: ") == len(warmup.CASES)
+    again = subprocess.run([sys.executable, "-m", "pygadget2.warmup", str(made_example.work / "Makefile.options")],
+                           capture_output=True, text=True, cwd=REPO_ROOT)
+    assert again.returncode == 0 and again.stdout.startswith("kernels already compiled for these options (delete ")
+    other = tmp_path / "treepm.options"
+    other.write_text("OPT += -DPERIODIC\nOPT += -DPMGRID=16\n")
+    treepm = subprocess.run([sys.executable, "-m", "pygadget2.warmup", str(other)], capture_output=True, text=True,
+                            cwd=REPO_ROOT)
+    assert treepm.returncode == 0, treepm.stdout + treepm.stderr
+    assert treepm.stdout.count("compiling kernels: ") == len(warmup.CASES)
+    assert "skipped" not in treepm.stdout and "failed" not in treepm.stdout
+
+
 def _second_options_file_compiles_no_walk_and_no_id_kernel(tmp_path, kernels, example):
     """Issue 7's second options file: Makefile.options + LONGIDS + OUTPUTPOTENTIAL +
     COMPUTE_POTENTIAL_ENERGY, run without make after make of Makefile.options, compiles no
@@ -260,7 +277,7 @@ def test_readme_commands_and_ci():
                         "tools/make_example_ics.py && .venv/bin/pygadget2 --options Makefile.options "
                         "parameterfiles/collision.param")
     assert lines[1] == ("python3 -m venv .venv && .venv/bin/pip install -q -e '.[test]' && "
-                        ".venv/bin/python -m pytest -q")
+                        ".venv/bin/python -m pytest -q -n 2 --dist loadfile")
     ci = open(os.path.join(REPO_ROOT, ".ci", "run")).read()
     assert "set -euo pipefail" in ci and "sed -n 2p README" in ci
     assert os.access(os.path.join(REPO_ROOT, ".ci", "run"), os.X_OK)

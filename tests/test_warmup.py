@@ -1,6 +1,7 @@
 """make's compile step (pygadget2/warmup.py): the warm-up runs' inputs, how their results are
-judged, and a refused option set.  That `make` really warms the cache is tested in
-tests/test_cli.py (test_make_compiles_and_writes_gadget2_launcher)."""
+judged, and a refused option set.  That `make` really warms the cache, and that warming again
+compiles nothing, is tested in tests/test_cli.py (next to each other: they share one cold
+compilation, conftest's made_example)."""
 
 import os
 import subprocess
@@ -97,22 +98,6 @@ def test_refused_option_set_is_skipped_not_failed(tmp_path, config_cache):
     assert "skipped (as above)" in lines[1]
     assert not os.path.exists(config_cache / "kernels") or not any(
         name.endswith(".nbi") for _r, _d, files in os.walk(config_cache / "kernels") for name in files)
-
-
-def test_repeated_warmup_compiles_nothing_until_a_source_changes(tmp_path, config_cache):
-    options_file = tmp_path / "treepm.options"
-    options_file.write_text("OPT += -DPERIODIC\nOPT += -DPMGRID=16\n")
-    command = [sys.executable, "-m", "pygadget2.warmup", str(options_file)]
-    first = subprocess.run(command, capture_output=True, text=True, cwd=REPO_ROOT)
-    again = subprocess.run(command, capture_output=True, text=True, cwd=REPO_ROOT)
-    assert first.returncode == again.returncode == 0
-    assert first.stdout.count("compiling kernels: ") == len(warmup.CASES)
-    assert again.stdout.startswith("kernels already compiled for these options (delete ")
-    other = tmp_path / "other.options"
-    other.write_text("OPT += -DPERIODIC\nOPT += -DPMGRID=32\n")
-    assert "compiling kernels: " in subprocess.run(
-        [sys.executable, "-m", "pygadget2.warmup", str(other)], capture_output=True, text=True,
-        cwd=REPO_ROOT).stdout
 
 
 def test_fingerprint_follows_modification_times(tmp_path):
