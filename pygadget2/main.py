@@ -94,11 +94,11 @@ def main(argv=None) -> int:
 
 def prepare_process() -> None:
     """Process settings of every pygadget2 run (command line and :class:`pygadget2.Simulation`)."""
-    # numba's OpenMP threads would otherwise spin between the parallel kernels and take the
-    # CPU from the serial parts of the step (on a busy machine the run is several times slower)
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    from .system import disable_numpy_hugepages, pin_malloc_mmap_threshold
+    # numba's OpenMP threads spin between the parallel kernels only when they have their cores
+    # to themselves (on a busy machine spinning made a run several times slower)
+    from .system import choose_omp_wait_policy, disable_numpy_hugepages, pin_malloc_mmap_threshold
 
+    choose_omp_wait_policy(os.environ)
     pin_malloc_mmap_threshold()
     disable_numpy_hugepages()
 

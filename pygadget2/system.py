@@ -3,6 +3,10 @@
 With WALLCLOCK GADGET-2 times with `MPI_Wtime()` (wall clock); without it with `clock()`
 (process CPU time).  The 2^32-tick wrap correction of `timediff` is not needed with Python's
 clocks.  The clock choice is made from the active option set by the caller.
+
+Process settings made before the run starts (pygadget2 additions, no GADGET-2 counterpart):
+malloc's mmap threshold, numpy's huge-page advice, and the OpenMP wait policy of numba's
+worker threads (:func:`choose_omp_wait_policy`).
 """
 
 import time
@@ -59,3 +63,74 @@ def disable_numpy_hugepages() -> bool:
         setter(False)
         return True
     return False
+
+
+# OpenMP wait policy of numba's worker threads ------------------------------------------------
+SPIN_COUNT = 30000  # GOMP_SPINCOUNT when the threads have their cores to themselves
+
+
+def omp_wait_settings(environ, cpus: int, other_runnable: float, threads: int, local_ranks: int) -> dict:
+    """The OpenMP variables to set (a dict, empty if the user chose already).
+
+    Between two parallel kernels a worker thread either sleeps at once (OMP_WAIT_POLICY=PASSIVE)
+    or spins a little first (GOMP_SPINCOUNT).  Waking a sleeping thread costs 80-100 us on this
+    project's virtual machines, which a small run pays several times a step (gassphere_np1,
+    1472 particles: 0.85x the wall time with GOMP_SPINCOUNT=30000); but a spinning thread takes
+    its core from any other process, and on a busy machine that made the same run 1.32x slower.
+    So the threads spin only when this rank's threads and the machine's other runnable work fit
+    the cores: `cpus` usable processors, `other_runnable` threads of other processes ready to
+    run, `threads` numba threads per rank, `local_ranks` ranks on this machine."""
+    if "OMP_WAIT_POLICY" in environ or "GOMP_SPINCOUNT" in environ:
+        return {}
+    if threads > 1 and local_ranks * threads + other_runnable <= cpus:
+        return {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": str(SPIN_COUNT)}
+    return {"OMP_WAIT_POLICY": "PASSIVE"}
+
+
+def other_runnable_threads(samples: int = 5, pause: float = 0.002) -> float:
+    """Runnable threads of other processes (/proc/stat's procs_running less this one), the
+    median of a few readings; 0.0 where /proc/stat cannot be read."""
+    readings = []
+    for k in range(samples):
+        try:
+            with open("/proc/stat") as handle:
+                for line in handle:
+                    if line.startswith("procs_running "):
+                        readings.append(max(0, int(line.split()[1]) - 1))
+                        break
+        except (OSError, ValueError):
+            return 0.0
+        if k + 1 < samples:
+            time.sleep(pause)
+    return float(sorted(readings)[len(readings) // 2]) if readings else 0.0
+
+
+def local_rank_count(environ) -> int:
+    """MPI ranks on this machine, from the launcher's environment (mpich's hydra, Open MPI,
+    Slurm); 1 when none says."""
+    for name in ("MPI_LOCALNRANKS", "OMPI_COMM_WORLD_LOCAL_SIZE", "SLURM_NTASKS_PER_NODE"):
+        try:
+            return max(1, int(environ[name].split("(")[0].split(",")[0]))
+        except (KeyError, ValueError):
+            continue
+    return 1
+
+
+def choose_omp_wait_policy(environ) -> dict:
+    """Set (in `environ`) and return what :func:`omp_wait_settings` chooses for this process;
+    must run before numba's threading layer starts (libgomp reads them once)."""
+    import os
+
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    try:
+        threads = int(environ.get("NUMBA_NUM_THREADS", "") or cpus)
+    except ValueError:
+        threads = cpus
+    ranks = local_rank_count(environ)
+    others = max(0.0, other_runnable_threads() - (ranks - 1))  # the sibling ranks start with us
+    chosen = omp_wait_settings(environ, cpus, others, threads, ranks)
+    environ.update(chosen)
+    return chosen

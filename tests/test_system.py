@@ -1,6 +1,7 @@
 """system.py: the pinned glibc mmap threshold gives freed large arrays back to the system;
-numpy's huge-page advice is off in a pygadget2 process."""
+numpy's huge-page advice is off in a pygadget2 process; the OpenMP wait policy."""
 
+import os
 import subprocess
 import sys
 
@@ -49,3 +50,41 @@ def test_prepare_process_turns_numpy_hugepage_advice_off():
     pytest.importorskip("numpy._core.multiarray")
     out = subprocess.run([sys.executable, "-c", HUGEPAGE_PROBE], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_worker_threads_spin_only_when_the_cores_are_free():
+    from pygadget2.system import SPIN_COUNT, omp_wait_settings
+
+    spin = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": str(SPIN_COUNT)}
+    passive = {"OMP_WAIT_POLICY": "PASSIVE"}
+    assert omp_wait_settings({}, cpus=2, other_runnable=0, threads=2, local_ranks=1) == spin
+    assert omp_wait_settings({}, cpus=2, other_runnable=1, threads=2, local_ranks=1) == passive  # a busy core
+    assert omp_wait_settings({}, cpus=2, other_runnable=0, threads=1, local_ranks=2) == passive  # no workers
+    assert omp_wait_settings({}, cpus=4, other_runnable=0, threads=2, local_ranks=2) == spin
+    assert omp_wait_settings({}, cpus=4, other_runnable=0, threads=2, local_ranks=3) == passive  # oversubscribed
+    for user in ({"OMP_WAIT_POLICY": "ACTIVE"}, {"GOMP_SPINCOUNT": "0"}):  # the user's choice stands
+        assert omp_wait_settings(user, cpus=8, other_runnable=0, threads=2, local_ranks=1) == {}
+
+
+def test_local_rank_count_from_the_launchers_environment():
+    from pygadget2.system import local_rank_count
+
+    assert local_rank_count({}) == 1
+    assert local_rank_count({"MPI_LOCALNRANKS": "2"}) == 2  # mpich's hydra
+    assert local_rank_count({"OMPI_COMM_WORLD_LOCAL_SIZE": "4"}) == 4  # Open MPI
+    assert local_rank_count({"SLURM_NTASKS_PER_NODE": "3(x2)"}) == 3
+    assert local_rank_count({"MPI_LOCALNRANKS": "x", "SLURM_NTASKS_PER_NODE": "2,1"}) == 2
+
+
+def test_a_run_sets_the_wait_policy_before_numba_starts_its_threads(tmp_path):
+    """In a pygadget2 process the policy is set (PASSIVE at least) before libgomp could read it,
+    and an explicit user setting is kept."""
+    probe = ("import os, sys\nfrom pygadget2.main import prepare_process\nprepare_process()\n"
+             "import numba\nprint(os.environ['OMP_WAIT_POLICY'], os.environ.get('GOMP_SPINCOUNT', '-'))\n")
+    plain = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
+                           env={k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")})
+    policy, spin = plain.stdout.split()
+    assert policy == "PASSIVE" and spin in ("-", "30000")
+    user = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
+                          env=dict(os.environ, OMP_WAIT_POLICY="ACTIVE"))
+    assert user.stdout.split()[0] == "ACTIVE"
