@@ -18,6 +18,9 @@ UNDER_CI = os.environ.get("CI", "").lower() == "true"
 # ahead as well (forcetree.compile_potential_twin, for later runs with OUTPUTPOTENTIAL) would
 # add minutes.  The tests of make (made_example) turn it back on.
 os.environ.setdefault("PYGADGET2_POTENTIAL_TWINS", "0")
+# Two workers share the cores: numba's threads sleep between kernels rather than spin
+# (system.choose_omp_wait_policy would look only at the moment a run starts).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def missing_reference(what: str):
