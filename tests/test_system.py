@@ -76,9 +76,9 @@ def test_local_rank_count_from_the_launchers_environment():
     assert local_rank_count({"MPI_LOCALNRANKS": "x", "SLURM_NTASKS_PER_NODE": "2,1"}) == 2
 
 
-def test_a_run_sets_the_wait_policy_before_numba_starts_its_threads(tmp_path):
-    """In a pygadget2 process the policy is set (PASSIVE at least) before libgomp could read it,
-    and an explicit user setting is kept."""
+def test_prepare_process_sets_the_wait_policy_and_keeps_the_users():
+    """prepare_process (the first thing main does, before any kernel starts numba's threads)
+    sets PASSIVE at least, and keeps an explicit user setting."""
     probe = ("import os, sys\nfrom pygadget2.main import prepare_process\nprepare_process()\n"
              "import numba\nprint(os.environ['OMP_WAIT_POLICY'], os.environ.get('GOMP_SPINCOUNT', '-'))\n")
     plain = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
