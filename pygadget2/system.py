@@ -9,6 +9,7 @@ malloc's mmap threshold, numpy's huge-page advice, and the OpenMP wait policy of
 worker threads (:func:`choose_omp_wait_policy`).
 """
 
+import os
 import time
 
 
@@ -69,7 +70,7 @@ def disable_numpy_hugepages() -> bool:
 SPIN_COUNT = 30000  # GOMP_SPINCOUNT when the threads have their cores to themselves
 
 
-def omp_wait_settings(environ, cpus: int, other_runnable: float, threads: int, local_ranks: int) -> dict:
+def omp_wait_settings(environ, cpus: int, other_runnable, threads: int, local_ranks: int) -> dict:
     """The OpenMP variables to set (a dict, empty if the user chose already).
 
     Between two parallel kernels a worker thread either sleeps at once (OMP_WAIT_POLICY=PASSIVE)
@@ -78,11 +79,12 @@ def omp_wait_settings(environ, cpus: int, other_runnable: float, threads: int, l
     1472 particles: 0.85x the wall time with GOMP_SPINCOUNT=30000); but a spinning thread takes
     its core from any other process, and on a busy machine that made the same run 1.32x slower.
     So the threads spin only when this rank's threads and the machine's other runnable work fit
-    the cores: `cpus` usable processors, `other_runnable` threads of other processes ready to
-    run, `threads` numba threads per rank, `local_ranks` ranks on this machine."""
+    the cores: `cpus` usable processors, `other_runnable()` the threads of other processes ready
+    to run (called only when spinning is possible: it reads the machine for a few ms),
+    `threads` numba threads per rank, `local_ranks` ranks on this machine."""
     if "OMP_WAIT_POLICY" in environ or "GOMP_SPINCOUNT" in environ:
         return {}
-    if threads > 1 and local_ranks * threads + other_runnable <= cpus:
+    if threads > 1 and local_ranks * threads + other_runnable() <= cpus:
         return {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": str(SPIN_COUNT)}
     return {"OMP_WAIT_POLICY": "PASSIVE"}
 
@@ -119,8 +121,6 @@ def local_rank_count(environ) -> int:
 def choose_omp_wait_policy(environ) -> dict:
     """Set (in `environ`) and return what :func:`omp_wait_settings` chooses for this process;
     must run before numba's threading layer starts (libgomp reads them once)."""
-    import os
-
     try:
         cpus = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
@@ -130,7 +130,10 @@ def choose_omp_wait_policy(environ) -> dict:
     except ValueError:
         threads = cpus
     ranks = local_rank_count(environ)
-    others = max(0.0, other_runnable_threads() - (ranks - 1))  # the sibling ranks start with us
+
+    def others():
+        return max(0.0, other_runnable_threads() - (ranks - 1))  # the sibling ranks start with us
+
     chosen = omp_wait_settings(environ, cpus, others, threads, ranks)
     environ.update(chosen)
     return chosen

@@ -197,18 +197,25 @@ def _bundled_example(tmp_path, time_max="0.02", criterion="1"):
     return name
 
 
-def test_make_compiles_and_writes_gadget2_launcher(made_example, monkeypatch):
-    """`make` compiles the kernels its options file uses: after it, runs of the bundled
-    example (both opening criteria) compile nothing, and ./Gadget2 runs."""
-    tmp_path, built = made_example.work, made_example.built
+@pytest.fixture
+def made(made_example, monkeypatch):
+    """The session's made_example, with its kernel cache (and make's compilation of the
+    potential twins) in effect for the runs of the test."""
     monkeypatch.setenv("PYGADGET2_CACHE_DIR", str(made_example.cache))
     monkeypatch.setenv("PYGADGET2_POTENTIAL_TWINS", "1")
+    return made_example
+
+
+def test_make_compiles_and_writes_gadget2_launcher(made):
+    """`make` compiles the kernels its options file uses: after it, runs of the bundled
+    example (both opening criteria) compile nothing, and ./Gadget2 runs."""
+    tmp_path, built = made.work, made.built
     name = _param_file(tmp_path)
     assert built.returncode == 0, built.stderr
     assert built.stdout.count("compiling kernels: ") == len(warmup.CASES), built.stdout
     launcher = tmp_path / "Gadget2"
     assert os.access(launcher, os.X_OK)
-    kernels = made_example.cache / "kernels"
+    kernels = made.cache / "kernels"
     warm = _cache_listing(kernels)
     assert sum(path.endswith(".nbi") for path in warm) > 30
     for criterion in ("1", "0"):
@@ -235,14 +242,12 @@ def test_make_compiles_and_writes_gadget2_launcher(made_example, monkeypatch):
     assert not launcher.exists()
 
 
-def test_repeated_warmup_compiles_nothing_until_a_source_changes(tmp_path, made_example, monkeypatch):
+def test_repeated_warmup_compiles_nothing_until_a_source_changes(tmp_path, made):
     """After make of Makefile.options (the session's made_example), warming that file again
     compiles nothing; another options file (a TreePM box) is compiled, all its cases run."""
-    monkeypatch.setenv("PYGADGET2_CACHE_DIR", str(made_example.cache))
-    monkeypatch.setenv("PYGADGET2_POTENTIAL_TWINS", "1")
-    assert made_example.built.returncode == 0, made_example.built.stderr
-    assert made_example.built.stdout.count("compiling kernels: ") == len(warmup.CASES)
-    again = subprocess.run([sys.executable, "-m", "pygadget2.warmup", str(made_example.work / "Makefile.options")],
+    assert made.built.returncode == 0, made.built.stderr
+    assert made.built.stdout.count("compiling kernels: ") == len(warmup.CASES)
+    again = subprocess.run([sys.executable, "-m", "pygadget2.warmup", str(made.work / "Makefile.options")],
                            capture_output=True, text=True, cwd=REPO_ROOT)
     assert again.returncode == 0 and again.stdout.startswith("kernels already compiled for these options (delete ")
     other = tmp_path / "treepm.options"

@@ -57,13 +57,19 @@ def test_worker_threads_spin_only_when_the_cores_are_free():
 
     spin = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": str(SPIN_COUNT)}
     passive = {"OMP_WAIT_POLICY": "PASSIVE"}
-    assert omp_wait_settings({}, cpus=2, other_runnable=0, threads=2, local_ranks=1) == spin
-    assert omp_wait_settings({}, cpus=2, other_runnable=1, threads=2, local_ranks=1) == passive  # a busy core
-    assert omp_wait_settings({}, cpus=2, other_runnable=0, threads=1, local_ranks=2) == passive  # no workers
-    assert omp_wait_settings({}, cpus=4, other_runnable=0, threads=2, local_ranks=2) == spin
-    assert omp_wait_settings({}, cpus=4, other_runnable=0, threads=2, local_ranks=3) == passive  # oversubscribed
+    idle, one_busy = (lambda: 0.0), (lambda: 1.0)
+    assert omp_wait_settings({}, cpus=2, other_runnable=idle, threads=2, local_ranks=1) == spin
+    assert omp_wait_settings({}, cpus=2, other_runnable=one_busy, threads=2, local_ranks=1) == passive
+    assert omp_wait_settings({}, cpus=2, other_runnable=idle, threads=1, local_ranks=2) == passive  # no workers
+    assert omp_wait_settings({}, cpus=4, other_runnable=idle, threads=2, local_ranks=2) == spin
+    assert omp_wait_settings({}, cpus=4, other_runnable=idle, threads=2, local_ranks=3) == passive  # oversubscribed
+
+    def unread():
+        raise AssertionError("the machine was read although spinning was out of the question")
+
+    assert omp_wait_settings({}, cpus=8, other_runnable=unread, threads=1, local_ranks=1) == passive
     for user in ({"OMP_WAIT_POLICY": "ACTIVE"}, {"GOMP_SPINCOUNT": "0"}):  # the user's choice stands
-        assert omp_wait_settings(user, cpus=8, other_runnable=0, threads=2, local_ranks=1) == {}
+        assert omp_wait_settings(user, cpus=8, other_runnable=unread, threads=2, local_ranks=1) == {}
 
 
 def test_local_rank_count_from_the_launchers_environment():
@@ -83,8 +89,10 @@ def test_prepare_process_sets_the_wait_policy_and_keeps_the_users():
              "import numba\nprint(os.environ['OMP_WAIT_POLICY'], os.environ.get('GOMP_SPINCOUNT', '-'))\n")
     plain = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
                            env={k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")})
+    from pygadget2.system import SPIN_COUNT
+
     policy, spin = plain.stdout.split()
-    assert policy == "PASSIVE" and spin in ("-", "30000")
+    assert policy == "PASSIVE" and spin in ("-", str(SPIN_COUNT))
     user = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
                           env=dict(os.environ, OMP_WAIT_POLICY="ACTIVE"))
     assert user.stdout.split()[0] == "ACTIVE"
