@@ -85,7 +85,10 @@ class SerialComm:
     def alltoallv_records(self, per_rank, template):
         return [np.array(per_rank[0], copy=True)]
 
-    def alltoallv_packed(self, records, send_counts):
+    def alltoall_counts(self, send_counts):
+        return np.array(send_counts, np.int64)
+
+    def alltoallv_packed(self, records, send_counts, recv_counts=None):
         return np.array(records, copy=True), np.asarray(send_counts, np.int64).copy()
 
     def sendrecv_records(self, records, partner, template):
@@ -101,7 +104,7 @@ class SerialComm:
 
 LOCAL_AT_ONE_RANK = ("barrier", "bcast", "allreduce_sum", "allreduce_max", "allreduce_min", "reduce_sum",
                      "allgather", "gather", "alltoall", "alltoallv_array", "allgatherv_records",
-                     "alltoallv_records", "alltoallv_packed")
+                     "alltoallv_records", "alltoallv_packed", "alltoall_counts")
 
 
 class MPIComm:
@@ -139,7 +142,12 @@ class MPIComm:
             result = np.empty_like(value)
             self._comm.Allreduce(np.ascontiguousarray(value), result, op=mpi_op)
             return result
-        return self._comm.allreduce(value, op=mpi_op)
+        buffer = _scalar_buffer(value)
+        if buffer is None:
+            return self._comm.allreduce(value, op=mpi_op)
+        result = np.empty_like(buffer)
+        self._comm.Allreduce(buffer, result, op=mpi_op)  # MPI's own reduction, as GADGET-2's
+        return _like_scalar(value, result)
 
     def allreduce_sum(self, value):
         return self._allreduce(value, "sum")
@@ -173,7 +181,7 @@ class MPIComm:
         slices concatenated in rank order."""
         array = np.ascontiguousarray(array)
         send_counts = np.asarray(send_counts, dtype=np.int64)
-        recv_counts = np.asarray(self._comm.alltoall(list(send_counts)), dtype=np.int64)
+        recv_counts = self.alltoall_counts(send_counts)
         row = int(np.prod(array.shape[1:], dtype=np.int64))
         out = np.empty((int(recv_counts.sum()),) + array.shape[1:], dtype=array.dtype)
         send_displ = np.concatenate(([0], np.cumsum(send_counts)[:-1])) * row
@@ -190,7 +198,8 @@ class MPIComm:
     def allgatherv_records(self, records):
         """Every rank's records (structured array, one dtype), as a list in rank order."""
         records = np.ascontiguousarray(records)
-        counts = np.asarray(self._comm.allgather(records.shape[0]), np.int64)
+        counts = np.empty(self.size, np.int64)
+        self._comm.Allgather(np.array([records.shape[0]], np.int64), counts)
         out = np.empty(int(counts.sum()), records.dtype)
         self._bytes_allgatherv(records, out, counts * records.dtype.itemsize)
         return np.split(out, np.cumsum(counts)[:-1])
@@ -204,13 +213,23 @@ class MPIComm:
         out, recv_counts = self.alltoallv_packed(send, send_counts)
         return np.split(out, np.cumsum(recv_counts)[:-1])
 
-    def alltoallv_packed(self, records, send_counts):
+    def alltoall_counts(self, send_counts):
+        """`send_counts[j]` to rank j; returns what each rank sent here (int64, rank order)."""
+        send = np.ascontiguousarray(send_counts, np.int64)
+        recv = np.empty(self.size, np.int64)
+        self._comm.Alltoall(send, recv)
+        return recv
+
+    def alltoallv_packed(self, records, send_counts, recv_counts=None):
         """Send the consecutive slices of the record array `records` (`send_counts[j]` records
         for rank j, in rank order) without another copy; returns (the records received, in
-        rank order, as one array; the counts received from each rank)."""
+        rank order, as one array; the counts received from each rank).  `recv_counts`, when
+        the caller knows them (a reply to an exchange), saves the exchange of the counts."""
         records = np.ascontiguousarray(records)
-        send_counts = np.asarray(send_counts, np.int64)
-        recv_counts = np.asarray(self._comm.alltoall(list(send_counts)), np.int64)
+        send_counts = np.ascontiguousarray(send_counts, np.int64)
+        if recv_counts is None:
+            recv_counts = self.alltoall_counts(send_counts)
+        recv_counts = np.ascontiguousarray(recv_counts, np.int64)
         out = np.empty(int(recv_counts.sum()), records.dtype)
         from mpi4py import MPI
 
@@ -255,6 +274,27 @@ class MPIComm:
         sys.stdout.flush()
         sys.stderr.flush()
         self._comm.Abort(code)
+
+
+def _scalar_buffer(value):
+    """A one-element array for a Python or numpy int/float (a buffer collective, not a pickle:
+    a few microseconds less per call, and MPI's own reduction as GADGET-2's); None otherwise."""
+    if isinstance(value, np.generic) and value.dtype.kind in "iuf":
+        return np.asarray(value).reshape(1)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    if isinstance(value, float):
+        return np.array([value], np.float64)
+    if -2**63 <= value < 2**63:
+        return np.array([value], np.int64)
+    return None
+
+
+def _like_scalar(value, result):
+    """result[0] as the type of `value` (int stays int, float float, a numpy scalar its dtype)."""
+    if isinstance(value, np.generic):
+        return result[0]
+    return type(value)(result[0])
 
 
 def _as_bytes(array):
@@ -342,7 +382,7 @@ def export_rounds(comm, export_flags, bunch_size, make_payload, evaluate_importe
         box = [imported]
         imported = None
         results = evaluate_imported(box.pop())  # the callee holds the only reference (may free it early)
-        returned, _ = comm.alltoallv_packed(results, lengths)
+        returned, _ = comm.alltoallv_packed(results, lengths, [len(t) for t in by_task])
         results = None
         returned = np.split(returned, np.cumsum([len(t) for t in by_task])[:-1])
         for partner in order:

@@ -323,8 +323,9 @@ def _extent(pos):
 def find_extent(pos, comm):
     """`domain_findExtent()`: (corner, center, len, fac) of the particle-extent cube."""
     xmin, xmax = _extent(pos)
-    xmin = np.asarray(comm.allreduce_min(xmin), np.float64)
-    xmax = np.asarray(comm.allreduce_max(xmax), np.float64)
+    # one reduction for both: min(-x) is -max(x), exactly
+    both = comm.allreduce_min(np.concatenate((np.asarray(xmin, np.float64), -np.asarray(xmax, np.float64))))
+    xmin, xmax = both[:3], -both[3:]
     length = 0.0
     for j in range(3):
         if xmax[j] - xmin[j] > length:
@@ -452,8 +453,8 @@ def decompose(run) -> DomainState:
     if root:
         print("NTopleaves= %d" % nleaves, flush=True)
     work = np.asarray(comm.allreduce_sum(work), np.float64)
-    cnt = np.asarray(comm.allreduce_sum(cnt), np.int64)
-    cnt_sph = np.asarray(comm.allreduce_sum(cnt_sph), np.int64)
+    counts = comm.allreduce_sum(np.stack((np.asarray(cnt, np.int64), np.asarray(cnt_sph, np.int64))))
+    cnt, cnt_sph = counts[0].copy(), counts[1].copy()
     split = _find_split(run, nleaves, cnt, cnt_sph)
     list_work = split.shift(work, comm.size, nleaves)
     if root:
@@ -573,8 +574,9 @@ class _ExchangeBook:
     def __init__(self, run, to_go, to_go_sph):
         comm = run.comm
         self.ntask = comm.size
-        self.numpart = np.array(comm.allgather(run.P.n), np.int64)
-        self.n_gas = np.array(comm.allgather(run.n_gas), np.int64)
+        counts = np.array(comm.allgather((run.P.n, run.n_gas)), np.int64).reshape(comm.size, 2)
+        self.numpart = counts[:, 0].copy()
+        self.n_gas = counts[:, 1].copy()
         self.to_go = to_go
         self.to_go_sph = to_go_sph
         self.bunch = int(run.bunch_sizes.domain)
@@ -662,9 +664,8 @@ def _count_to_go(run, dest):
     leaving = dest != comm.rank
     local = np.bincount(dest[leaving], minlength=comm.size).astype(np.int64)
     local_sph = np.bincount(dest[leaving & (run.P.type == 0)], minlength=comm.size).astype(np.int64)
-    to_go = np.array(comm.allgather(local), np.int64).reshape(comm.size, comm.size)
-    to_go_sph = np.array(comm.allgather(local_sph), np.int64).reshape(comm.size, comm.size)
-    return to_go, to_go_sph
+    both = np.array(comm.allgather(np.stack((local, local_sph))), np.int64).reshape(comm.size, 2, comm.size)
+    return both[:, 0].copy(), both[:, 1].copy()
 
 
 def _swap(run, domain, keys, dest, partner, sphflag, send_count, recv_count):

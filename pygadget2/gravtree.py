@@ -346,16 +346,14 @@ def _write_timings(run, ntot, stats: GravityWalk):
     comm = run.comm
     st = run.state
     ntask = comm.size
-    times = comm.gather(stats.timetree)
-    comms = comm.gather(stats.timecomm)
-    costs = comm.gather(stats.costtotal)
-    ewalds = comm.gather(stats.ewaldtotal)
-    nodes = comm.gather(run.tree.numnodes if run.tree is not None else 0)
-    nparts = comm.gather(run.P.n)
-    nexport = comm.reduce_sum(stats.nexport)
-    imbalance = comm.reduce_sum(stats.timeimbalance)
+    mine = (stats.timetree, stats.timecomm, stats.costtotal, stats.ewaldtotal,
+            run.tree.numnodes if run.tree is not None else 0, run.P.n, stats.nexport, stats.timeimbalance)
+    gathered = comm.gather(mine)  # GADGET-2's six gathers and two reductions, in one message
     if comm.rank != 0:
         return
+    times, comms, costs, ewalds, nodes, nparts, nexports, imbalances = zip(*gathered)
+    nexport = sum(nexports)
+    imbalance = _sequential(imbalances)
     st.tot_num_of_forces += ntot
     maxt = max(times)
     sumt = _sequential(times)

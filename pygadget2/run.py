@@ -71,7 +71,7 @@ class MainLoop:
         st = run.state
         t0 = run.second()
         one_timestep(run)
-        stopflag = _check_stop(run, self.stop_file)
+        stopflag, restart_due = _check_stop(run, self.stop_file)
         if stopflag:
             _write_restart(run, "stop file" if stopflag == 1 else "CPU-time limit")
             if stopflag == 2 and run.comm.rank == 0:
@@ -80,8 +80,7 @@ class MainLoop:
                 _resubmit(run)
             self.finished = self.stopped = True
             return False
-        restart_due = st.cpu_this_run - st.time_last_restart_file >= p.CpuTimeBetRestartFile
-        if run.comm.bcast(restart_due if run.comm.rank == 0 else None):
+        if restart_due:
             st.time_last_restart_file = st.cpu_this_run
             _write_restart(run, "CpuTimeBetRestartFile")
         elapsed = run.second() - t0
@@ -128,17 +127,21 @@ def one_timestep(run) -> None:
     st.num_current_ti_step += 1
 
 
-def _check_stop(run, stop_file: str) -> int:
-    """GADGET's stop-file and CPU-limit checks on rank 0, broadcast (1 = stop file, 2 = limit)."""
-    stopflag = 0
+def _check_stop(run, stop_file: str):
+    """GADGET's stop-file and CPU-limit checks on rank 0 (1 = stop file, 2 = limit) and its
+    CpuTimeBetRestartFile check, broadcast together: (stopflag, restart due)."""
+    decision = None
     if run.comm.rank == 0:
+        st = run.state
+        stopflag = 0
         if os.path.exists(stop_file):
             stopflag = 1
             os.unlink(stop_file)
-        if run.state.cpu_this_run > 0.85 * run.params.TimeLimitCPU:
+        if st.cpu_this_run > 0.85 * run.params.TimeLimitCPU:
             print("reaching time-limit. stopping.", flush=True)
             stopflag = 2
-    return run.comm.bcast(stopflag)
+        decision = (stopflag, st.cpu_this_run - st.time_last_restart_file >= run.params.CpuTimeBetRestartFile)
+    return run.comm.bcast(decision)
 
 
 def _write_restart(run, reason: str) -> None:
@@ -172,10 +175,12 @@ def next_sync_point(run):
     which reads the state and changes nothing (collective)."""
     P = run.P
     st = run.state
-    local_min = int(P.ti_endstep.min()) if P.n else 2**31 - 1
-    min_glob = int(run.comm.allreduce_min(local_min))
-    local_full = int(not np.any(P.ti_endstep > min_glob))
-    full_step = bool(run.comm.allreduce_min(local_full))
+    # every particle is active iff the largest Ti_endstep is the smallest: one reduction of
+    # (min, -max) gives both of GADGET-2's answers
+    local = np.array([P.ti_endstep.min(), -P.ti_endstep.max()] if P.n else [2**31 - 1, 2**62], np.int64)
+    glob = run.comm.allreduce_min(local)
+    min_glob = int(glob[0])
+    full_step = -int(glob[1]) <= min_glob
     if run.cfg.PMGRID and min_glob >= st.pm_ti_endstep:
         min_glob = st.pm_ti_endstep
         full_step = True
