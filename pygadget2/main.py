@@ -72,6 +72,9 @@ def main(argv=None) -> int:
         return 0
     flags, args = split_arguments(argv)
     prepare_process()
+    from .system import skip_numba_blas_probe
+
+    skip_numba_blas_probe()  # (the command line only: see its docstring)
     from .comm import MPIComm
 
     comm = MPIComm()

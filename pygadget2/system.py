@@ -10,6 +10,7 @@ worker threads (:func:`choose_omp_wait_policy`).
 """
 
 import os
+import sys
 import time
 
 
@@ -64,6 +65,33 @@ def disable_numpy_hugepages() -> bool:
         setter(False)
         return True
     return False
+
+
+NUMBA_BLAS_PROBE = "scipy.linalg.cython_blas"
+
+
+def skip_numba_blas_probe() -> bool:
+    """Let numba find no BLAS without importing scipy.linalg.
+
+    When numba loads its first kernel it imports `numba.np.arraymath`, which checks whether
+    BLAS is available (for np.dot and np.linalg in kernels) by importing
+    `scipy.linalg.cython_blas`: scipy.linalg and its dependencies, 0.2 s of every start-up on
+    this machine (a quarter of the time to the first step of a small run).  No pygadget2 kernel
+    calls BLAS, so the command line lets the probe fail (an import of a module that
+    `sys.modules` holds as None raises ImportError at once) and then lifts the block: scipy.fft
+    for the PM and any later import of scipy.linalg work as usual.  Only a kernel that calls
+    BLAS would now fail to compile, which is why the library API (`Simulation`, where a user's
+    own numba code may run in the same process) does not do this.  Returns True if the probe
+    was skipped (False: numba had already run it, or scipy.linalg is already imported)."""
+    if "numba.np.arraymath" in sys.modules or NUMBA_BLAS_PROBE in sys.modules:
+        return False
+    sys.modules[NUMBA_BLAS_PROBE] = None
+    try:
+        import numba.np.arraymath  # noqa: F401 (runs the probe, which now fails fast)
+    finally:
+        if sys.modules.get(NUMBA_BLAS_PROBE, 0) is None:
+            del sys.modules[NUMBA_BLAS_PROBE]
+    return True
 
 
 # OpenMP wait policy of numba's worker threads ------------------------------------------------

@@ -1,5 +1,6 @@
 """system.py: the pinned glibc mmap threshold gives freed large arrays back to the system;
-numpy's huge-page advice is off in a pygadget2 process; the OpenMP wait policy."""
+numpy's huge-page advice is off in a pygadget2 process; the OpenMP wait policy; the command
+line spares numba's BLAS probe (the import of scipy.linalg)."""
 
 import os
 import subprocess
@@ -96,3 +97,30 @@ def test_prepare_process_sets_the_wait_policy_and_keeps_the_users():
     user = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
                           env=dict(os.environ, OMP_WAIT_POLICY="ACTIVE"))
     assert user.stdout.split()[0] == "ACTIVE"
+
+
+BLAS_PROBE = """
+import sys
+import numba
+import numpy as np
+from pygadget2.main import main
+from pygadget2.system import skip_numba_blas_probe
+main(['--options', 'no-such-options-file', 'no-such.param'])  # refused, after the process set-up
+import numba.np.arraymath as arraymath
+print(arraymath._HAVE_BLAS, 'scipy.linalg' in sys.modules, skip_numba_blas_probe())
+
+@numba.njit
+def total(a):
+    return a.sum()
+
+print(total(np.arange(4.0)))
+import scipy.linalg  # the block is lifted: a later import works
+print(scipy.linalg.norm(np.ones(4)))
+"""
+
+
+def test_command_line_skips_numbas_blas_probe_and_leaves_scipy_importable():
+    out = subprocess.run([sys.executable, "-c", BLAS_PROBE], capture_output=True, text=True, check=True,
+                         cwd=os.path.dirname(os.path.abspath(__file__)))
+    last = out.stdout.strip().splitlines()[-3:]
+    assert last == ["False False False", "6.0", "2.0"]
