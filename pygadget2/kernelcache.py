@@ -12,8 +12,18 @@ code, which a later run would load).
 :func:`install` wraps `IndexDataCacheFile.save` and `.load` in a POSIX record lock on a file
 beside the function's index (`<index>.lock`; `fcntl.lockf`, which also holds across the nodes
 of a shared file system where it supports locks): a save is one step for every other process,
-and a load never sees an index entry before its data.  Where the platform has no `fcntl`, or
-the lock file cannot be made, the cache behaves as numba's own.
+and a load never sees an index entry before its data.
+
+It also wraps `Dispatcher.compile` (the look-up in the cache, the compilation and the save of
+one signature) in a second lock per function (`<index>.compile`): of the processes that need
+a kernel nobody has compiled yet, one compiles it and the others wait and then load it from
+the cache, instead of every rank compiling every kernel (N times the CPU and the compiler's
+memory on a node, and twice the wall time when the ranks outnumber the cores).  A compilation
+that compiles a callee takes the callee's lock while holding its own: without recursion among
+the kernels no two processes can wait for each other.
+
+Where the platform has no `fcntl`, or a lock file cannot be made, the cache behaves as numba's
+own.
 """
 
 import contextlib
@@ -31,34 +41,50 @@ def install() -> None:
         import fcntl  # noqa: F401 (POSIX only)
     except ImportError:
         return
-    from numba.core import caching
+    from numba.core import caching, dispatcher
 
     cls = caching.IndexDataCacheFile
     plain_save, plain_load = cls.save, cls.load
 
     def save(self, key, data):
-        with locked(self, exclusive=True):
+        with locked(self._index_path + ".lock", exclusive=True):
             return plain_save(self, key, data)
 
     def load(self, key):
-        with locked(self, exclusive=False):
+        with locked(self._index_path + ".lock", exclusive=False):
             return plain_load(self, key)
 
     cls.save, cls.load = save, load
+    plain_compile = dispatcher.Dispatcher.compile
+
+    def compile(self, sig):
+        cache_file = getattr(self._cache, "_cache_file", None)  # None: a kernel without cache=True
+        if cache_file is None:
+            return plain_compile(self, sig)
+        with locked(cache_file._index_path + ".compile", exclusive=True):
+            return plain_compile(self, sig)
+
+    dispatcher.Dispatcher.compile = compile
     _INSTALLED = True
 
 
+_HELD = set()  # lock files this process holds (POSIX locks are per process: never taken twice)
+
+
 @contextlib.contextmanager
-def locked(cache_file, exclusive: bool):
-    """Hold the lock of one function's cache entries (its index path + `.lock`)."""
+def locked(path: str, exclusive: bool):
+    """Hold the lock file `path` (shared or exclusive) for the block."""
     import fcntl
 
-    path = cache_file._index_path + ".lock"
+    if path in _HELD:  # already ours (a recursive compilation): closing a second descriptor
+        yield          # of the file would release the outer lock
+        return
     try:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
     except OSError:  # a read-only cache: numba's own behaviour
         yield
         return
+    _HELD.add(path)
     try:
         try:
             fcntl.lockf(fd, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
@@ -66,4 +92,5 @@ def locked(cache_file, exclusive: bool):
             pass
         yield
     finally:
+        _HELD.discard(path)
         os.close(fd)  # (closing releases the lock)

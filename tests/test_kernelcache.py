@@ -1,7 +1,10 @@
 """The kernel cache under concurrent compilation (pygadget2.kernelcache): `mpirun -np N` on a
-cold cache has N processes saving entries of the same kernels at once."""
+cold cache has N processes needing and saving the same kernels at once."""
 
 import multiprocessing
+import os
+import subprocess
+import sys
 
 from numba.core import caching
 
@@ -41,3 +44,44 @@ def test_activating_options_installs_the_lock():
 
     assert caching.IndexDataCacheFile.save.__module__ == "pygadget2.kernelcache"
     assert caching.IndexDataCacheFile.load.__module__ == "pygadget2.kernelcache"
+
+
+KERNEL_MODULE = '''
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def kernel(a):
+    total = 0.0
+    for i in range(a.shape[0]):
+        x = a[i]
+        total += np.sin(x) * np.cos(x) + np.sqrt(abs(x)) - np.exp(-x * x)
+    return total
+'''
+
+COMPILING_PROCESS = '''
+import os, sys, time
+sys.path.insert(0, sys.argv[1])
+from pygadget2 import kernelcache
+kernelcache.install()
+import numpy as np
+import kernel_module
+while not os.path.exists(sys.argv[2]):
+    time.sleep(0.001)
+kernel_module.kernel(np.arange(10.0))
+stats = kernel_module.kernel.stats
+print(sum(stats.cache_misses.values()), sum(stats.cache_hits.values()))
+'''
+
+
+def test_processes_needing_one_kernel_compile_it_once(tmp_path):
+    # without the compile lock both processes compile it (two cache misses)
+    (tmp_path / "kernel_module.py").write_text(KERNEL_MODULE)
+    go = tmp_path / "go"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    procs = [subprocess.Popen([sys.executable, "-c", COMPILING_PROCESS, str(tmp_path), str(go)], env=env,
+                              stdout=subprocess.PIPE, text=True) for _ in range(2)]
+    go.write_text("")
+    results = sorted(tuple(int(v) for v in proc.communicate(timeout=120)[0].split()) for proc in procs)
+    assert results == [(0, 1), (1, 0)]  # one compiled (a miss), the other loaded its entry (a hit)
