@@ -99,11 +99,13 @@ def prepare_process() -> None:
     """Process settings of every pygadget2 run (command line and :class:`pygadget2.Simulation`)."""
     # numba's OpenMP threads spin between the parallel kernels only when they have their cores
     # to themselves (on a busy machine spinning made a run several times slower)
+    from . import kernelcache
     from .system import choose_omp_wait_policy, disable_numpy_hugepages, pin_malloc_mmap_threshold
 
     choose_omp_wait_policy(os.environ)
     pin_malloc_mmap_threshold()
     disable_numpy_hugepages()
+    kernelcache.install()  # several ranks compiling at once must not mix up the cache entries
 
 
 def _start(comm, flags, args) -> int:

@@ -435,9 +435,6 @@ def activate(option_set: OptionSet):
     numba = sys.modules.get("numba")
     if numba is not None:
         numba.config.CACHE_DIR = numba_dir
-    from . import kernelcache
-
-    kernelcache.install()  # several ranks compiling at once must not mix up the cache entries
     spec = importlib.util.spec_from_file_location("pygadget2.config", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

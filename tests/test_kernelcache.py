@@ -39,11 +39,19 @@ def test_concurrent_saves_keep_every_entry_with_its_own_data(tmp_path):
     assert len(set(cache_file._load_index().values())) == 2 * KEYS_PER_PROCESS
 
 
-def test_activating_options_installs_the_lock():
-    from pygadget2 import config  # noqa: F401 (activates the options of the test session)
+INSTALLED_PROBE = """
+from numba.core import caching, dispatcher
+from pygadget2.main import prepare_process
+prepare_process()
+print(caching.IndexDataCacheFile.save.__module__, caching.IndexDataCacheFile.load.__module__,
+      dispatcher.Dispatcher.compile.__module__)
+"""
 
-    assert caching.IndexDataCacheFile.save.__module__ == "pygadget2.kernelcache"
-    assert caching.IndexDataCacheFile.load.__module__ == "pygadget2.kernelcache"
+
+def test_every_run_installs_the_locks():
+    # prepare_process: the set-up of the command line and of pygadget2.Simulation
+    out = subprocess.run([sys.executable, "-c", INSTALLED_PROBE], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["pygadget2.kernelcache"] * 3
 
 
 KERNEL_MODULE = '''
