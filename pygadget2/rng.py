@@ -10,7 +10,8 @@ Most runs never read it: without those options the tree reads it only for partic
 than 10^-3 of a softening.  So the refills are counted here and drawn when the table is read
 (:func:`random_table`): the generator then skips the draws of the refills nobody read and
 draws the last one, which gives the table GADGET-2 has at that step.  GADGET-2 spends 50 500
-recurrence steps a timestep on the refill (about 0.3 ms); most pygadget2 runs spend none.
+recurrence steps a timestep on the refill (about 0.3 ms); pygadget2 jumps over the skipped
+cycles at once (the recurrence's linear congruential form, see `_jump_cycles`).
 
 The generator is Lüscher's RANLUX in double precision (`ranlxd`), luxury level 1, as GSL
 implements it: a subtract-with-borrow sequence on 48-bit fractions
@@ -99,6 +100,75 @@ def _draw(ring, state, out):
         state[2] += 1
 
 
+# --- jump ahead ------------------------------------------------------------------------------
+# The subtract-with-borrow recurrence above is a linear congruential generator in disguise
+# (Marsaglia & Zaman 1991; Tezuka, L'Ecuyer & Couture 1993): with b = 2^48 and
+# m = b^12 - b^5 + 1, the state (x_{n-11} .. x_n, c_n) is the integer Z_n in [1, m) whose
+# fraction Z_n / m has x_n, x_{n-1}, ..., x_{n-11} as its first twelve base-b digits, and one
+# recurrence step is Z_{n+1} = b^-1 Z_n mod m.  The borrow is then implied by the digits.  So
+# k steps are one modular power: skipping the 888 refills of a 889-step run (45 million steps,
+# a quarter of a second in the loop) takes microseconds, and gives the loop's state exactly.
+_B = 1 << 48
+_MODULUS = _B ** 12 - _B ** 5 + 1
+_B_INVERSE = pow(_B, -1, _MODULUS)
+_B12 = _B ** 12
+
+
+def _orbit_point(ring, head: int) -> int:
+    """Z_n of the ring's twelve digits (newest first, as the fraction's digits)."""
+    digits = 0
+    for k in range(_RING):
+        digits = digits * _B + int(ring[(head + _RING - 1 - k) % _RING])
+    return digits * _MODULUS // _B12 + 1
+
+
+def _digits_of(point: int) -> list:
+    """The twelve base-b digits x_n, x_{n-1}, ..., x_{n-11} of point / m."""
+    digits = point * _B12 // _MODULUS
+    out = []
+    for _ in range(_RING):
+        digits, low = divmod(digits, _B)
+        out.append(low)
+    return out[::-1]
+
+
+def _borrow_of(point: int, digits: list) -> int:
+    """c_n of the state `point` (digits as :func:`_digits_of`), or -1 if no borrow fits: the
+    next digit x_{n+1} = x_{n-4} - x_{n-11} - c_n mod b is the first digit of b^-1 point / m."""
+    following = (point * _B_INVERSE % _MODULUS) * _B // _MODULUS
+    difference = digits[4] - digits[11]
+    for borrow in (0, 1):
+        if (difference - borrow) % _B == following:
+            return borrow
+    return -1
+
+
+def _on_orbit(ring, state) -> bool:
+    """True if (ring, borrow) is the state of an orbit point (see above)."""
+    head = int(state[0])
+    point = _orbit_point(ring, head)
+    digits = _digits_of(point)
+    return digits == [int(ring[(head + _RING - 1 - k) % _RING]) for k in range(_RING)] \
+        and _borrow_of(point, digits) == int(state[1])
+
+
+def _jump_cycles(ring, state, cycles: int) -> bool:
+    """Run `cycles` luxury cycles on (ring, state) at once, as :func:`_advance_cycle` would
+    one after the other; False (nothing changed) if the state is not on the orbit."""
+    if not _on_orbit(ring, state):
+        return False
+    steps = _STEPS_PER_CYCLE * cycles
+    head = int(state[0])
+    point = _orbit_point(ring, head) * pow(_B_INVERSE, steps, _MODULUS) % _MODULUS
+    digits = _digits_of(point)
+    head = (head + steps) % _RING
+    for k in range(_RING):
+        ring[(head + _RING - 1 - k) % _RING] = digits[k]
+    state[0] = head
+    state[1] = _borrow_of(point, digits)
+    return True
+
+
 @numba.njit(cache=True)
 def _skip(ring, state, n):
     """Take `n` draws without storing them (as `_draw`)."""
@@ -130,8 +200,20 @@ class Ranlxd1:
         return out
 
     def skip(self, n: int) -> None:
-        """Advance past the next n draws."""
-        _skip(self.ring, self.state, int(n))
+        """Advance past the next n draws, as drawing them would: whole cycles by the jump of
+        :func:`_jump_cycles`, the rest by the recurrence.  GSL's seeding leaves a state off
+        the generator's orbit (seed 42's is); one cycle of the recurrence puts it on."""
+        n = int(n)
+        from_current = min(n, _RING - int(self.state[2]))
+        self.state[2] += from_current
+        n -= from_current
+        if n > _RING and not _on_orbit(self.ring, self.state):
+            _skip(self.ring, self.state, _RING)
+            n -= _RING
+        whole = (n - 1) // _RING if n > _RING else 0
+        if whole and _jump_cycles(self.ring, self.state, whole):
+            n -= whole * _RING
+        _skip(self.ring, self.state, n)
 
     # --- GSL's in-memory state (what GADGET-2's restart files store) ---------------------
     # GSL keeps xdbl[12] (our ring / 2^48), carry (borrow * 2^-48), ir (slot of the last

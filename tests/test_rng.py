@@ -96,6 +96,53 @@ def test_skip_equals_drawing():
         assert np.array_equal(a.state, b.state) and np.array_equal(a.ring, b.ring)
 
 
+@pytest.mark.parametrize("seed", [42, 1, 7])
+def test_skip_by_jump_equals_the_recurrence(seed):
+    """The jump of whole cycles (the LCG form of the recurrence) lands where the recurrence
+    does, from a fresh seeding (off the orbit) and from later states, for short and long skips."""
+    for taken in (0, 1, 11, 12, 13, 40):
+        for n in (1, 12, 13, 24, 25, 37, 2999, 888 * 3000):
+            jumped, stepped = rng.Ranlxd1(seed), rng.Ranlxd1(seed)
+            jumped.uniform_array(taken)
+            stepped.uniform_array(taken)
+            jumped.skip(n)
+            rng._skip(stepped.ring, stepped.state, n)
+            assert np.array_equal(jumped.state, stepped.state), (taken, n)
+            assert np.array_equal(jumped.ring, stepped.ring), (taken, n)
+            assert np.array_equal(jumped.uniform_array(25), stepped.uniform_array(25))
+
+
+def test_long_skip_steps_at_most_two_cycles(monkeypatch):
+    """Only the first cycle after GSL's seeding (off the orbit) and the last, partly taken
+    cycle run the recurrence; the refills in between are one modular power."""
+    stepped = []
+    loop = rng._skip
+
+    def counting_skip(ring, state, n):
+        stepped.append(n)
+        loop(ring, state, n)
+
+    monkeypatch.setattr(rng, "_skip", counting_skip)
+    gen = rng.Ranlxd1(42)
+    assert not rng._on_orbit(gen.ring, gen.state)
+    gen.skip(888 * 3000)
+    assert sum(stepped) <= 2 * 12
+    assert rng._on_orbit(gen.ring, gen.state)
+
+
+def test_state_off_the_orbit_is_skipped_by_the_recurrence():
+    """A borrow the digits do not imply (possible only in a foreign restart state) is never
+    jumped: the skip then steps, as drawing would."""
+    odd, reference = rng.Ranlxd1(42), rng.Ranlxd1(42)
+    for gen in (odd, reference):
+        gen.uniform_array(30)
+        gen.state[1] ^= 1
+    assert not rng._on_orbit(odd.ring, odd.state)
+    odd.skip(5000)
+    reference.uniform_array(5000)
+    assert np.array_equal(odd.state, reference.state) and np.array_equal(odd.ring, reference.ring)
+
+
 def test_read_before_any_refill_is_an_error():
     with pytest.raises(RuntimeError, match="before set_random_numbers"):
         rng.random_table(types.SimpleNamespace(rng=None, rnd_table=None))
