@@ -45,6 +45,8 @@ MAGIC = (FORMAT + "\n").encode()
 ALIGN = 64  # restored arrays start on a cache line, as the tree's node buffer does
 TRIM_MIN_BYTES = 1 << 16  # arrays at least this large are stored without trailing zero rows
 INLINE_BYTES = 4096  # smaller arrays go into their group's JSON document (hex), not a dataset
+ALIGN_MIN_BYTES = 1024  # HDF5 places objects this large at whole 64-bit words of the file, so
+# that the file's running checksum takes an array's sums from its own checksum (same words)
 
 
 class FileProblem(Exception):
@@ -366,12 +368,16 @@ class RunningChecksum:
         self._t = 0
         self._written = []  # sorted disjoint (start, end) ranges of written bytes
 
-    def _add(self, data, start, sign):
+    def _add(self, data, start, sign, sums=None):
         if start + len(data) <= self._skip:
             return
-        if start < self._skip:
-            data, start = data[self._skip - start:], self._skip
-        a, t = _placed_sums(data, start - self._skip)
+        if sums is not None and start >= self._skip and (start - self._skip) % 8 == 0:
+            # the piece's own sums (words numbered from 0) moved to its place: T gains k0·S
+            a, t = sums[0], sums[1] + (start - self._skip) // 8 * sums[0]
+        else:
+            if start < self._skip:
+                data, start = data[self._skip - start:], self._skip
+            a, t = _placed_sums(data, start - self._skip)
         self._a = (self._a + sign * a) & _MASK64
         self._t = (self._t + sign * t) & _MASK64
 
@@ -384,13 +390,14 @@ class RunningChecksum:
         """The parts of [start, end) written before."""
         return [(max(s, start), min(e, end)) for s, e in self._written if s < end and e > start]
 
-    def replace(self, start, data, old_bytes) -> None:
+    def replace(self, start, data, old_bytes, sums=None) -> None:
         """Count `data` written at `start`; `old_bytes(lo, hi)` gives the current content of
-        earlier-written bytes it covers."""
+        earlier-written bytes it covers.  `sums`: the (S, T) of `data` alone, if known (the
+        checksum of an array already summed them), so that its bytes are not summed again."""
         end = start + len(data)
         for lo, hi in self.overlaps(start, end):
             self._add(np.frombuffer(old_bytes(lo, hi), np.uint8), lo, -1)
-        self._add(data, start, +1)
+        self._add(data, start, +1, sums)
         self._mark(start, end)
 
     def cut(self, size, old_bytes) -> None:
@@ -422,6 +429,13 @@ def _hex(a, b) -> str:
 def checksum_bytes(data) -> str:
     """The checksum of a 1-D uint8 array (contiguous), as 32 hex digits."""
     return _hex(*_fletcher64_of(data))
+
+
+def summed_checksum(data):
+    """(checksum_bytes(data), the sums (S, T) it came from), for a file that will count the
+    same bytes (OverwrittenFile.expect)."""
+    sums = _placed_sums(data, 0)
+    return _hex(*_fletcher_of_sums(*sums, -(-data.shape[0] // 8))), sums
 
 
 def checksum(array) -> str:
@@ -456,10 +470,11 @@ def stored_rows(array) -> int:
     return min(array.shape[0], -(-(last + 1) // row_bytes)) if last >= 0 else 0
 
 
-def new_dataset(group, name, data):
+def new_dataset(group, name, data, sink=None, sums=None):
     """A contiguous dataset `name` of `group` holding `data`, written once: h5py's low-level
     calls (its high-level create_dataset spends more in Python than HDF5 spends writing a
-    small array; the file is the same)."""
+    small array; the file is the same).  `sink` (the OverwrittenFile under the HDF5 file) is
+    told the data's checksum sums `sums`, so that it need not sum the bytes again."""
     import h5py
 
     dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
@@ -467,14 +482,21 @@ def new_dataset(group, name, data):
     dataset = h5py.h5d.create(group.id, name.encode(), h5py.h5t.py_create(data.dtype),
                               h5py.h5s.create_simple(data.shape), dcpl=dcpl)
     if data.size:
-        dataset.write(h5py.h5s.ALL, h5py.h5s.ALL, data)
+        if sink is not None and sums is not None:
+            sink.expect(data, sums)
+        try:
+            dataset.write(h5py.h5s.ALL, h5py.h5s.ALL, data)
+        finally:
+            if sink is not None:
+                sink.expect(None, None)
     return h5py.Dataset(dataset)
 
 
-def write_json(h5, name, document) -> None:
+def write_json(h5, name, document, sink=None) -> None:
     data = np.frombuffer(json_bytes(document), np.uint8)
-    dataset = new_dataset(h5, name, data)
-    dataset.attrs["checksum"] = checksum_bytes(data)
+    hex_digits, sums = summed_checksum(data)
+    dataset = new_dataset(h5, name, data, sink, sums)
+    dataset.attrs["checksum"] = hex_digits
 
 
 def write_array(h5, name, array) -> dict:
@@ -483,25 +505,27 @@ def write_array(h5, name, array) -> dict:
     rows and checksum."""
     rows = stored_rows(array) if array.ndim else 1
     data = np.ascontiguousarray(array[:rows] if array.ndim else array.reshape(1))
+    hex_digits, sums = summed_checksum(data.reshape(-1).view(np.uint8) if data.size else np.zeros(0, np.uint8))
     entry = {"dtype": array.dtype.str, "descr": _descr(array.dtype), "shape": list(array.shape),
-             "rows": rows, "checksum": checksum(data)}
+             "rows": rows, "checksum": hex_digits}
     if data.nbytes <= INLINE_BYTES:
         entry["hex"] = data.reshape(-1).view(np.uint8).tobytes().hex()
     else:
-        h5.create_dataset(name, data)
+        h5.create_dataset(name, data, sums)
     return entry
 
 
 STATE = "state"  # the JSON document describing every group of /run
 
 
-def write_tree(h5, tree: Group) -> None:
+def write_tree(h5, tree: Group, sink=None) -> None:
     """Write the state tree: its arrays as datasets under `/run`, and one JSON document
-    `/state` with, for every group path, its kind, class, JSON fields and array entries."""
+    `/state` with, for every group path, its kind, class, JSON fields and array entries.
+    `sink`: the OverwrittenFile under `h5`, if any (see new_dataset)."""
     views = find_views(list(walk_arrays(tree)))
     documents = {}
-    _write_group(_GroupMaker(h5, "run"), tree, "run", views, documents)
-    write_json(h5, STATE, documents)
+    _write_group(_GroupMaker(h5, "run", sink), tree, "run", views, documents)
+    write_json(h5, STATE, documents, sink)
 
 
 class _GroupMaker:
@@ -509,10 +533,11 @@ class _GroupMaker:
     and JSON fields have none); h5py's look-up of every intermediate group of a dataset path
     costs more than creating the dataset."""
 
-    def __init__(self, parent, name):
+    def __init__(self, parent, name, sink=None):
         self._parent = parent
         self._name = name
         self._group = None
+        self.sink = parent.sink if isinstance(parent, _GroupMaker) else sink
 
     def group(self):
         if self._group is None:
@@ -520,8 +545,8 @@ class _GroupMaker:
             self._group = parent.create_group(self._name)
         return self._group
 
-    def create_dataset(self, name, data):
-        return new_dataset(self.group(), name, data)
+    def create_dataset(self, name, data, sums=None):
+        return new_dataset(self.group(), name, data, self.sink, sums)
 
 
 def _write_group(h5group: _GroupMaker, group: Group, prefix, views, documents) -> None:
@@ -594,10 +619,11 @@ def write_file(path, documents: dict, values: dict, summary: dict) -> None:
     tree = build_tree(values)
     target = OverwrittenFile(path)
     try:
-        with h5py.File(target, "w", userblock_size=USERBLOCK_SIZE) as h5:
+        with h5py.File(target, "w", userblock_size=USERBLOCK_SIZE, alignment_threshold=ALIGN_MIN_BYTES,
+                       alignment_interval=8) as h5:
             for name, document in documents.items():
-                write_json(h5, name, document)
-            write_tree(h5, tree)
+                write_json(h5, name, document, target)
+            write_tree(h5, tree, target)
         target.finish()
         checksum_hex = target.checksum.hex(target.size)
     finally:
@@ -620,6 +646,7 @@ class OverwrittenFile(io.RawIOBase):
         self._pos = 0
         self._size = 0
         self.checksum = RunningChecksum(USERBLOCK_SIZE)  # also the record of the written ranges
+        self._expected = None  # (address, bytes, sums) of an array HDF5 is about to write
 
     @property
     def size(self) -> int:
@@ -652,10 +679,17 @@ class OverwrittenFile(io.RawIOBase):
         self._pos += len(data)
         return len(data)
 
+    def expect(self, data, sums) -> None:
+        """The next write of exactly the bytes of the array `data` (HDF5 hands a dataset's
+        memory over as it is) has the checksum sums `sums`; None: no such write."""
+        self._expected = None if data is None else (data.ctypes.data, data.nbytes, sums)
+
     def write(self, data):
         view = np.frombuffer(data, np.uint8)
         n = view.shape[0]
-        self.checksum.replace(self._pos, view, self._current)
+        expected = self._expected
+        known = expected is not None and expected[1] == n and n and view.ctypes.data == expected[0]
+        self.checksum.replace(self._pos, view, self._current, expected[2] if known else None)
         done = 0
         while done < n:  # (a short write is continued, as a buffered file would)
             wrote = os.pwrite(self._fd, view[done:], self._pos + done)

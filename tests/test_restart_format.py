@@ -177,6 +177,33 @@ def test_the_running_checksum_follows_writes_over_earlier_bytes_and_a_cut(tmp_pa
     assert running == rf.checksum_bytes(data[rf.USERBLOCK_SIZE:].copy())
 
 
+def test_array_bytes_are_summed_once_for_both_checksums(tmp_path, monkeypatch):
+    """An array's own checksum and the file's running checksum come from one pass over its
+    bytes (HDF5 places it at a whole word of the file and writes it from the array's memory),
+    and the file's checksum is still that of its bytes read back."""
+    summed = []
+    word_sums = rf._word_sums
+
+    def counting(words, first):
+        summed.append(words.shape[0])
+        return word_sums(words, first)
+
+    monkeypatch.setattr(rf, "_word_sums", counting)
+    values = {"P": _particles(), "tree": _tree_like()}
+    path = tmp_path / "once.0"
+    _write(path, values)
+    with h5py.File(path, "r") as h5:
+        datasets = []
+        h5.visititems(lambda name, item: datasets.append(item.nbytes) if isinstance(item, h5py.Dataset) else None)
+    stored_words = sum(datasets) // 8
+    assert stored_words > 20000
+    # without the shared sums: twice the stored words; HDF5's own metadata adds a few hundred
+    assert sum(summed) < 1.1 * stored_words
+    with open(path, "rb") as handle:
+        assert rf.read_summary(path)["checksum"] == rf._file_checksum(handle)
+    assert np.array_equal(_read(path, ["P"])["P"].pos, values["P"].pos, equal_nan=True)
+
+
 def test_the_oldest_checkpoint_is_recycled_only_when_nothing_else_needs_it(tmp_path):
     from pygadget2.restart import recycle_oldest
 
