@@ -45,6 +45,7 @@ class PMMeshes:
     periodic: Any = None  # pm_periodic.PeriodicPM
     nonperiodic: Any = None  # pm_nonperiodic.NonPeriodicPM
     first_alloc: dict = field(default_factory=dict)  # allocation messages printed once
+    buffers: Any = None  # pm_mesh.MeshBuffers: the meshes' memory, kept between PM steps
     shortrange: tuple = None  # (force, potential) tables of forcetree.shortrange_tables
 
 
@@ -81,7 +82,9 @@ def long_range_init(run) -> None:
 
     cfg = run.cfg
     run.pm = PMState()  # a restart (after this) puts the saved one in its place
-    run.pm_mesh = PMMeshes(shortrange=shortrange_tables())
+    from .pm_mesh import MeshBuffers
+
+    run.pm_mesh = PMMeshes(shortrange=shortrange_tables(), buffers=MeshBuffers())
     if cfg.PERIODIC:
         from .pm_periodic import pm_init_periodic
 

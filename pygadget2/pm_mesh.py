@@ -31,6 +31,8 @@
 * patch transfers (through `comm.sendrecv_array`, in GADGET-2's hypercube order, level 0 first):
   a rank's density patch added onto the slabs of their owners, the potential of the slabs
   fetched back into the patch (with a border of two cells for the differencing).
+* :class:`MeshBuffers` – the meshes' memory kept from one PM step to the next (pygadget2's
+  addition; GADGET-2 allocates and frees its FFT workspace at every PM step).
 """
 
 import math
@@ -104,8 +106,79 @@ def hypercube_levels(rank: int, size: int):
 
 
 # --------------------------------------------------------------------------------------------
+# the meshes' memory
+# --------------------------------------------------------------------------------------------
+
+class MeshBuffers:
+    """The large arrays of a PM step, in four buffers kept from one PM step to the next.
+
+    Freed meshes go back to the system (glibc's mmap threshold is pinned low for the peak
+    memory, `system.pin_malloc_mmap_threshold`), so every fresh mesh faulted its pages in
+    again: about 150 MB a PM step at PMGRID=128, 8.9 of lcdm_gas's 11.4 s of PM time to
+    a = 0.25 on this machine's AMD guest.  Each buffer serves arrays whose lives do not
+    overlap (a buffer grows to the largest of them; views of it are handed out):
+
+    * "patch": the CIC patch, then (after its transfer onto the slabs) the potential patch;
+    * "slab": the FLOAT slabs (density), the FLOAT complex result of the forward transform
+      (after the double copy of the density), the FLOAT potential slabs (after the double
+      copy of the complex mesh);
+    * "real": the double real mesh of both transforms;
+    * "complex": the double complex mesh of both transforms, then the force mesh.
+    """
+
+    def __init__(self):
+        self._memory = {}
+
+    def empty(self, name, shape, dtype) -> np.ndarray:
+        dtype = np.dtype(dtype)
+        shape = tuple(int(d) for d in shape)
+        nbytes = math.prod(shape) * dtype.itemsize
+        memory = self._memory.get(name)
+        if memory is None or memory.nbytes < nbytes:
+            memory = self._memory[name] = np.empty(max(nbytes, 1), np.uint8)
+        return memory[:nbytes].view(dtype).reshape(shape)
+
+    def zeros(self, name, shape, dtype) -> np.ndarray:
+        array = self.empty(name, shape, dtype)
+        array.fill(0)
+        return array
+
+
+def take(buffers, name, shape, dtype, zero=False) -> np.ndarray:
+    """An array from `buffers` (a MeshBuffers, or None for a fresh array)."""
+    if buffers is None:
+        return np.zeros(shape, dtype) if zero else np.empty(shape, dtype)
+    return buffers.zeros(name, shape, dtype) if zero else buffers.empty(name, shape, dtype)
+
+
+# --------------------------------------------------------------------------------------------
 # the distributed FFT
 # --------------------------------------------------------------------------------------------
+
+try:  # scipy.fft's own pocketFFT calls, which take an output array (scipy.fft's functions do not)
+    from scipy.fft._pocketfft import pypocketfft as _pocketfft
+except ImportError:  # pragma: no cover (another scipy layout: the public functions, fresh outputs)
+    _pocketfft = None
+
+
+def _rfft_z(real, out, workers):
+    """`scipy.fft.rfft(real, axis=2, workers=workers)`, into `out` where possible."""
+    if _pocketfft is None:
+        import scipy.fft
+
+        return scipy.fft.rfft(real, axis=2, workers=workers)
+    return _pocketfft.r2c(real, (2,), True, 0, out, workers)
+
+
+def _irfft_z(cplx, n, out, workers):
+    """`scipy.fft.irfft(cplx, n=n, axis=2, workers=workers, norm="forward")` (unnormalised),
+    into `out` where possible."""
+    if _pocketfft is None:
+        import scipy.fft
+
+        return scipy.fft.irfft(cplx, n=n, axis=2, workers=workers, norm="forward")
+    return _pocketfft.c2r(cplx, (2,), n, False, 0, out, workers)
+
 
 def fft_workers() -> int:
     return max(1, int(numba.get_num_threads()))
@@ -146,45 +219,62 @@ def _transpose_to_x(comm, dec, cplx):
     return out
 
 
-def fft_forward(comm, dec, rho):
+def fft_forward(comm, dec, rho, buffers=None):
     """The unnormalised forward real FFT of the x-slabs `rho` (nslab_x, N, N) of this rank:
     the complex mesh of this rank's y-slabs, indexed [y - slabstart_y, x, z] (z ≤ N/2).  On one
     rank the transpose is left out: the array is indexed [x, y, z], the same numbers (the
     transform along x of the transposed array gives the same bits, and the Green's functions
     are symmetric in x and y).  A single-precision mesh is transformed in double precision and
-    the result rounded to float once (see the module docstring)."""
+    the result rounded to float once (see the module docstring).  `buffers`: MeshBuffers for
+    the work arrays and the result (None: fresh arrays)."""
     import scipy.fft
 
     workers = fft_workers()
     single = rho.dtype == np.float32
-    cplx = scipy.fft.rfft(rho.astype(np.float64) if single else rho, axis=2, workers=workers)
+    real = rho
+    if single:
+        real = take(buffers, "real", rho.shape, np.float64)
+        np.copyto(real, rho)
+    cplx = _rfft_z(real, take(buffers, "complex", rho.shape[:2] + (rho.shape[2] // 2 + 1,), np.complex128),
+                   workers)
     cplx = scipy.fft.fft(cplx, axis=1, workers=workers, overwrite_x=True)
     if comm.size == 1:
         cplx = scipy.fft.fft(cplx, axis=0, workers=workers, overwrite_x=True)
     else:
         cplx = _transpose_to_y(comm, dec, cplx)
         cplx = scipy.fft.fft(cplx, axis=1, workers=workers, overwrite_x=True)
-    return cplx.astype(np.complex64) if single else cplx
+    if not single:
+        return cplx
+    rounded = take(buffers, "slab", cplx.shape, np.complex64)
+    np.copyto(rounded, cplx)
+    return rounded
 
 
-def fft_inverse(comm, dec, cplx):
+def fft_inverse(comm, dec, cplx, buffers=None):
     """The unnormalised inverse of :func:`fft_forward`: the real x-slabs (nslab_x, N, N)
-    (in double precision, rounded to float once for a single-precision mesh)."""
+    (in double precision, rounded to float once for a single-precision mesh).  `buffers` as
+    for fft_forward (`cplx` may be its result: it is read before its buffer is reused)."""
     import scipy.fft
 
     workers = fft_workers()
     n = dec.n
     single = cplx.dtype == np.complex64
     if single:
-        cplx = cplx.astype(np.complex128)
+        double = take(buffers, "complex", cplx.shape, np.complex128)
+        np.copyto(double, cplx)
+        cplx = double
     if comm.size == 1:
         cplx = scipy.fft.ifft(cplx, axis=0, workers=workers, norm="forward", overwrite_x=True)
     else:
         cplx = scipy.fft.ifft(cplx, axis=1, workers=workers, norm="forward", overwrite_x=True)
         cplx = _transpose_to_x(comm, dec, cplx)
     cplx = scipy.fft.ifft(cplx, axis=1, workers=workers, norm="forward", overwrite_x=True)
-    real = scipy.fft.irfft(cplx, n=n, axis=2, workers=workers, norm="forward")
-    return real.astype(np.float32) if single else real
+    real = _irfft_z(cplx, n, take(buffers, "real", cplx.shape[:2] + (n,), np.float64), workers)
+    if not single:
+        return real
+    rounded = take(buffers, "slab", real.shape, np.float32)
+    np.copyto(rounded, real)
+    return rounded
 
 
 def real_view(cplx):
@@ -400,12 +490,13 @@ def _owned_range(xs, owner_of, task):
     return min(mine), max(mine)
 
 
-def scatter_density(comm, dec, patch, meshmin, lists, wrap, dtype):
+def scatter_density(comm, dec, patch, meshmin, lists, wrap, dtype, buffers=None):
     """GADGET-2's transfer of the CIC patches onto the slabs (`rhogrid`), level by level: every
     rank sends the rows of its patch that hit slabs of `recvTask` and adds what `recvTask`
-    sends, in hypercube order.  `lists[r]` = (meshmin, meshmax) of rank r."""
+    sends, in hypercube order.  `lists[r]` = (meshmin, meshmax) of rank r.  The slabs are
+    a MeshBuffers' "slab" array if `buffers` is given."""
     n = dec.n
-    rho = np.zeros((dec.nslab_x, n, n), dtype)
+    rho = take(buffers, "slab", (dec.nslab_x, n, n), dtype, zero=True)
     owner = (lambda x: dec.slab_to_task[x % n]) if wrap else (lambda x: dec.slab_to_task[x])
     dims_of = {r: np.asarray(lists[r][1]) - np.asarray(lists[r][0]) + 2 for r in range(comm.size)}
     for level, partner in hypercube_levels(comm.rank, comm.size):
@@ -437,10 +528,11 @@ def copy_window(phi, rows, ys, zs, out, out_rows):
                 out[out_rows[k], j, l] = phi[rows[k], ys[j], zs[l]]
 
 
-def gather_potential(comm, dec, phi, meshmin, meshmax, lists, wrap):
+def gather_potential(comm, dec, phi, meshmin, meshmax, lists, wrap, buffers=None):
     """The potential on this rank's patch with two border cells on each side (x from
     meshmin−2 to meshmax+3, likewise y and z), fetched from the owners of the slabs (periodic
-    indices with `wrap`).  Pure copies, so any order gives GADGET-2's values."""
+    indices with `wrap`).  Pure copies, so any order gives GADGET-2's values.  The patch is a
+    MeshBuffers' "patch" array if `buffers` is given (the CIC patch is no longer needed)."""
     n = dec.n
 
     def window(lo, hi):
@@ -451,7 +543,7 @@ def gather_potential(comm, dec, phi, meshmin, meshmax, lists, wrap):
         return dec.slab_to_task[x]
 
     xs = window(meshmin[0], meshmax[0])
-    out = np.empty((xs.size, meshmax[1] - meshmin[1] + 6, meshmax[2] - meshmin[2] + 6), phi.dtype)
+    out = take(buffers, "patch", (xs.size, meshmax[1] - meshmin[1] + 6, meshmax[2] - meshmin[2] + 6), phi.dtype)
     for _level, partner in hypercube_levels(comm.rank, comm.size):
         pmin, pmax = lists[partner]
         pxs = window(pmin[0], pmax[0])

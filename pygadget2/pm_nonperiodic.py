@@ -300,18 +300,19 @@ def _mesh_potential(run, grnr, patch, potential):
     run.tree = None  # force_treefree
     allocation_message(run, dec.fftsize, dec.maxfftsize, int(np.prod([d + 4 for d in dims])),
                        npm.fft_dtype.itemsize, "\nUsing %s MByte for non-periodic FFT computation.\n\n")
-    work = np.zeros(dims, npm.fft_dtype)
+    buffers = run.pm_mesh.buffers
+    work = pm_mesh.take(buffers, "patch", dims, npm.fft_dtype, zero=True)
     index = np.flatnonzero(patch.inside).astype(np.int64)
     if index.size:
         pm_mesh.cic_assign(patch.slab, patch.frac, P.mass, index, meshmin, work)
-    rho = pm_mesh.scatter_density(comm, dec, work, meshmin, lists, False, npm.fft_dtype)
-    cplx = pm_mesh.fft_forward(comm, dec, rho)
+    rho = pm_mesh.scatter_density(comm, dec, work, meshmin, lists, False, npm.fft_dtype, buffers)
+    cplx = pm_mesh.fft_forward(comm, dec, rho, buffers)
     parts = pm_mesh.real_view(cplx)
     pm_mesh.multiply_modes(parts, pm_mesh.real_view(npm.kernel[grnr]))
     if potential:
         tms = run.pm.total_mesh_size[grnr]
         _scale_modes(parts, float(run.units.G) / math.pow(tms, 4) * math.pow(tms / grid, 3))
-    phi = pm_mesh.fft_inverse(comm, dec, cplx)
+    phi = pm_mesh.fft_inverse(comm, dec, cplx, buffers)
     if grnr == 1:  # the read-out patch of the high-resolution particles
         meshmin, meshmax = pm_mesh.mesh_extent(patch.slab, patch.inside & patch.highres, grid)
         lists = comm.allgather((meshmin, meshmax))
@@ -319,7 +320,7 @@ def _mesh_potential(run, grnr, patch, potential):
         raise EndRun(131231, "", collective=False)
     if np.any(meshmax > grid // 2 - 3):
         raise EndRun(131288, "", collective=False)
-    return pm_mesh.gather_potential(comm, dec, phi, meshmin, meshmax, lists, False), meshmin, meshmax
+    return pm_mesh.gather_potential(comm, dec, phi, meshmin, meshmax, lists, False, buffers), meshmin, meshmax
 
 
 def _readout_index(run, grnr, patch):
@@ -339,7 +340,7 @@ def pmforce_nonperiodic(run, grnr) -> int:
     fac = float(run.units.G) / math.pow(tms, 4) * math.pow(tms / npm.grid, 3)
     fac *= 1 / (2 * tms / npm.grid)
     dims = tuple(int(d) for d in meshmax - meshmin + 2)
-    force = np.empty((3,) + dims, npm.fft_dtype)
+    force = pm_mesh.take(run.pm_mesh.buffers, "complex", (3,) + dims, npm.fft_dtype)
     pm_mesh.four_point_forces(phi, fac, force)
     index = _readout_index(run, grnr, patch)
     if index.size:

@@ -151,16 +151,17 @@ def _mesh_potential(run, pm: PeriodicPM, patch: MeshPatch, potential: bool):
     dec = pm.dec
     allocation_message(run, dec.fftsize, dec.maxfftsize, int(np.prod([d + 4 for d in patch.dims])),
                        pm.fft_dtype.itemsize, "\nAllocated %s MByte for FFT data.\n\n")
-    work = np.zeros(patch.dims, pm.fft_dtype)
+    buffers = run.pm_mesh.buffers
+    work = pm_mesh.take(buffers, "patch", patch.dims, pm.fft_dtype, zero=True)
     if patch.index.size:
         pm_mesh.cic_assign(patch.slab, patch.frac, run.P.mass, patch.index, patch.meshmin, work)
-    rho = pm_mesh.scatter_density(comm, dec, work, patch.meshmin, patch.lists, True, pm.fft_dtype)
-    cplx = pm_mesh.fft_forward(comm, dec, rho)
+    rho = pm_mesh.scatter_density(comm, dec, work, patch.meshmin, patch.lists, True, pm.fft_dtype, buffers)
+    cplx = pm_mesh.fft_forward(comm, dec, rho, buffers)
     apply_green(pm_mesh.real_view(cplx), green_of(run, pm, potential))
     if dec.slabstart_y == 0 and dec.nslab_y > 0:
         cplx[0, 0, 0] = 0
-    phi = pm_mesh.fft_inverse(comm, dec, cplx)
-    return pm_mesh.gather_potential(comm, dec, phi, patch.meshmin, patch.meshmax, patch.lists, True)
+    phi = pm_mesh.fft_inverse(comm, dec, cplx, buffers)
+    return pm_mesh.gather_potential(comm, dec, phi, patch.meshmin, patch.meshmax, patch.lists, True, buffers)
 
 
 def _finish(run):
@@ -178,7 +179,7 @@ def pmforce_periodic(run) -> None:
     box = float(run.params.BoxSize)
     fac = float(run.units.G) / (math.pi * box)
     fac *= 1 / (2 * box / pm.n)
-    force = np.empty((3,) + patch.dims, pm.fft_dtype)
+    force = pm_mesh.take(run.pm_mesh.buffers, "complex", (3,) + patch.dims, pm.fft_dtype)
     pm_mesh.four_point_forces(phi, fac, force)
     if patch.index.size:
         pm_mesh.readout_forces(patch.slab, patch.frac, patch.index, patch.meshmin, force, run.P.grav_pm, False)

@@ -100,6 +100,51 @@ def test_zoom_mesh_adds_the_intermediate_range_for_high_res_particles_only(tmp_p
     assert not np.allclose(zoom.P.grav_pm[:300], plain.P.grav_pm[:300])
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_transforms_into_kept_buffers_equal_fresh_ones(dtype):
+    """fft_forward / fft_inverse with MeshBuffers: the same bits as with fresh arrays (the
+    same pocketFFT transforms), and the second PM step uses the first one's memory."""
+    from pygadget2.comm import SerialComm
+
+    n = 16
+    dec = pm_mesh.SlabDecomposition.of(n, 0, 1)
+    comm = SerialComm()
+    buffers = pm_mesh.MeshBuffers()
+    rng = np.random.default_rng(11)
+    kept = []
+    for _step in range(2):
+        rho = rng.normal(size=(n, n, n)).astype(dtype)
+        fresh_c = pm_mesh.fft_forward(comm, dec, rho.copy())
+        fresh_r = pm_mesh.fft_inverse(comm, dec, fresh_c.copy())
+        slab = pm_mesh.take(buffers, "slab", rho.shape, dtype)
+        slab[:] = rho
+        cplx = pm_mesh.fft_forward(comm, dec, slab, buffers)
+        assert cplx.dtype == fresh_c.dtype and np.array_equal(cplx, fresh_c)
+        real = pm_mesh.fft_inverse(comm, dec, cplx, buffers)
+        assert real.dtype == rho.dtype and np.array_equal(real, fresh_r)
+        kept.append(real.__array_interface__["data"][0])
+    assert kept[0] == kept[1]
+
+
+def test_pm_steps_keep_their_meshes_and_their_forces(tmp_path):
+    """A second PM force computation reuses the first one's mesh memory (no buffer grows) and
+    gives the forces of a run whose meshes are all fresh."""
+    pos, _vel, m = cc.lattice_box(8, BOX, amplitude=0.3)
+    run = pm_run(tmp_path, pos, np.full(len(pos), m), PERIODIC=True, PMGRID=16)
+    memory = dict(run.pm_mesh.buffers._memory)
+    assert set(memory) == {"patch", "slab", "real", "complex"}
+    first = run.P.grav_pm.copy()
+    with contextlib.redirect_stdout(io.StringIO()):
+        longrange.long_range_force(run)
+    assert all(run.pm_mesh.buffers._memory[name] is memory[name] for name in memory)
+    assert np.array_equal(run.P.grav_pm, first)
+    fresh = pm_run(tmp_path, pos, np.full(len(pos), m), PERIODIC=True, PMGRID=16)
+    run.pm_mesh.buffers = None  # every mesh a fresh array, as before MeshBuffers
+    with contextlib.redirect_stdout(io.StringIO()):
+        longrange.long_range_force(run)
+    assert np.array_equal(run.P.grav_pm, fresh.P.grav_pm)
+
+
 def test_slab_layout_is_fftw2s():
     dec = pm_mesh.SlabDecomposition.of(128, 1, 2)
     assert (dec.nslab_x, dec.slabstart_x, dec.nslab_y, dec.slabstart_y) == (64, 64, 64, 64)
