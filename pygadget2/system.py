@@ -34,8 +34,10 @@ def pin_malloc_mmap_threshold(nbytes: int = 128 * 1024) -> bool:
     that size come from the heap and are not returned to the system when freed.  The tree
     walk and the domain decomposition allocate and free several MB per step, so with the
     adaptive threshold the resident memory creeps up by their size.  GADGET-2 allocates its
-    buffers once; this keeps our peak close to what is really in use.  Returns True if set
-    (False on a C library without mallopt).
+    buffers once; this keeps our peak close to what is really in use.  The price is a page
+    fault per page of every fresh large array; the PM meshes, the largest arrays that come
+    back at every PM step, therefore keep their memory (`pm_mesh.MeshBuffers`).  Returns True
+    if set (False on a C library without mallopt).
     """
     import ctypes
     import ctypes.util
