@@ -115,7 +115,7 @@ class MeshBuffers:
     Freed meshes go back to the system (glibc's mmap threshold is pinned low for the peak
     memory, `system.pin_malloc_mmap_threshold`), so every fresh mesh faulted its pages in
     again: about 150 MB a PM step at PMGRID=128, 8.9 of lcdm_gas's 11.4 s of PM time to
-    a = 0.25 on this machine's AMD guest.  Each buffer serves arrays whose lives do not
+    a = 0.25 on a 2-core AMD EPYC guest (README, ninth session).  Each buffer serves arrays whose lives do not
     overlap (a buffer grows to the largest of them; views of it are handed out):
 
     * "patch": the CIC patch, then (after its transfer onto the slabs) the potential patch;

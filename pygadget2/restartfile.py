@@ -438,10 +438,14 @@ def summed_checksum(data):
     return _hex(*_fletcher_of_sums(*sums, -(-data.shape[0] // 8))), sums
 
 
+def _bytes_of(data) -> np.ndarray:
+    """The bytes of the C-contiguous array `data` as a 1-D uint8 view."""
+    return data.reshape(-1).view(np.uint8) if data.size else np.zeros(0, np.uint8)
+
+
 def checksum(array) -> str:
     """The checksum of the bytes of `array` (C order)."""
-    data = np.ascontiguousarray(array)
-    return checksum_bytes(data.reshape(-1).view(np.uint8) if data.size else np.zeros(0, np.uint8))
+    return checksum_bytes(_bytes_of(np.ascontiguousarray(array)))
 
 
 @numba.njit(cache=True)
@@ -505,7 +509,7 @@ def write_array(h5, name, array) -> dict:
     rows and checksum."""
     rows = stored_rows(array) if array.ndim else 1
     data = np.ascontiguousarray(array[:rows] if array.ndim else array.reshape(1))
-    hex_digits, sums = summed_checksum(data.reshape(-1).view(np.uint8) if data.size else np.zeros(0, np.uint8))
+    hex_digits, sums = summed_checksum(_bytes_of(data))
     entry = {"dtype": array.dtype.str, "descr": _descr(array.dtype), "shape": list(array.shape),
              "rows": rows, "checksum": hex_digits}
     if data.nbytes <= INLINE_BYTES:

@@ -143,23 +143,31 @@ def _borrow_of(point: int, digits: list) -> int:
     return -1
 
 
-def _on_orbit(ring, state) -> bool:
-    """True if (ring, borrow) is the state of an orbit point (see above)."""
+def _point_of_state(ring, state):
+    """The orbit point Z_n of (ring, borrow), or None if the state is not on the orbit."""
     head = int(state[0])
     point = _orbit_point(ring, head)
     digits = _digits_of(point)
-    return digits == [int(ring[(head + _RING - 1 - k) % _RING]) for k in range(_RING)] \
-        and _borrow_of(point, digits) == int(state[1])
+    if digits != [int(ring[(head + _RING - 1 - k) % _RING]) for k in range(_RING)] \
+            or _borrow_of(point, digits) != int(state[1]):
+        return None
+    return point
+
+
+def _on_orbit(ring, state) -> bool:
+    """True if (ring, borrow) is the state of an orbit point (see above)."""
+    return _point_of_state(ring, state) is not None
 
 
 def _jump_cycles(ring, state, cycles: int) -> bool:
     """Run `cycles` luxury cycles on (ring, state) at once, as :func:`_advance_cycle` would
     one after the other; False (nothing changed) if the state is not on the orbit."""
-    if not _on_orbit(ring, state):
+    point = _point_of_state(ring, state)
+    if point is None:
         return False
     steps = _STEPS_PER_CYCLE * cycles
     head = int(state[0])
-    point = _orbit_point(ring, head) * pow(_B_INVERSE, steps, _MODULUS) % _MODULUS
+    point = point * pow(_B_INVERSE, steps, _MODULUS) % _MODULUS
     digits = _digits_of(point)
     head = (head + steps) % _RING
     for k in range(_RING):

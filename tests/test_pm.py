@@ -102,9 +102,23 @@ def test_zoom_mesh_adds_the_intermediate_range_for_high_res_particles_only(tmp_p
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_transforms_into_kept_buffers_equal_fresh_ones(dtype):
-    """fft_forward / fft_inverse with MeshBuffers: the same bits as with fresh arrays (the
-    same pocketFFT transforms), and the second PM step uses the first one's memory."""
+    """fft_forward / fft_inverse with MeshBuffers: the same bits as fresh arrays and as
+    scipy.fft's public functions in the same order (the transforms before the buffers), and
+    the second PM step uses the first one's memory."""
+    import scipy.fft
+
     from pygadget2.comm import SerialComm
+
+    def public_forward(rho):
+        cplx = scipy.fft.rfft(rho.astype(np.float64), axis=2)
+        cplx = scipy.fft.fft(scipy.fft.fft(cplx, axis=1), axis=0)
+        return cplx.astype(np.complex64) if rho.dtype == np.float32 else cplx
+
+    def public_inverse(cplx):
+        c = cplx.astype(np.complex128)
+        c = scipy.fft.ifft(scipy.fft.ifft(c, axis=0, norm="forward"), axis=1, norm="forward")
+        real = scipy.fft.irfft(c, n=n, axis=2, norm="forward")
+        return real.astype(np.float32) if cplx.dtype == np.complex64 else real
 
     n = 16
     dec = pm_mesh.SlabDecomposition.of(n, 0, 1)
@@ -120,8 +134,11 @@ def test_transforms_into_kept_buffers_equal_fresh_ones(dtype):
         slab[:] = rho
         cplx = pm_mesh.fft_forward(comm, dec, slab, buffers)
         assert cplx.dtype == fresh_c.dtype and np.array_equal(cplx, fresh_c)
+        assert np.array_equal(cplx, public_forward(rho))
+        expected_real = public_inverse(cplx)
         real = pm_mesh.fft_inverse(comm, dec, cplx, buffers)
         assert real.dtype == rho.dtype and np.array_equal(real, fresh_r)
+        assert np.array_equal(real, expected_real)
         kept.append(real.__array_interface__["data"][0])
     assert kept[0] == kept[1]
 
