@@ -1,4 +1,4 @@
-"""The restart-file format of pygadget2, version 1 (GADGET-2's `restart.c` writes the same
+"""The restart-file format of pygadget2, version 2 (GADGET-2's `restart.c` writes the same
 content as raw memory images; spec: formats.md §7.  The layout is documented in
 docs/RESTART_FORMAT.md).
 
@@ -12,10 +12,11 @@ One HDF5 file per rank, written through h5py, with a 1024-byte user block in fro
 * `/meta` (who wrote the file when and why, the options, the parameters, the log lengths) and
   `/state` are JSON documents (uint8 datasets, their checksum in the attribute `checksum`);
 * the run state is saved by introspection, one entry per field of the run object: a numpy
-  array becomes a dataset `/run/<field>[/<subfield>...]`, a dataclass (or another pygadget2
-  object) a group of the tree that `/state` describes: for every group path its kind and
-  class, its numbers, strings, bytes and small lists/dicts, and for each array its dtype,
-  shape, stored rows and checksum (small arrays are held there as hex).  So a field added to
+  array's bytes go into the dataset `/data` (at an offset), a dataclass (or another pygadget2
+  object) becomes a group of the tree that `/state` describes: for every group path its kind
+  and class, its numbers, strings, bytes and small lists/dicts, and for each array its dtype,
+  shape, stored rows, checksum and offset (small arrays are held there as hex).  Version 1
+  files (a dataset `/run/<field>[/<subfield>...]` per array) are still read.  So a field added to
   `Particles`, `TimeState`, ... later is saved without a change here; a file that lacks a
   field the running code's dataclass has is refused by name.
 
@@ -23,7 +24,7 @@ Checksums are Fletcher-64 sums (two 64-bit sums over the 64-bit words: any flipp
 them) computed at memory speed.  Arrays that are views of another saved array (the tree's node
 buffer and its float/int views) are stored once and restored as the same views; large arrays
 are stored without their trailing all-zero rows (tree buffers allocated for MaxNodes); arrays
-without elements have no dataset.  Nothing is pickled: classes are named, looked up in the
+without elements store no bytes.  Nothing is pickled: classes are named, looked up in the
 pygadget2 package and filled field by field.
 """
 
@@ -39,7 +40,7 @@ import numba
 import numpy as np
 
 FORMAT = "pygadget2 restart file"
-VERSION = 1
+VERSION = 2  # 2: the arrays' bytes in one dataset /data (1: a dataset per array; still read)
 USERBLOCK_SIZE = 1024
 MAGIC = (FORMAT + "\n").encode()
 ALIGN = 64  # restored arrays start on a cache line, as the tree's node buffer does
@@ -287,29 +288,47 @@ def _word_sums_serial(words, first):
     return s, t
 
 
+@numba.njit(cache=True, nogil=True)
+def _tail_sums(data, n8, s, t):
+    """(S, T) of a stream from word 0 whose whole words `data[:n8]` have the sums `s`, `t`,
+    with the bytes after them (fewer than 8) added as one more, zero-padded word."""
+    k = np.uint64(n8 // 8)
+    for i in range(n8, data.shape[0]):
+        v = np.uint64(data[i]) << np.uint64(8 * (i - n8))
+        s += v
+        t += k * v
+    return s, t
+
+
+@numba.njit(cache=True, nogil=True)
+def _stream_sums_serial(data):
+    """(S, T) of the bytes `data` (uint8, C-contiguous) as a stream from word 0, in one call."""
+    n8 = data.shape[0] // 8 * 8
+    s, t = _word_sums_serial(data[:n8].view(np.uint64), 0)
+    return _tail_sums(data, n8, s, t)
+
+
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _word_sums_parallel(words, first, pieces):
-    """:func:`_word_sums_serial` in `pieces` parts at once (the sums are exact, so any
-    split gives the same bits)."""
+def _stream_sums_parallel(data, pieces):
+    """:func:`_stream_sums_serial` with the threads summing `pieces` parts of the words."""
+    n8 = data.shape[0] // 8 * 8
+    words = data[:n8].view(np.uint64)
     n = words.shape[0]
     s_part = np.zeros(pieces, np.uint64)
     t_part = np.zeros(pieces, np.uint64)
     for c in numba.prange(pieces):
         lo = n * c // pieces
-        hi = n * (c + 1) // pieces
-        s_part[c], t_part[c] = _word_sums_serial(words[lo:hi], first + lo)
-    s = np.uint64(0)
-    t = np.uint64(0)
-    for c in range(pieces):
-        s += s_part[c]
-        t += t_part[c]
-    return s, t
+        s_part[c], t_part[c] = _word_sums_serial(words[lo:n * (c + 1) // pieces], lo)
+    return _tail_sums(data, n8, s_part.sum(), t_part.sum())
 
 
-def _word_sums(words, first):
-    if words.shape[0] >= PARALLEL_WORDS:
-        return _word_sums_parallel(words, first, 2 * numba.get_num_threads())
-    return _word_sums_serial(words, first)
+def stream_sums(data):
+    """(S, T) of the bytes `data` (uint8, C-contiguous) as a stream from word 0, as ints."""
+    if data.shape[0] >= 8 * PARALLEL_WORDS:
+        s, t = _stream_sums_parallel(data, 2 * numba.get_num_threads())
+    else:
+        s, t = _stream_sums_serial(data)
+    return int(s), int(t)
 
 
 def _fletcher_of_sums(s, t, nwords, a=0, b=0):
@@ -322,7 +341,7 @@ def _fletcher_of_sums(s, t, nwords, a=0, b=0):
 def _fletcher64_of(data, a=0, b=0):
     """Fletcher-64 (a, b) of the bytes `data` (uint8; a last partial word counts as one word,
     zero-padded), continuing from the sums `a`, `b` of the words before them."""
-    s, t = _placed_sums(data, 0)
+    s, t = stream_sums(np.ascontiguousarray(data))
     return _fletcher_of_sums(s, t, -(-data.shape[0] // 8), a, b)
 
 
@@ -345,13 +364,10 @@ def _placed_sums(data, start):
     `start` of the stream.  Both are linear in the bytes, so the Fletcher sums of a stream
     written piece by piece, in any order and over itself, follow from them (RunningChecksum)."""
     head = min((-start) % 8, data.shape[0])
-    nwords = (data.shape[0] - head) // 8
     a, t = _byte_sums(data[:head], start)
-    if nwords:
-        wa, wt = _word_sums(data[head:head + 8 * nwords].view(np.uint64), (start + head) // 8)
-        a, t = int(a) + int(wa), int(t) + int(wt)
-    ta, tt = _byte_sums(data[head + 8 * nwords:], start + head + 8 * nwords)
-    return (int(a) + int(ta)) & _MASK64, (int(t) + int(tt)) & _MASK64
+    s, u = stream_sums(np.ascontiguousarray(data[head:]))  # from the next whole word k0 on:
+    k0 = (start + head) // 8  # its T gains k0·S
+    return (int(a) + s) & _MASK64, (int(t) + u + k0 * s) & _MASK64
 
 
 class RunningChecksum:
@@ -372,12 +388,18 @@ class RunningChecksum:
         if start + len(data) <= self._skip:
             return
         if sums is not None and start >= self._skip and (start - self._skip) % 8 == 0:
-            # the piece's own sums (words numbered from 0) moved to its place: T gains k0·S
-            a, t = sums[0], sums[1] + (start - self._skip) // 8 * sums[0]
-        else:
-            if start < self._skip:
-                data, start = data[self._skip - start:], self._skip
-            a, t = _placed_sums(data, start - self._skip)
+            self._add_placed(start, sums, sign)
+            return
+        if start < self._skip:
+            data, start = data[self._skip - start:], self._skip
+        a, t = _placed_sums(data, start - self._skip)
+        self._a = (self._a + sign * a) & _MASK64
+        self._t = (self._t + sign * t) & _MASK64
+
+    def _add_placed(self, start, sums, sign):
+        """Add the sums (S, T) of bytes at the whole word `start` (their words numbered from 0):
+        moved to their place, T gains k0·S."""
+        a, t = sums[0], sums[1] + (start - self._skip) // 8 * sums[0]
         self._a = (self._a + sign * a) & _MASK64
         self._t = (self._t + sign * t) & _MASK64
 
@@ -394,11 +416,22 @@ class RunningChecksum:
         """Count `data` written at `start`; `old_bytes(lo, hi)` gives the current content of
         earlier-written bytes it covers.  `sums`: the (S, T) of `data` alone, if known (the
         checksum of an array already summed them), so that its bytes are not summed again."""
-        end = start + len(data)
+        self._take_out(start, start + len(data), old_bytes)
+        self._add(data, start, +1, sums)
+        self._mark(start, start + len(data))
+
+    def replace_summed(self, start, length, sums, old_bytes) -> None:
+        """:meth:`replace` for `length` bytes known by their sums alone, at a whole word of
+        the summed part."""
+        if start < self._skip or (start - self._skip) % 8:
+            raise ValueError("summed bytes must start at a whole word after the user block")
+        self._take_out(start, start + length, old_bytes)
+        self._add_placed(start, sums, +1)
+        self._mark(start, start + length)
+
+    def _take_out(self, start, end, old_bytes):
         for lo, hi in self.overlaps(start, end):
             self._add(np.frombuffer(old_bytes(lo, hi), np.uint8), lo, -1)
-        self._add(data, start, +1, sums)
-        self._mark(start, end)
 
     def cut(self, size, old_bytes) -> None:
         """The file is cut to `size` bytes: the written bytes beyond it go out."""
@@ -434,7 +467,7 @@ def checksum_bytes(data) -> str:
 def summed_checksum(data):
     """(checksum_bytes(data), the sums (S, T) it came from), for a file that will count the
     same bytes (OverwrittenFile.expect)."""
-    sums = _placed_sums(data, 0)
+    sums = stream_sums(data)
     return _hex(*_fletcher_of_sums(*sums, -(-data.shape[0] // 8))), sums
 
 
@@ -450,10 +483,20 @@ def checksum(array) -> str:
 
 @numba.njit(cache=True)
 def _last_nonzero(words):
-    """Index of the last non-zero element of `words`, -1 if all are zero (scans from the end)."""
-    for k in range(words.shape[0] - 1, -1, -1):
-        if words[k] != 0:
-            return k
+    """Index of the last non-zero element of `words`, -1 if all are zero: blocks from the end,
+    each first or-ed together in order (which the compiler vectorises; twice the speed of a
+    backward scan over a zero tail)."""
+    hi = words.shape[0]
+    while hi > 0:
+        lo = max(0, hi - 256)
+        any_bits = np.uint64(0)
+        for k in range(lo, hi):
+            any_bits |= words[k]
+        if any_bits != 0:
+            for k in range(hi - 1, lo - 1, -1):
+                if words[k] != 0:
+                    return k
+        hi = lo
     return -1
 
 
@@ -470,15 +513,17 @@ def stored_rows(array) -> int:
     n8 = flat.shape[0] // 8 * 8
     last = n8 + _last_nonzero(flat[n8:])  # the bytes after the last whole word, then the words
     if last < n8:
-        last = 8 * _last_nonzero(flat[:n8].view(np.uint64)) + 7  # (at most one zero row too many)
+        word = _last_nonzero(flat[:n8].view(np.uint64))
+        last = 8 * word + int(np.flatnonzero(flat[8 * word:8 * word + 8])[-1]) if word >= 0 else -1
     return min(array.shape[0], -(-(last + 1) // row_bytes)) if last >= 0 else 0
 
 
 def new_dataset(group, name, data, sink=None, sums=None):
     """A contiguous dataset `name` of `group` holding `data`, written once: h5py's low-level
     calls (its high-level create_dataset spends more in Python than HDF5 spends writing a
-    small array; the file is the same).  `sink` (the OverwrittenFile under the HDF5 file) is
-    told the data's checksum sums `sums`, so that it need not sum the bytes again."""
+    small array; the file is the same), as h5py's low-level object.  `sink` (the
+    OverwrittenFile under the HDF5 file) is told the data's checksum sums `sums`, so that it
+    need not sum the bytes again."""
     import h5py
 
     dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
@@ -493,67 +538,106 @@ def new_dataset(group, name, data, sink=None, sums=None):
         finally:
             if sink is not None:
                 sink.expect(None, None)
-    return h5py.Dataset(dataset)
+    return dataset
 
 
 def write_json(h5, name, document, sink=None) -> None:
     data = np.frombuffer(json_bytes(document), np.uint8)
     hex_digits, sums = summed_checksum(data)
     dataset = new_dataset(h5, name, data, sink, sums)
-    dataset.attrs["checksum"] = hex_digits
+    _set_text_attribute(dataset, "checksum", hex_digits)
 
 
-def write_array(h5, name, array) -> dict:
-    """Store `array` (its trailing zero rows left out) as dataset `name`, or in the returned
-    entry for the group's JSON document if it is small; the entry has dtype, shape, stored
-    rows and checksum."""
-    rows = stored_rows(array) if array.ndim else 1
-    data = np.ascontiguousarray(array[:rows] if array.ndim else array.reshape(1))
+def _set_text_attribute(dataset, name, text) -> None:
+    """The attribute `name` = `text` (an ASCII string of fixed length), through h5py's low-level
+    calls (its `attrs[name] = text` costs a fifth of a millisecond)."""
+    import h5py
+
+    value = np.array(text.encode("ascii"))
+    attribute = h5py.h5a.create(dataset, name.encode(), h5py.h5t.py_create(value.dtype),
+                                h5py.h5s.create(h5py.h5s.SCALAR))
+    attribute.write(value)
+
+
+def write_array(store, path, array, rows, data) -> dict:
+    """Store the bytes `data` (the first `rows` rows of `array`, C-contiguous) at their place
+    in /data, or in the returned entry for the group's JSON document if they are few; the
+    entry has dtype, shape, stored rows, checksum and the offset in /data."""
     hex_digits, sums = summed_checksum(_bytes_of(data))
     entry = {"dtype": array.dtype.str, "descr": _descr(array.dtype), "shape": list(array.shape),
              "rows": rows, "checksum": hex_digits}
     if data.nbytes <= INLINE_BYTES:
         entry["hex"] = data.reshape(-1).view(np.uint8).tobytes().hex()
     else:
-        h5.create_dataset(name, data, sums)
+        entry["offset"] = store.offsets[path]
+        store.write(entry["offset"], _bytes_of(data), sums)
     return entry
 
 
-STATE = "state"  # the JSON document describing every group of /run
+STATE = "state"  # the JSON document describing every group of the state tree
+DATA = "data"  # the dataset holding the bytes of every array too large for the JSON document
+DATA_ALIGN = 64  # each array's bytes start at a multiple of this in /data
+
+
+def _stored_part(array):
+    """(rows, the C-contiguous data to store) of `array` (a 0-d array as one element)."""
+    rows = stored_rows(array) if array.ndim else 1
+    return rows, np.ascontiguousarray(array[:rows] if array.ndim else array.reshape(1))
+
+
+class DataStore:
+    """The dataset /data (uint8, contiguous), created at its full length; each large array's
+    bytes go to its offset in it.  HDF5 allocates the dataset when it creates it and never
+    writes into it (no fill), so the bytes are written straight through the file object under
+    HDF5 at the dataset's address: one HDF5 object for all arrays, where a dataset per array
+    cost HDF5 more than writing its bytes."""
+
+    def __init__(self, h5, sizes: dict, sink=None):
+        import h5py
+
+        self.offsets = {}
+        end = 0
+        for path, nbytes in sizes.items():
+            self.offsets[path] = -(-end // DATA_ALIGN) * DATA_ALIGN
+            end = self.offsets[path] + nbytes
+        dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+        dcpl.set_fill_time(h5py.h5d.FILL_TIME_NEVER)
+        dcpl.set_alloc_time(h5py.h5d.ALLOC_TIME_EARLY)
+        self._dataset = h5py.h5d.create(h5.id, DATA.encode(), h5py.h5t.NATIVE_UINT8,
+                                        h5py.h5s.create_simple((end,)), dcpl=dcpl)
+        self._sink = sink
+        self._pieces = []  # (offset, bytes, sums), written together by flush()
+
+    def write(self, offset, data, sums) -> None:
+        if self._sink is None:  # (a file HDF5 opened itself)
+            import h5py
+
+            h5py.Dataset(self._dataset)[offset:offset + data.shape[0]] = data
+            return
+        self._pieces.append((offset, data, sums))
+
+    def flush(self) -> None:
+        """Write the arrays given to write() (one system call for all of them)."""
+        if self._pieces:
+            self._sink.write_pieces(self._dataset.get_offset(), self._pieces)
+        self._pieces = []
 
 
 def write_tree(h5, tree: Group, sink=None) -> None:
-    """Write the state tree: its arrays as datasets under `/run`, and one JSON document
-    `/state` with, for every group path, its kind, class, JSON fields and array entries.
-    `sink`: the OverwrittenFile under `h5`, if any (see new_dataset)."""
+    """Write the state tree: the arrays' bytes into /data, and one JSON document `/state`
+    with, for every group path, its kind, class, JSON fields and array entries.
+    `sink`: the OverwrittenFile under `h5`, if any (see DataStore)."""
     views = find_views(list(walk_arrays(tree)))
+    stored = {path: _stored_part(array) for path, array in walk_arrays(tree) if path not in views}
+    store = DataStore(h5, {path: data.nbytes for path, (_, data) in stored.items()
+                           if data.nbytes > INLINE_BYTES}, sink)
     documents = {}
-    _write_group(_GroupMaker(h5, "run", sink), tree, "run", views, documents)
+    _write_group(store, tree, "run", views, stored, documents)
+    store.flush()
     write_json(h5, STATE, documents, sink)
 
 
-class _GroupMaker:
-    """The HDF5 group `path`, created when its first dataset is (groups of only small arrays
-    and JSON fields have none); h5py's look-up of every intermediate group of a dataset path
-    costs more than creating the dataset."""
-
-    def __init__(self, parent, name, sink=None):
-        self._parent = parent
-        self._name = name
-        self._group = None
-        self.sink = parent.sink if isinstance(parent, _GroupMaker) else sink
-
-    def group(self):
-        if self._group is None:
-            parent = self._parent.group() if isinstance(self._parent, _GroupMaker) else self._parent
-            self._group = parent.create_group(self._name)
-        return self._group
-
-    def create_dataset(self, name, data, sums=None):
-        return new_dataset(self.group(), name, data, self.sink, sums)
-
-
-def _write_group(h5group: _GroupMaker, group: Group, prefix, views, documents) -> None:
+def _write_group(store, group: Group, prefix, views, stored, documents) -> None:
     fields = dict(group.fields)
     arrays = {}
     for name, array in group.arrays.items():
@@ -562,11 +646,11 @@ def _write_group(h5group: _GroupMaker, group: Group, prefix, views, documents) -
             owner, offset = views[path]
             fields[name] = view_spec(array, owner, offset)
         else:
-            arrays[name] = write_array(h5group, name, array)
+            arrays[name] = write_array(store, path, array, *stored[path])
     documents[prefix] = {"kind": group.kind, "class": group.cls, "fields": fields,
                          "arrays": arrays, "groups": list(group.groups)}
     for name, child in group.groups.items():
-        _write_group(_GroupMaker(h5group, name), child, "%s/%s" % (prefix, name), views, documents)
+        _write_group(store, child, "%s/%s" % (prefix, name), views, stored, documents)
 
 
 CHECKSUM_CHUNK = 1 << 22  # bytes read at a time (a multiple of 8): the file is never held whole
@@ -690,19 +774,46 @@ class OverwrittenFile(io.RawIOBase):
 
     def write(self, data):
         view = np.frombuffer(data, np.uint8)
-        n = view.shape[0]
         expected = self._expected
-        known = expected is not None and expected[1] == n and n and view.ctypes.data == expected[0]
-        self.checksum.replace(self._pos, view, self._current, expected[2] if known else None)
+        known = (expected is not None and expected[1] == view.shape[0] and view.shape[0]
+                 and view.ctypes.data == expected[0])
+        self.write_at(self._pos, view, expected[2] if known else None)
+        self._pos += view.shape[0]
+        return view.shape[0]
+
+    def write_at(self, position, view, sums=None) -> None:
+        """Write the bytes `view` (uint8) at `position`; `sums`: their checksum sums, if known."""
+        self.checksum.replace(position, view, self._current, sums)
+        self._pwrite_all(view, position)
+        self._size = max(self._size, position + view.shape[0])
+
+    def write_pieces(self, position, pieces) -> None:
+        """Write `pieces` ((offset from `position`, uint8 view, its sums), offsets increasing
+        and whole words) with zeros in the gaps between them, in one system call: their sums
+        added up are the checksum's share of the whole range (zeros add nothing)."""
+        buffers, s, t, end = [], 0, 0, 0
+        for offset, view, sums in pieces:
+            if offset % 8 or offset < end:
+                raise ValueError("pieces must be at increasing whole words")
+            if offset > end:
+                buffers.append(bytes(offset - end))
+            buffers.append(view)
+            s, t = s + sums[0], t + sums[1] + offset // 8 * sums[0]
+            end = offset + view.shape[0]
+        self.checksum.replace_summed(position, end, (s & _MASK64, t & _MASK64), self._current)
+        wrote = os.pwritev(self._fd, buffers, position) if buffers else 0
+        if wrote < end:  # (a short write: the rest piece by piece)
+            whole = np.concatenate([np.frombuffer(b, np.uint8) for b in buffers])
+            self._pwrite_all(whole[wrote:], position + wrote)
+        self._size = max(self._size, position + end)
+
+    def _pwrite_all(self, view, position) -> None:
         done = 0
-        while done < n:  # (a short write is continued, as a buffered file would)
-            wrote = os.pwrite(self._fd, view[done:], self._pos + done)
+        while done < view.shape[0]:  # (a short write is continued, as a buffered file would)
+            wrote = os.pwrite(self._fd, view[done:], position + done)
             if wrote <= 0:
                 raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
             done += wrote
-        self._pos += n
-        self._size = max(self._size, self._pos)
-        return n
 
     def truncate(self, size=None):
         self._size = self._pos if size is None else size
@@ -757,6 +868,24 @@ def read_values(path, names, templates: dict) -> dict:
         return reader.values("run", names, templates)
 
 
+def array_address(path, array_path) -> int:
+    """The byte position in restart file `path` of the stored bytes of the state array
+    `array_path` (e.g. "run/P/vel"), for inspecting a file."""
+    with _open(path) as h5:
+        group, _, name = array_path.rpartition("/")
+        entry = Reader(h5, path).group_document(group)["arrays"][name]
+        if "offset" in entry:
+            return h5[DATA].id.get_offset() + entry["offset"]
+        return h5[array_path].id.get_offset()  # (format version 1)
+
+
+def saved_groups(path, group="run") -> list:
+    """The names of the groups (dataclasses and other objects) saved in `group` of restart
+    file `path`; a field saved as None (the tree when it is left out) is not one."""
+    with _open(path) as h5:
+        return list(Reader(h5, path).group_document(group)["groups"])
+
+
 def read_summary(path, verify=True) -> dict:
     """The user-block summary of restart file `path`, after checking the magic line, the
     format version, the length and (verify) the checksum of the whole HDF5 part; FileProblem
@@ -809,9 +938,7 @@ def _damage_location(path) -> str:
             bad = Reader(h5, path).damaged()
     except (FileProblem, OSError, KeyError, ValueError) as exc:
         return "HDF5 cannot read it: %s" % str(exc).split("\n")[0]
-    if bad:
-        return "dataset%s %s" % ("s" if len(bad) > 1 else "", ", ".join("/" + b for b in bad))
-    return "outside the datasets"
+    return ", ".join(bad) if bad else "outside the datasets and arrays"
 
 
 def aligned_zeros(shape, dtype):
@@ -839,7 +966,10 @@ class Reader:
             raise self.problem("lacks /%s" % name)
         dataset = self.h5[name]
         data = dataset[()]
-        if checksum_bytes(data) != dataset.attrs.get("checksum"):
+        expected = dataset.attrs.get("checksum")
+        if isinstance(expected, bytes):  # (version 2: a fixed-length string; 1: variable-length)
+            expected = expected.decode("ascii", "replace")
+        if checksum_bytes(data) != expected:
             raise self.problem("damaged: dataset /%s does not match its checksum" % name)
         return json.loads(data.tobytes())
 
@@ -857,7 +987,7 @@ class Reader:
             try:
                 self.json(name)
             except FileProblem:
-                bad.append(name)
+                bad.append("dataset /" + name)
         self._damaged_in("run", bad)
         return bad
 
@@ -870,7 +1000,7 @@ class Reader:
             try:
                 self.array("%s/%s" % (path, name))
             except FileProblem:
-                bad.append("%s/%s" % (path, name))
+                bad.append(self.place("%s/%s" % (path, name)))
         for name in document["groups"]:
             self._damaged_in("%s/%s" % (path, name), bad)
 
@@ -885,14 +1015,32 @@ class Reader:
             stored = out[:rows] if out.ndim else flat  # the rows after them stay zero
             if "hex" in entry:
                 stored.reshape(-1).view(np.uint8)[:] = np.frombuffer(bytes.fromhex(entry["hex"]), np.uint8)
-            elif stored.size:
+            elif stored.size and "offset" in entry:
+                self._read_data(path, entry["offset"], _bytes_of(stored))
+            elif stored.size:  # format version 1: a dataset per array
                 if path not in self.h5 or self.h5[path].shape != stored.shape:
                     raise self.problem("damaged: dataset /%s is missing or has another shape" % path)
                 self.h5[path].read_direct(stored)
             if checksum(stored) != entry["checksum"]:
-                raise self.problem("damaged: dataset /%s does not match its checksum" % path)
+                raise self.problem("damaged: %s does not match its checksum" % self.place(path))
             self._arrays[path] = out
         return self._arrays[path]
+
+    def _read_data(self, path, offset, out) -> None:
+        data = self.h5.get(DATA)
+        if data is None or data.ndim != 1 or not 0 <= offset <= data.shape[0] - out.shape[0]:
+            raise self.problem("damaged: %s lies outside dataset /%s" % (self.place(path), DATA))
+        data.read_direct(out, source_sel=np.s_[offset:offset + out.shape[0]])
+
+    def place(self, path) -> str:
+        """Where the array `path` of the state tree is stored (for messages)."""
+        group, _, name = path.rpartition("/")
+        entry = self.group_document(group)["arrays"].get(name, {})
+        if "hex" in entry:
+            return "array %s in /%s" % (path, STATE)
+        if "offset" in entry:
+            return "array %s in dataset /%s" % (path, DATA)
+        return "dataset /%s" % path  # (format version 1)
 
     def view(self, spec):
         owner = self.array(spec["__view__"])

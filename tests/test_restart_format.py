@@ -85,8 +85,11 @@ def test_tree_views_are_restored_as_views_and_zero_rows_are_not_stored(tmp_path)
     path = tmp_path / "r.0"
     _write(path, {"tree": tree})
     with h5py.File(path) as h5:
-        assert h5["run/tree/nb"].shape[0] == 300  # only the used rows on disk
-        assert "nf" not in h5["run/tree"] and "nbi" not in h5["run/tree"]  # views: no second copy
+        assert sorted(h5) == ["data", "meta", "state"]  # one dataset holds every array's bytes
+        entries = json.loads(h5[rf.STATE][()].tobytes())["run/tree"]["arrays"]
+        assert entries["nb"]["rows"] == 300  # only the used rows on disk
+        assert h5["data"].shape[0] < entries["nb"]["offset"] + 301 * tree.nb.strides[0]
+        assert "nf" not in entries and "nbi" not in entries  # views: no second copy
     assert os.path.getsize(path) < tree.nb.nbytes / 10
     back = _read(path, ["tree"])["tree"]
     for name in ("nb", "nbi", "nf", "ni", "vs", "hmax", "nextnode_p"):
@@ -98,11 +101,21 @@ def test_tree_views_are_restored_as_views_and_zero_rows_are_not_stored(tmp_path)
     assert back.nb[5, 0] == 99.0 and back.nbi[5, 9] == -7
 
 
+@pytest.mark.parametrize("last", [None, 0, 255, 256, 257, 9999, 12799])
+def test_stored_rows_end_at_the_last_row_with_a_nonzero_byte(last):
+    array = np.zeros((12800, 3), np.float32)  # 150 KiB: trimmed
+    if last is not None:
+        array[last, 2] = -0.0  # one bit set, in the row's last byte
+    assert rf.stored_rows(array) == (0 if last is None else last + 1)
+    odd = np.zeros(65541, np.uint8)  # a tail shorter than a word
+    odd[65540 if last is None else last] = 1
+    assert rf.stored_rows(odd) == (65541 if last is None else last + 1)
+
+
 def test_a_flipped_byte_is_found_and_named(tmp_path):
     path = tmp_path / "r.0"
     _write(path, {"P": _particles()})
-    with h5py.File(path) as h5:
-        offset = h5["run/P/vel"].id.get_offset()
+    offset = rf.array_address(path, "run/P/vel")
     with open(path, "r+b") as handle:
         handle.seek(offset + 13)
         byte = handle.read(1)
@@ -110,10 +123,51 @@ def test_a_flipped_byte_is_found_and_named(tmp_path):
         handle.write(bytes([byte[0] ^ 0x10]))
     with pytest.raises(rf.FileProblem) as err:
         rf.read_summary(path)
-    assert err.value.reason == "damaged: its checksum does not match (dataset /run/P/vel)"
-    with pytest.raises(rf.FileProblem) as err:  # without the whole-file check: the dataset's own
+    assert err.value.reason == ("damaged: its checksum does not match (array run/P/vel in "
+                                "dataset /data)")
+    with pytest.raises(rf.FileProblem) as err:  # without the whole-file check: the array's own
         rf.read_values(path, ["P"], {})
-    assert "dataset /run/P/vel does not match its checksum" in err.value.reason
+    assert "array run/P/vel in dataset /data does not match its checksum" in err.value.reason
+
+
+def _as_version_1(path):
+    """Rewrite restart file `path` in format version 1 (a dataset /run/<group>/<name> per array
+    instead of its bytes in /data), as pygadget2 wrote it before."""
+    with h5py.File(path, "r+") as h5:
+        document = json.loads(h5[rf.STATE][()].tobytes())
+        data = h5["data"][()]
+        for group, entry_set in document.items():
+            for name, entry in entry_set["arrays"].items():
+                if "offset" in entry:
+                    dtype = rf._dtype_of(entry["dtype"], entry["descr"])
+                    shape = [entry["rows"]] + entry["shape"][1:]
+                    nbytes = int(np.prod(shape)) * dtype.itemsize
+                    offset = entry.pop("offset")
+                    stored = data[offset:offset + nbytes].view(dtype).reshape(shape)
+                    h5.create_dataset(group + "/" + name, data=stored)
+        del h5["data"]
+        del h5[rf.STATE]
+        rf.write_json(h5, rf.STATE, document)
+    block = json.loads(path.read_bytes()[len(rf.MAGIC):rf.USERBLOCK_SIZE].split(b"\n")[0])
+    rf.seal(path, block)  # the new length and checksum
+    data = path.read_bytes()
+    block = json.loads(data[len(rf.MAGIC):rf.USERBLOCK_SIZE].split(b"\n")[0])
+    head = rf.MAGIC + json.dumps(dict(block, version=1)).encode() + b"\n"
+    path.write_bytes(head.ljust(rf.USERBLOCK_SIZE) + data[rf.USERBLOCK_SIZE:])
+
+
+def test_files_of_format_version_1_are_still_read(tmp_path):
+    values = {"P": _particles(), "tree": _tree_like()}
+    path = tmp_path / "r.0"
+    _write(path, values)
+    _as_version_1(path)
+    with h5py.File(path) as h5:
+        assert h5["run/P/vel"].shape == (2000, 3) and "data" not in h5
+    assert rf.read_summary(path)["version"] == 1
+    back = _read(path, ["P", "tree"])
+    assert back["P"].vel.tobytes() == values["P"].vel.tobytes()
+    assert back["tree"].nb.tobytes() == values["tree"].nb.tobytes()
+    assert back["tree"].nf.base is not None and back["tree"].nf[5, 0] == values["tree"].nf[5, 0]
 
 
 def test_a_file_written_over_an_old_one_equals_a_file_written_afresh(tmp_path):
@@ -182,13 +236,13 @@ def test_array_bytes_are_summed_once_for_both_checksums(tmp_path, monkeypatch):
     bytes (HDF5 places it at a whole word of the file and writes it from the array's memory),
     and the file's checksum is still that of its bytes read back."""
     summed = []
-    word_sums = rf._word_sums
+    stream_sums = rf.stream_sums
 
-    def counting(words, first):
-        summed.append(words.shape[0])
-        return word_sums(words, first)
+    def counting(data):
+        summed.append(data.shape[0] // 8)
+        return stream_sums(data)
 
-    monkeypatch.setattr(rf, "_word_sums", counting)
+    monkeypatch.setattr(rf, "stream_sums", counting)
     values = {"P": _particles(), "tree": _tree_like()}
     path = tmp_path / "once.0"
     _write(path, values)
@@ -255,7 +309,6 @@ def test_a_field_the_running_code_needs_is_missing_from_the_file(tmp_path):
     path = tmp_path / "r.0"
     _write(path, {"P": _particles(), "state": TimeState()})
     with h5py.File(path, "r+") as h5:  # as a file of a version without P.old_acc, state.num_force_update
-        del h5["run/P/old_acc"]
         _edit_state(h5, lambda d: d["run/P"]["arrays"].pop("old_acc"))
         _edit_state(h5, lambda d: d["run/state"]["fields"].pop("num_force_update"))
     with pytest.raises(rf.FileProblem) as err:

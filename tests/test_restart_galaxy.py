@@ -39,10 +39,9 @@ def test_stop_file_after_step_2_then_restart_flag_1_gives_the_uninterrupted_run(
 
 
 def _saved_tree(restart_file):
-    import h5py
+    from pygadget2 import restartfile
 
-    with h5py.File(restart_file, "r") as h5:
-        return "tree" in h5["run"]
+    return "tree" in restartfile.saved_groups(restart_file)
 
 
 def test_the_tree_is_in_a_checkpoint_exactly_when_the_continued_run_reads_it(tmp_path):

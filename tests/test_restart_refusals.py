@@ -51,16 +51,15 @@ OFFER = ("pygadget2: the previous restart files (checkpoint 1) are intact: outpu
 
 def test_a_flipped_byte_is_refused_and_the_bak_offered_then_used(work):
     path = work / "output" / "restart.0"
-    import h5py
+    from pygadget2 import restartfile
 
-    with h5py.File(path) as h5:
-        offset = h5["run/P/vel"].id.get_offset() + 1000
+    offset = restartfile.array_address(path, "run/P/vel") + 1000
     data = bytearray(path.read_bytes())
     data[offset] ^= 0x01
     path.write_bytes(bytes(data))
     stdout = _refused(work)
     assert ("pygadget2: RestartFlag 1: cannot continue from output/restart.0: damaged: its checksum "
-            "does not match (dataset /run/P/vel)\n" + OFFER) in stdout
+            "does not match (array run/P/vel in dataset /data)\n" + OFFER) in stdout
     (work / "output" / "restart.0.bak").rename(path)  # what the message says
     result = ok(start(work, flag=1, stop_after=1))
     assert "Begin Step 1," in result.stdout and "Begin Step 2," not in result.stdout
