@@ -702,21 +702,43 @@ def write_file(path, documents: dict, values: dict, summary: dict) -> None:
     """Write a restart file: the JSON `documents` (name -> document), the state `values`
     under /run, and the user block with `summary`.  An existing file `path` is written over
     in place, not truncated first (see OverwrittenFile)."""
-    import h5py
-
     tree = build_tree(values)
     target = OverwrittenFile(path)
     try:
-        with h5py.File(target, "w", userblock_size=USERBLOCK_SIZE, alignment_threshold=ALIGN_MIN_BYTES,
-                       alignment_interval=8) as h5:
+        file_id = _create_hdf5(target)
+        try:
+            root = _root_group(file_id)
             for name, document in documents.items():
-                write_json(h5, name, document, target)
-            write_tree(h5, tree, target)
+                write_json(root, name, document, target)
+            write_tree(root, tree, target)
+        finally:
+            file_id.close()  # (closing strongly: with every object still open in it)
         target.finish()
         checksum_hex = target.checksum.hex(target.size)
     finally:
         target.close()
     seal(path, summary, checksum_hex)
+
+
+def _create_hdf5(target):
+    """A new HDF5 file written through the file object `target`, as h5py.File(target, "w",
+    userblock_size=..., alignment_...) makes it, through h5py's low-level calls (h5py.File's
+    opening and closing cost half a millisecond more)."""
+    import h5py
+
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    fapl.set_alignment(ALIGN_MIN_BYTES, 8)
+    fapl.set_fclose_degree(h5py.h5f.CLOSE_STRONG)
+    fapl.set_fileobj_driver(h5py.h5fd.fileobj_driver, target)
+    fcpl = h5py.h5p.create(h5py.h5p.FILE_CREATE)
+    fcpl.set_userblock(USERBLOCK_SIZE)
+    return h5py.h5f.create(b"restart", h5py.h5f.ACC_TRUNC, fcpl=fcpl, fapl=fapl)
+
+
+def _root_group(file_id):
+    import h5py
+
+    return h5py.Group(h5py.h5g.open(file_id, b"/"))
 
 
 class OverwrittenFile(io.RawIOBase):

@@ -9,7 +9,7 @@ the N-th occurrence (counted from 1, on rank RANK only if given) of
 
 * `step`: the N-th tree-force computation (in the middle of a step),
 * `snapshot`: the N-th snapshot file, after its temporary file is half written,
-* `dataset`: written `dataset:C.D`, the D-th dataset of the C-th restart file being written,
+* `dataset`: written `dataset:C.D`, the D-th array of the C-th restart file being written,
 * `commit`: the N-th restart file renamed into place, a second after the other ranks renamed
   theirs, once its `.bak` was made and before the new file got its name.
 """
