@@ -27,8 +27,11 @@ def timediff(t0: float, t1: float) -> float:
 M_MMAP_THRESHOLD = -3  # glibc mallopt parameter number
 
 
-def pin_malloc_mmap_threshold(nbytes: int = 128 * 1024) -> bool:
-    """Fix glibc's mmap threshold (its default start value) so that it stops adapting.
+MMAP_THRESHOLD = 1 << 20  # bytes: 1 MiB
+
+
+def pin_malloc_mmap_threshold(nbytes: int = MMAP_THRESHOLD, environ=os.environ) -> bool:
+    """Fix glibc's mmap threshold at `nbytes` so that it stops adapting.
 
     glibc raises the threshold each time a large mmapped block is freed; afterwards blocks of
     that size come from the heap and are not returned to the system when freed.  The tree
@@ -36,11 +39,20 @@ def pin_malloc_mmap_threshold(nbytes: int = 128 * 1024) -> bool:
     adaptive threshold the resident memory creeps up by their size.  GADGET-2 allocates its
     buffers once; this keeps our peak close to what is really in use.  The price is a page
     fault per page of every fresh large array; the PM meshes, the largest arrays that come
-    back at every PM step, therefore keep their memory (`pm_mesh.MeshBuffers`).  Returns True
-    if set (False on a C library without mallopt).
+    back at every PM step, therefore keep their memory (`pm_mesh.MeshBuffers`).  At 1 MiB
+    (glibc starts at 128 KiB) the per-particle arrays of runs up to about 10^5 particles come
+    from the heap and are reused without faults (galaxy, 60000 particles, t = 0 -> 0.25: 0.90x
+    the wall time, system time 0.9 s against 2.3 s), while those of 10^6 particles, which decide
+    the memory per particle, are still mapped and given back (131 -> 132 B per particle at one
+    rank, 192 -> 194 at two; tools/bench_scale.py --sizes 1e6 [--ranks 2]).  Returns True
+    if set (False on a C library without mallopt, or when the user set glibc's own
+    MALLOC_MMAP_THRESHOLD_, which pins the threshold at that value from the start).
     """
     import ctypes
     import ctypes.util
+
+    if environ.get("MALLOC_MMAP_THRESHOLD_"):
+        return False
 
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")

@@ -38,6 +38,12 @@ def test_freed_large_arrays_leave_resident_memory_only_without_the_pin():
     assert growth("adaptive") > 12000  # glibc's default: the freed 16 MB stays resident
 
 
+def test_a_users_own_glibc_mmap_threshold_is_left_alone():
+    from pygadget2.system import pin_malloc_mmap_threshold
+
+    assert not pin_malloc_mmap_threshold(environ={"MALLOC_MMAP_THRESHOLD_": "4194304"})
+
+
 HUGEPAGE_PROBE = """
 from numpy._core import multiarray
 from pygadget2.main import prepare_process
