@@ -16,9 +16,9 @@ One HDF5 file per rank, written through h5py, with a 1024-byte user block in fro
   object) becomes a group of the tree that `/state` describes: for every group path its kind
   and class, its numbers, strings, bytes and small lists/dicts, and for each array its dtype,
   shape, stored rows, checksum and offset (small arrays are held there as hex).  Version 1
-  files (a dataset `/run/<field>[/<subfield>...]` per array) are still read.  So a field added to
-  `Particles`, `TimeState`, ... later is saved without a change here; a file that lacks a
-  field the running code's dataclass has is refused by name.
+  files (a dataset `/run/<field>[/<subfield>...]` per array) are still read.  So a field
+  added to `Particles`, `TimeState`, ... later is saved without a change here; a file that
+  lacks a field the running code's dataclass has is refused by name.
 
 Checksums are Fletcher-64 sums (two 64-bit sums over the 64-bit words: any flipped bit changes
 them) computed at memory speed.  Arrays that are views of another saved array (the tree's node
@@ -592,7 +592,7 @@ class DataStore:
     HDF5 at the dataset's address: one HDF5 object for all arrays, where a dataset per array
     cost HDF5 more than writing its bytes."""
 
-    def __init__(self, h5, sizes: dict, sink=None):
+    def __init__(self, h5, sizes: dict, sink):
         import h5py
 
         self.offsets = {}
@@ -609,11 +609,6 @@ class DataStore:
         self._pieces = []  # (offset, bytes, sums), written together by flush()
 
     def write(self, offset, data, sums) -> None:
-        if self._sink is None:  # (a file HDF5 opened itself)
-            import h5py
-
-            h5py.Dataset(self._dataset)[offset:offset + data.shape[0]] = data
-            return
         self._pieces.append((offset, data, sums))
 
     def flush(self) -> None:
@@ -623,10 +618,10 @@ class DataStore:
         self._pieces = []
 
 
-def write_tree(h5, tree: Group, sink=None) -> None:
+def write_tree(h5, tree: Group, sink) -> None:
     """Write the state tree: the arrays' bytes into /data, and one JSON document `/state`
     with, for every group path, its kind, class, JSON fields and array entries.
-    `sink`: the OverwrittenFile under `h5`, if any (see DataStore)."""
+    `sink`: the OverwrittenFile under `h5` (see DataStore)."""
     views = find_views(list(walk_arrays(tree)))
     stored = {path: _stored_part(array) for path, array in walk_arrays(tree) if path not in views}
     store = DataStore(h5, {path: data.nbytes for path, (_, data) in stored.items()
@@ -700,7 +695,7 @@ def check_values(values: dict) -> None:
 
 def write_file(path, documents: dict, values: dict, summary: dict) -> None:
     """Write a restart file: the JSON `documents` (name -> document), the state `values`
-    under /run, and the user block with `summary`.  An existing file `path` is written over
+    (/state and /data), and the user block with `summary`.  An existing file `path` is written over
     in place, not truncated first (see OverwrittenFile)."""
     tree = build_tree(values)
     target = OverwrittenFile(path)

@@ -5,8 +5,6 @@ RestartFlag 1, at 1 and at 2 ranks: snapshots, energy.txt and info.txt byte-iden
 uninterrupted run's at the same rank count (the SPH fields, the smoothing lengths' brackets
 and the predicted gas quantities all go through the restart files)."""
 
-import shutil
-
 import pytest
 
 from restart_cases import differing, galaxy, ok, set_tags, start
@@ -57,5 +55,5 @@ def test_cpu_time_limit_then_restart_flag_1(uninterrupted, ranks, tmp_path):
     out, whole = work / "output", uninterrupted[ranks]
     assert differing(out, whole, ["snapshot_000", "energy.txt", "info.txt"]) == []
     for k in (1, 2):
-        assert (out / ("snapshot_%03d" % (k + 1))).read_bytes() == (whole / SNAPSHOTS[k]).read_bytes()
-    shutil.rmtree(work / "output")
+        continued = (out / ("snapshot_%03d" % (k + 1))).read_bytes()
+        assert continued == (whole / SNAPSHOTS[k]).read_bytes()
