@@ -392,14 +392,14 @@ class RunningChecksum:
             return
         if start < self._skip:
             data, start = data[self._skip - start:], self._skip
-        a, t = _placed_sums(data, start - self._skip)
-        self._a = (self._a + sign * a) & _MASK64
-        self._t = (self._t + sign * t) & _MASK64
+        self._count(*_placed_sums(data, start - self._skip), sign)
 
     def _add_placed(self, start, sums, sign):
         """Add the sums (S, T) of bytes at the whole word `start` (their words numbered from 0):
         moved to their place, T gains k0·S."""
-        a, t = sums[0], sums[1] + (start - self._skip) // 8 * sums[0]
+        self._count(sums[0], sums[1] + (start - self._skip) // 8 * sums[0], sign)
+
+    def _count(self, a, t, sign):
         self._a = (self._a + sign * a) & _MASK64
         self._t = (self._t + sign * t) & _MASK64
 
@@ -844,10 +844,10 @@ class OverwrittenFile(io.RawIOBase):
         end = 0
         for start, stop in self.checksum.written:
             if start > end:
-                os.pwrite(self._fd, bytes(start - end), end)
+                self._pwrite_all(np.zeros(start - end, np.uint8), end)
             end = stop
         if end < self._size:
-            os.pwrite(self._fd, bytes(self._size - end), end)
+            self._pwrite_all(np.zeros(self._size - end, np.uint8), end)
         os.ftruncate(self._fd, self._size)
 
     def close(self):
