@@ -118,10 +118,14 @@ def _make_packet_walk(periodic, pairs):
     several times).  `pairs`: GADGET-2's `ngb_treefind_pairs`, else `ngb_treefind_variable`."""
 
     @numba.njit(cache=True, inline="always")
-    def walk(t, tpos, th, q0, m, lists, counts, export_flags):
+    def walk(t, tpos, th, q0, m, lists, counts, export_flags, opened, no, longest):
         """The neighbours of targets q0 .. q0+m-1 (m <= PACKET; centres `tpos`, half sides
         `th`, FLOAT) in tree order: target q0+i gets lists[i, :counts[i]].  Pseudo-particles
-        reached by target q set export_flags[q, task].  Returns the lists (grown if needed)."""
+        reached by target q set export_flags[q, task].  The walk starts at node `no` with
+        `longest` entries stored (`opened`: the targets that opened each node) and returns
+        (-1, longest) at its end, or (p, longest) when particle p finds a list full: called
+        again with `no` = p after the lists have grown, it goes on where it stopped.  (`lists`
+        is never rebound here: numba would count references at every stored particle.)"""
         npart = t.npart
         first_pseudo = npart + t.max_nodes
         cx = np.empty(PACKET, tpos.dtype)
@@ -142,11 +146,6 @@ def _make_packet_walk(periodic, pairs):
         smax1 = cy + h
         smax2 = cz + h
         valid = np.uint32((1 << m) - 1)
-        opened = np.empty(max(t.extent.shape[0], 1), np.uint32)  # targets that opened each node
-        for i in range(PACKET):
-            counts[i] = 0
-        longest = 0  # no list is longer than this
-        no = npart
         while no >= 0:
             if no < npart:  # a particle
                 p = no
@@ -178,8 +177,10 @@ def _make_packet_walk(periodic, pairs):
                     bits |= np.uint32(1 - np.uint32(fail)) << np.uint32(i)
                 bits &= opened[t.father[p] - npart]
                 if bits:
-                    if longest == lists.shape[1]:  # a list may be full: grow them all
-                        lists, longest = _grown(lists, counts)
+                    if longest == lists.shape[1]:  # `longest` bounds the lists: one may be full
+                        longest = _longest(counts)
+                        if longest == lists.shape[1]:
+                            return p, longest
                     for i in range(PACKET):  # branch-free: store in every list, count where set
                         lists[i, counts[i]] = p
                         counts[i] += (bits >> np.uint32(i)) & np.uint32(1)
@@ -230,6 +231,17 @@ def _make_packet_walk(periodic, pairs):
                 no = t.ni[k, NEXTNODE]
             else:
                 no = t.ni[k, SIBLING]
+        return -1, longest
+
+    @numba.njit(cache=True, inline="always")
+    def grown_lists(t, tpos, th, q0, m, lists, counts, export_flags):
+        """The walk of targets q0 .. q0+m-1 into `lists` (counts zero), the lists doubled
+        whenever one is full: returns the lists, target q0+i's being lists[i, :counts[i]]."""
+        opened = np.empty(max(t.extent.shape[0], 1), np.uint32)
+        no, longest = walk(t, tpos, th, q0, m, lists, counts, export_flags, opened, t.npart, 0)
+        while no >= 0:
+            lists = _doubled(lists, longest)
+            no, longest = walk(t, tpos, th, q0, m, lists, counts, export_flags, opened, no, longest)
         return lists
 
     @numba.njit(cache=True, inline="always")
@@ -239,27 +251,31 @@ def _make_packet_walk(periodic, pairs):
         q0 = b * PACKET
         m = min(PACKET, tpos.shape[0] - q0)
         counts = np.zeros(PACKET, np.int64)
-        lists = walk(t, tpos, th, q0, m, np.empty((PACKET, 128), np.int32), counts, export_flags)
+        lists = grown_lists(t, tpos, th, q0, m, np.empty((PACKET, 128), np.int32), counts, export_flags)
         return q0, m, lists, counts
 
-    return walk, packet
+    return grown_lists, packet
 
 
 @numba.njit(cache=True)
-def _grown(lists, counts):
-    """(lists, longest): the lists with twice the room if the longest is full.  Explicit loops:
-    numba's parfor pass turns array expressions here into checks that fail."""
+def _longest(counts):
+    """The length of the longest list."""
     longest = 0
     for i in range(counts.shape[0]):
         if counts[i] > longest:
             longest = counts[i]
-    if longest < lists.shape[1]:
-        return lists, longest
+    return longest
+
+
+@numba.njit(cache=True)
+def _doubled(lists, used):
+    """The lists with twice the room, their first `used` entries copied.  Explicit loops:
+    numba's parfor pass turns array expressions here into checks that fail."""
     grown = np.empty((lists.shape[0], 2 * lists.shape[1]), np.int32)
     for i in range(lists.shape[0]):
-        for n in range(longest):
+        for n in range(used):
             grown[i, n] = lists[i, n]
-    return grown, longest
+    return grown
 
 
 @numba.njit(cache=True, inline="always")
