@@ -243,6 +243,7 @@ def warm(options_file: str, out=sys.stdout, err=sys.stderr) -> int:
     except options.OptionsError as exc:
         err.write("".join(problem + "\n" for problem in exc.problems))
         return 1
+    byte_compile(options.PACKAGE_DIR)
     marker = os.path.join(options.kernel_cache_dir(), "warmed", cfg.CONFIG_HASH)
     if _read(marker) == fingerprint():
         out.write("kernels already compiled for these options (delete %s to compile again)\n"
@@ -255,6 +256,16 @@ def warm(options_file: str, out=sys.stdout, err=sys.stderr) -> int:
                 return 1
     _write(marker, fingerprint())
     return 0
+
+
+def byte_compile(package_dir: str) -> bool:
+    """Write the package's byte code (__pycache__) as a non-editable pip install does, so that
+    no run compiles the sources again (about 0.1 s of each start where Python writes no byte
+    code itself, e.g. with PYTHONDONTWRITEBYTECODE set); False where the directory is not
+    writable (nothing is lost: Python then compiles in memory, as before)."""
+    import compileall
+
+    return bool(compileall.compile_dir(package_dir, quiet=2))
 
 
 def _warm_case(case, options_file, cfg, shared, refusals, out, err) -> bool:

@@ -121,3 +121,18 @@ def test_bad_options_file_fails_with_its_problems(tmp_path, config_cache):
                             capture_output=True, text=True, cwd=REPO_ROOT)
     assert result.returncode == 1 and result.stdout == ""
     assert "%s:1: unknown option -DPERIODC" % options_file in result.stderr
+
+
+def test_byte_compile_writes_every_modules_byte_code(tmp_path):
+    import importlib.util
+    import shutil
+
+    from pygadget2 import options
+
+    copy = tmp_path / "pkg"
+    shutil.copytree(options.PACKAGE_DIR, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    sources = sorted(copy.rglob("*.py"))
+    assert not any(os.path.exists(importlib.util.cache_from_source(str(s))) for s in sources)
+    assert warmup.byte_compile(str(copy))
+    missing = [s.name for s in sources if not os.path.exists(importlib.util.cache_from_source(str(s)))]
+    assert missing == []
