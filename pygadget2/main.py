@@ -26,6 +26,7 @@ import os
 import sys
 import traceback
 
+from . import console
 from .endrun import EndRun, endrun_line
 
 USAGE = "usage: pygadget2 [--options FILE] [--external-potential FILE] PARAMFILE [RESTARTFLAG]\n"
@@ -78,20 +79,24 @@ def main(argv=None) -> int:
     from .comm import MPIComm
 
     comm = MPIComm()
-    try:
-        code = _start(comm, flags, args)
-    except EndRun as stop:
-        code = _end(comm, stop)
-    except (KeyboardInterrupt, SystemExit):
-        raise
-    except BrokenPipeError:
-        return _stdout_closed(comm)
-    except Exception:
-        code = _crash(comm)
-    try:
-        sys.stdout.flush()
-    except BrokenPipeError:
-        return _stdout_closed(comm)
+    with console.installed():
+        try:
+            code = _start(comm, flags, args)
+        except EndRun as stop:
+            console.release()
+            code = _end(comm, stop)
+        except (KeyboardInterrupt, SystemExit):
+            console.release()
+            raise
+        except BrokenPipeError:
+            return _stdout_closed(comm)
+        except Exception:
+            console.release()
+            code = _crash(comm)
+        try:
+            console.release()
+        except BrokenPipeError:
+            return _stdout_closed(comm)
     return code
 
 

@@ -21,11 +21,11 @@ Addition to GADGET-2: a progress line (step, time, % of the run, ETA) on stdout,
 """
 
 import os
-import sys
 import time as _time
 
 import numpy as np
 
+from . import console
 from .allvars import TIMEBASE
 from .logs import c_g
 from .timestep import time_of_ti
@@ -87,6 +87,7 @@ class MainLoop:
         st.cpu["Total"] += elapsed
         st.cpu_this_run += elapsed
         self.progress.report()
+        console.step_done(elapsed)
         if st.ti_current < TIMEBASE and st.time <= st.time_max:
             return True
         self._finish()
@@ -165,7 +166,7 @@ def _resubmit(run) -> None:
     if run.comm.rank != 0:
         return
     run.logs.close()
-    sys.stdout.flush()
+    console.release()  # the command's own output comes after the run's
     os.system(run.params.ResubmitCommand)
 
 
