@@ -184,15 +184,10 @@ class MPIComm:
         recv_counts = self.alltoall_counts(send_counts)
         row = int(np.prod(array.shape[1:], dtype=np.int64))
         out = np.empty((int(recv_counts.sum()),) + array.shape[1:], dtype=array.dtype)
-        send_displ = np.concatenate(([0], np.cumsum(send_counts)[:-1])) * row
-        recv_displ = np.concatenate(([0], np.cumsum(recv_counts)[:-1])) * row
-        from mpi4py import MPI
-
-        mpitype = MPI._typedict[array.dtype.char]
-        self._comm.Alltoallv(
-            [array, send_counts * row, send_displ, mpitype],
-            [out, recv_counts * row, recv_displ, mpitype],
-        )
+        send, send_displ = _counts_and_displacements(send_counts, row)
+        recv, recv_displ = _counts_and_displacements(recv_counts, row)
+        mpitype = _mpi()._typedict[array.dtype.char]
+        self._comm.Alltoallv([array, send, send_displ, mpitype], [out, recv, recv_displ, mpitype])
         return out
 
     def allgatherv_records(self, records):
@@ -225,20 +220,16 @@ class MPIComm:
         for rank j, in rank order) without another copy; returns (the records received, in
         rank order, as one array; the counts received from each rank).  `recv_counts`, when
         the caller knows them (a reply to an exchange), saves the exchange of the counts."""
-        records = np.ascontiguousarray(records)
-        send_counts = np.ascontiguousarray(send_counts, np.int64)
         if recv_counts is None:
             recv_counts = self.alltoall_counts(send_counts)
-        recv_counts = np.ascontiguousarray(recv_counts, np.int64)
-        out = np.empty(int(recv_counts.sum()), records.dtype)
-        from mpi4py import MPI
-
+        out = np.empty(int(sum(recv_counts)), records.dtype)
         size = records.dtype.itemsize
-        sdispl = np.concatenate(([0], np.cumsum(send_counts)[:-1])) * size
-        rdispl = np.concatenate(([0], np.cumsum(recv_counts)[:-1])) * size
-        self._comm.Alltoallv([_as_bytes(records), send_counts * size, sdispl, MPI.BYTE],
-                             [_as_bytes(out), recv_counts * size, rdispl, MPI.BYTE])
-        return out, recv_counts
+        send, send_displ = _counts_and_displacements(send_counts, size)
+        recv, recv_displ = _counts_and_displacements(recv_counts, size)
+        byte = _mpi().BYTE
+        self._comm.Alltoallv([_as_bytes(records), send, send_displ, byte],
+                             [_as_bytes(out), recv, recv_displ, byte])
+        return out, np.asarray(recv_counts, np.int64)
 
     def sendrecv_records(self, records, partner, template):
         """Send `records` to `partner` and receive what it sends (one pairwise exchange)."""
@@ -299,6 +290,22 @@ def _like_scalar(value, result):
 
 def _as_bytes(array):
     return np.ascontiguousarray(array).view(np.uint8).reshape(-1)
+
+
+def _counts_and_displacements(counts, unit):
+    """MPI's (counts, displacements) for `counts` items of `unit` elements each, as lists of
+    ints: for a few ranks, numpy's cost per call would exceed that of the message."""
+    scaled = [int(c) * unit for c in counts]
+    displ = [0] * len(scaled)
+    for k in range(1, len(scaled)):
+        displ[k] = displ[k - 1] + scaled[k - 1]
+    return scaled, displ
+
+
+def _mpi():
+    from mpi4py import MPI
+
+    return MPI
 
 
 def _copy(value):

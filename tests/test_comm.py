@@ -1,6 +1,10 @@
 """The communication layer (pygadget2/comm.py): at one rank, MPIComm answers the collectives
 itself, as SerialComm does, without a message through MPI; at more ranks it asks MPI."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -57,3 +61,53 @@ def test_more_ranks_ask_mpi():
             getattr(comm, name)(*(() if name == "barrier" else (1,)))
     assert world.called == ["Barrier", "allgather"]
     assert set(LOCAL_AT_ONE_RANK) <= set(dir(comm))
+
+
+COLLECTIVES_AT_TWO_RANKS = """
+import numpy as np
+from pygadget2.comm import MPIComm
+
+comm = MPIComm()
+me = comm.rank
+rec_dtype = np.dtype([("x", np.float32, (3,)), ("id", np.uint32)])
+mine = np.zeros(4, rec_dtype)
+mine["id"] = np.arange(4) + 100 * me
+mine["x"][:, 1] = mine["id"]
+
+# rank 0 keeps 1 record and sends 3; rank 1 sends 2 and keeps 2
+counts = [1, 3] if me == 0 else [2, 2]
+got, lengths = comm.alltoallv_packed(mine, counts)
+expected = {0: ([0, 100, 101], [1, 2]), 1: ([1, 2, 3, 102, 103], [3, 2])}[me]
+assert list(got["id"]) == expected[0], got["id"]
+assert list(lengths) == expected[1], lengths
+assert np.array_equal(got["x"][:, 1], got["id"].astype(np.float32))
+
+# the reply, with the counts known, brings every record back where it came from
+back, _ = comm.alltoallv_packed(got, lengths, counts)
+assert np.array_equal(back, mine)
+
+# rows [2j, 2j+2) of a 2-D array go to rank j
+base = np.arange(8, dtype=np.float64).reshape(4, 2)
+out = comm.alltoallv_array(base + 10 * me, [2, 2])
+assert np.array_equal(out, np.concatenate([base[2 * me:2 * me + 2] + 10 * r for r in (0, 1)])), out
+
+# per-rank record lists
+parts = comm.alltoallv_records([mine[:1], mine[1:3]], rec_dtype)
+expected = {0: [[0], [100]], 1: [[1, 2], [101, 102]]}[me]
+assert [list(p["id"]) for p in parts] == expected, parts
+print("ok", me)
+"""
+
+
+def test_array_collectives_at_two_ranks(tmp_path):
+    """alltoallv_packed (with and without known counts), alltoallv_array and
+    alltoallv_records deliver every record to its rank, in rank order, at 2 real ranks."""
+    mpiexec = os.path.join(os.path.dirname(sys.executable), "mpiexec")
+    if not os.path.exists(mpiexec):
+        pytest.skip("no mpiexec beside the interpreter (pip install mpich)")
+    script = tmp_path / "collectives.py"
+    script.write_text(COLLECTIVES_AT_TWO_RANKS)
+    result = subprocess.run([mpiexec, "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert sorted(result.stdout.split("\n")[:2]) == ["ok 0", "ok 1"]
