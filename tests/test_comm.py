@@ -95,7 +95,8 @@ assert np.array_equal(out, np.concatenate([base[2 * me:2 * me + 2] + 10 * r for 
 parts = comm.alltoallv_records([mine[:1], mine[1:3]], rec_dtype)
 expected = {0: [[0], [100]], 1: [[1, 2], [101, 102]]}[me]
 assert [list(p["id"]) for p in parts] == expected, parts
-print("ok", me)
+import sys
+open(sys.argv[1] + "/ok%d" % me, "w").close()
 """
 
 
@@ -107,7 +108,7 @@ def test_array_collectives_at_two_ranks(tmp_path):
         pytest.skip("no mpiexec beside the interpreter (pip install mpich)")
     script = tmp_path / "collectives.py"
     script.write_text(COLLECTIVES_AT_TWO_RANKS)
-    result = subprocess.run([mpiexec, "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
-                            timeout=120)
+    result = subprocess.run([mpiexec, "-n", "2", sys.executable, str(script), str(tmp_path)], capture_output=True,
+                            text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert sorted(result.stdout.split("\n")[:2]) == ["ok 0", "ok 1"]
+    assert (tmp_path / "ok0").exists() and (tmp_path / "ok1").exists()
