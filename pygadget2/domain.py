@@ -195,110 +195,148 @@ def sum_cost(keys, grav_cost, ti_endstep, ti_begstep, ptype, daughter, size, sta
 
 
 # --------------------------------------------------------------------------------------------
-# split of the leaves over the ranks (small: plain Python)
+# split of the leaves over the ranks
 # --------------------------------------------------------------------------------------------
 
 class _Split:
+    """The split of the top-level leaves over the ranks: DomainTask, DomainStartList,
+    DomainEndList and the loads (counts, gas counts) per rank, found by :meth:`find` and
+    balanced by :meth:`shift` (compiled: a plain-Python loop over the leaves cost 0.2 ms of
+    every decomposition)."""
+
     def __init__(self, ntask, nleaves, count, count_sph, maxload, maxloadsph):
-        self.count = count
-        self.count_sph = count_sph
-        self.maxload = maxload
-        self.maxloadsph = maxloadsph
+        self.count = np.ascontiguousarray(count, np.int64)
+        self.count_sph = np.ascontiguousarray(count_sph, np.int64)
+        self.maxload = int(maxload)
+        self.maxloadsph = int(maxloadsph)
         self.domain_task = np.zeros(nleaves, np.int64)
         self.start = np.zeros(ntask, np.int64)
         self.end = np.zeros(ntask, np.int64)
         self.load = np.zeros(ntask, np.int64)
         self.loadsph = np.zeros(ntask, np.int64)
 
+    def _arrays(self):
+        return (self.count, self.count_sph, self.maxload, self.maxloadsph, self.domain_task, self.start,
+                self.end, self.load, self.loadsph)
+
     def find(self, cpustart, ncpu, first, last):
         """`domain_findSplit()`: 0 on success, -1 if no split fits the memory bounds."""
-        count, count_sph = self.count, self.count_sph
-        nleft = ncpu // 2
-        load = int(count[first:last + 1].sum())
-        sphload = int(count_sph[first:last + 1].sum())
-        split = first + nleft
-        load_left = int(count[first:split].sum())
-        while split < last - (ncpu - nleft - 1) and split > 0:
-            cur = max(float(load_left // nleft), float((load - load_left) // (ncpu - nleft)))
-            new = max(float((load_left + int(count[split])) // nleft),
-                      float((load - load_left - int(count[split])) // (ncpu - nleft)))
-            if new <= cur:
-                load_left += int(count[split])
-                split += 1
-            else:
-                break
-        load_left = int(count[first:split].sum())
-        sphload_left = int(count_sph[first:split].sum())
-        if load_left > self.maxload * nleft or (load - load_left) > self.maxload * (ncpu - nleft):
-            return -1
-        if (sphload_left > self.maxloadsph * nleft
-                or (sphload - sphload_left) > self.maxloadsph * (ncpu - nleft)):
-            return -1
-        ok_left = self.find(cpustart, nleft, first, split - 1) if nleft >= 2 else 0
-        ok_right = self.find(cpustart + nleft, ncpu - nleft, split, last) if ncpu - nleft >= 2 else 0
-        if ok_left != 0 or ok_right != 0:
-            return -1
-        if nleft == 1:
-            self.domain_task[first:split] = cpustart
-            self.load[cpustart] = load_left
-            self.loadsph[cpustart] = sphload_left
-            self.start[cpustart] = first
-            self.end[cpustart] = split - 1
-        if ncpu - nleft == 1:
-            t = cpustart + nleft
-            self.domain_task[split:last + 1] = t
-            self.load[t] = load - load_left
-            self.loadsph[t] = sphload - sphload_left
-            self.start[t] = split
-            self.end[t] = last
-        return 0
+        return int(find_split(cpustart, ncpu, first, last, *self._arrays()))
 
     def shift(self, work, ntask, nleaves):
-        """`domain_shiftSplit()`: move boundary leaves while the work balance improves."""
-        lw = np.zeros(ntask, np.float64)
-        for i in range(nleaves):
-            lw[self.domain_task[i]] += work[i]
-        it = 0
-        while True:
-            moved = 0
-            for task in range(ntask - 1):
-                maxw = max(lw[task], lw[task + 1])
-                if lw[task] < lw[task + 1]:
-                    c = self.start[task + 1]
-                    newmaxw = max(lw[task] + work[c], lw[task + 1] - work[c])
-                    if newmaxw <= maxw and self.load[task] + self.count[c] <= self.maxload:
-                        if self.loadsph[task] + self.count_sph[c] > self.maxloadsph:
-                            continue
-                        lw[task] += work[c]
-                        lw[task + 1] -= work[c]
-                        self._move(c, task + 1, task)
-                        self.domain_task[c] = task
-                        self.start[task + 1] += 1
-                        self.end[task] += 1
-                        moved += 1
-                else:
-                    c = self.end[task]
-                    newmaxw = max(lw[task] - work[c], lw[task + 1] + work[c])
-                    if newmaxw <= maxw and self.load[task + 1] + self.count[c] <= self.maxload:
-                        if self.loadsph[task + 1] + self.count_sph[c] > self.maxloadsph:
-                            continue
-                        lw[task] -= work[c]
-                        lw[task + 1] += work[c]
-                        self._move(c, task, task + 1)
-                        self.domain_task[c] = task + 1
-                        self.end[task] -= 1
-                        self.start[task + 1] -= 1
-                        moved += 1
-            it += 1
-            if not (moved > 0 and it < 10 * nleaves):
-                break
-        return lw
+        """`domain_shiftSplit()`: move boundary leaves while the work balance improves; returns
+        the work per rank."""
+        return shift_split(np.ascontiguousarray(work, np.float64), ntask, nleaves, *self._arrays())
 
-    def _move(self, c, src, dst):
-        self.load[dst] += self.count[c]
-        self.loadsph[dst] += self.count_sph[c]
-        self.load[src] -= self.count[c]
-        self.loadsph[src] -= self.count_sph[c]
+
+@numba.njit(cache=True)
+def find_split(cpustart, ncpu, first, last, count, count_sph, maxload, maxloadsph, domain_task, start, end,
+               load, loadsph):
+    """`domain_findSplit(cpustart, ncpu, first, last)` on the split's arrays."""
+    nleft = ncpu // 2
+    total = 0
+    sphload = 0
+    for i in range(first, last + 1):
+        total += count[i]
+        sphload += count_sph[i]
+    split = first + nleft
+    load_left = 0
+    for i in range(first, split):
+        load_left += count[i]
+    while split < last - (ncpu - nleft - 1) and split > 0:
+        cur = max(np.float64(load_left // nleft), np.float64((total - load_left) // (ncpu - nleft)))
+        new = max(np.float64((load_left + count[split]) // nleft),
+                  np.float64((total - load_left - count[split]) // (ncpu - nleft)))
+        if new <= cur:
+            load_left += count[split]
+            split += 1
+        else:
+            break
+    load_left = 0
+    sphload_left = 0
+    for i in range(first, split):
+        load_left += count[i]
+        sphload_left += count_sph[i]
+    if load_left > maxload * nleft or (total - load_left) > maxload * (ncpu - nleft):
+        return -1
+    if sphload_left > maxloadsph * nleft or (sphload - sphload_left) > maxloadsph * (ncpu - nleft):
+        return -1
+    ok_left = 0
+    if nleft >= 2:
+        ok_left = find_split(cpustart, nleft, first, split - 1, count, count_sph, maxload, maxloadsph,
+                             domain_task, start, end, load, loadsph)
+    ok_right = 0
+    if ncpu - nleft >= 2:
+        ok_right = find_split(cpustart + nleft, ncpu - nleft, split, last, count, count_sph, maxload,
+                              maxloadsph, domain_task, start, end, load, loadsph)
+    if ok_left != 0 or ok_right != 0:
+        return -1
+    if nleft == 1:
+        domain_task[first:split] = cpustart
+        load[cpustart] = load_left
+        loadsph[cpustart] = sphload_left
+        start[cpustart] = first
+        end[cpustart] = split - 1
+    if ncpu - nleft == 1:
+        t = cpustart + nleft
+        domain_task[split:last + 1] = t
+        load[t] = total - load_left
+        loadsph[t] = sphload - sphload_left
+        start[t] = split
+        end[t] = last
+    return 0
+
+
+@numba.njit(cache=True)
+def shift_split(work, ntask, nleaves, count, count_sph, maxload, maxloadsph, domain_task, start, end, load,
+                loadsph):
+    """`domain_shiftSplit()` on the split's arrays; returns the work per rank."""
+    lw = np.zeros(ntask, np.float64)
+    for i in range(nleaves):
+        lw[domain_task[i]] += work[i]
+    it = 0
+    while True:
+        moved = 0
+        for task in range(ntask - 1):
+            maxw = max(lw[task], lw[task + 1])
+            if lw[task] < lw[task + 1]:
+                c = start[task + 1]
+                newmaxw = max(lw[task] + work[c], lw[task + 1] - work[c])
+                if newmaxw <= maxw and load[task] + count[c] <= maxload:
+                    if loadsph[task] + count_sph[c] > maxloadsph:
+                        continue
+                    lw[task] += work[c]
+                    lw[task + 1] -= work[c]
+                    _move_leaf(c, task + 1, task, count, count_sph, load, loadsph)
+                    domain_task[c] = task
+                    start[task + 1] += 1
+                    end[task] += 1
+                    moved += 1
+            else:
+                c = end[task]
+                newmaxw = max(lw[task] - work[c], lw[task + 1] + work[c])
+                if newmaxw <= maxw and load[task + 1] + count[c] <= maxload:
+                    if loadsph[task + 1] + count_sph[c] > maxloadsph:
+                        continue
+                    lw[task] -= work[c]
+                    lw[task + 1] += work[c]
+                    _move_leaf(c, task, task + 1, count, count_sph, load, loadsph)
+                    domain_task[c] = task + 1
+                    end[task] -= 1
+                    start[task + 1] -= 1
+                    moved += 1
+        it += 1
+        if not (moved > 0 and it < 10 * nleaves):
+            break
+    return lw
+
+
+@numba.njit(cache=True, inline="always")
+def _move_leaf(c, src, dst, count, count_sph, load, loadsph):
+    load[dst] += count[c]
+    loadsph[dst] += count_sph[c]
+    load[src] -= count[c]
+    loadsph[src] -= count_sph[c]
 
 
 # --------------------------------------------------------------------------------------------

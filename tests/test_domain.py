@@ -177,3 +177,33 @@ def test_topsplit_daughter_runs_equal_the_per_item_split():
         assert size.tolist() == [n["size"] for n in expected]
         assert startkey.tolist() == [n["start"] for n in expected]
         assert count.tolist() == [n["count"] for n in expected]
+
+
+def test_split_and_shift_move_leaves_while_the_work_balance_improves():
+    """domain_findSplit then domain_shiftSplit on 8 leaves of one particle each, the last leaf
+    carrying 9 units of work: the count split gives 4 + 4 leaves, the shift moves leaves 4, 5
+    and 6 to rank 0 (work 7 against 9); the memory bound stops it earlier; a bound no split
+    fits is refused."""
+    count = np.ones(8, np.int64)
+    work = np.array([1, 1, 1, 1, 1, 1, 1, 9], np.float64)
+    split = domain._Split(2, 8, count, np.zeros(8, np.int64), 8, 8)
+    assert split.find(0, 2, 0, 7) == 0
+    assert split.domain_task.tolist() == [0, 0, 0, 0, 1, 1, 1, 1]
+    assert split.load.tolist() == [4, 4]
+    assert split.shift(work, 2, 8).tolist() == [7.0, 9.0]
+    assert split.domain_task.tolist() == [0] * 7 + [1]
+    assert (split.start.tolist(), split.end.tolist(), split.load.tolist()) == ([0, 7], [6, 7], [7, 1])
+
+    bounded = domain._Split(2, 8, count, np.zeros(8, np.int64), 5, 8)
+    assert bounded.find(0, 2, 0, 7) == 0
+    assert bounded.shift(work, 2, 8).tolist() == [5.0, 11.0]
+    assert bounded.domain_task.tolist() == [0] * 5 + [1] * 3
+    assert domain._Split(2, 8, count, np.zeros(8, np.int64), 3, 8).find(0, 2, 0, 7) == -1
+
+
+def test_split_over_four_ranks_halves_recursively():
+    split = domain._Split(4, 8, np.full(8, 5, np.int64), np.zeros(8, np.int64), 100, 100)
+    assert split.find(0, 4, 0, 7) == 0
+    assert split.domain_task.tolist() == [0, 0, 1, 1, 2, 2, 3, 3]
+    assert split.start.tolist() == [0, 2, 4, 6] and split.end.tolist() == [1, 3, 5, 7]
+    assert split.shift(np.ones(8), 4, 8).tolist() == [2.0, 2.0, 2.0, 2.0]
