@@ -209,9 +209,10 @@ class MPIComm:
         return np.split(out, np.cumsum(recv_counts)[:-1])
 
     def alltoall_counts(self, send_counts):
-        """`send_counts[j]` to rank j; returns what each rank sent here (int64, rank order)."""
+        """`send_counts[j]` (an int, or a row of ints) to rank j; returns what each rank sent
+        here (int64, rank order, the same shape)."""
         send = np.ascontiguousarray(send_counts, np.int64)
-        recv = np.empty(self.size, np.int64)
+        recv = np.empty_like(send)
         self._comm.Alltoall(send, recv)
         return recv
 
@@ -372,27 +373,39 @@ def export_rounds(comm, export_flags, bunch_size, make_payload, evaluate_importe
     if size == 1:
         return (1 if export_flags.shape[0] else 0), 0
     bounds = bunch_bounds(targets, export_flags.shape[0], bunch_size, size)
-    rounds = int(comm.allreduce_max(len(bounds)))
     order = hypercube_partners(comm.rank, size)
-    for r in range(rounds):
+    rounds = None
+    r = 0
+    while rounds is None or r < rounds:
         if r < len(bounds):
             e0, e1 = bounds[r][2], bounds[r][3]
             bunch_targets, bunch_tasks = targets[e0:e1], tasks[e0:e1]
         else:
             bunch_targets = bunch_tasks = np.zeros(0, np.int64)
         by_task = [bunch_targets[bunch_tasks == j] for j in range(size)]
+        lengths_out = [len(t) for t in by_task]
+        recv_counts = None
+        if rounds is None:
+            # the first exchange of the counts carries each rank's number of bunches as well
+            # (GADGET-2's loop runs until every rank is done: the largest number of bunches)
+            both = comm.alltoall_counts(np.array([[n, len(bounds)] for n in lengths_out], np.int64))
+            rounds = int(both[:, 1].max())
+            if rounds == 0:
+                break
+            recv_counts = both[:, 0]
         payload = make_payload(np.concatenate(by_task)) if bunch_targets.size else make_payload(bunch_targets)
         # one record array per direction, no copies beyond MPI's buffers: every bunch array
         # is gone before the next one is made
-        imported, lengths = comm.alltoallv_packed(payload, [len(t) for t in by_task])
+        imported, lengths = comm.alltoallv_packed(payload, lengths_out, recv_counts)
         payload = None
         box = [imported]
         imported = None
         results = evaluate_imported(box.pop())  # the callee holds the only reference (may free it early)
-        returned, _ = comm.alltoallv_packed(results, lengths, [len(t) for t in by_task])
+        returned, _ = comm.alltoallv_packed(results, lengths, lengths_out)
         results = None
-        returned = np.split(returned, np.cumsum([len(t) for t in by_task])[:-1])
+        returned = np.split(returned, np.cumsum(lengths_out)[:-1])
         for partner in order:
             if len(by_task[partner]):
                 add_result(by_task[partner], returned[partner])
+        r += 1
     return rounds, int(targets.size)

@@ -95,6 +95,43 @@ assert np.array_equal(out, np.concatenate([base[2 * me:2 * me + 2] + 10 * r for 
 parts = comm.alltoallv_records([mine[:1], mine[1:3]], rec_dtype)
 expected = {0: [[0], [100]], 1: [[1, 2], [101, 102]]}[me]
 assert [list(p["id"]) for p in parts] == expected, parts
+# export_rounds: rank 0 exports 5 targets to rank 1 in bunches of 3 (two rounds), rank 1
+# exports nothing; both ranks run both rounds
+from pygadget2.comm import export_rounds
+
+value_dtype = np.dtype([("v", np.float64)])
+n_local = 5 if me == 0 else 2
+flags = np.zeros((n_local, 2), np.int8)
+if me == 0:
+    flags[:, 1] = 1
+local_values = np.arange(n_local, dtype=np.float64) + 1
+sums = local_values.copy()
+seen = []
+
+def make_payload(k):
+    rec = np.zeros(k.shape[0], value_dtype)
+    rec["v"] = local_values[k]
+    return rec
+
+def evaluate_imported(records):
+    seen.append(records.shape[0])
+    out = np.zeros(records.shape[0], value_dtype)
+    out["v"] = records["v"] * 10
+    return out
+
+def add_result(k, res):
+    sums[k] += res["v"]
+
+assert export_rounds(comm, flags, 5, make_payload, evaluate_imported, add_result) == (2, 5 if me == 0 else 0)
+assert list(sums) == ([11.0, 22.0, 33.0, 44.0, 55.0] if me == 0 else [1.0, 2.0]), sums
+assert seen == ([0, 0] if me == 0 else [3, 2]), seen
+nothing = np.zeros((n_local, 2), np.int8)
+assert export_rounds(comm, nothing, 5, make_payload, evaluate_imported, add_result) == (1, 0)
+assert seen[2:] == [0]  # one round with nothing to send, as GADGET-2's loop (iter= 1)
+no_targets = np.zeros((0, 2), np.int8)
+assert export_rounds(comm, no_targets, 5, make_payload, evaluate_imported, add_result) == (0, 0)
+assert len(seen) == 3  # no round at all
+
 import sys
 open(sys.argv[1] + "/ok%d" % me, "w").close()
 """
@@ -102,7 +139,8 @@ open(sys.argv[1] + "/ok%d" % me, "w").close()
 
 def test_array_collectives_at_two_ranks(tmp_path):
     """alltoallv_packed (with and without known counts), alltoallv_array and
-    alltoallv_records deliver every record to its rank, in rank order, at 2 real ranks."""
+    alltoallv_records deliver every record to its rank, in rank order, at 2 real ranks; the
+    export rounds run as many rounds on every rank as the rank with the most bunches."""
     mpiexec = os.path.join(os.path.dirname(sys.executable), "mpiexec")
     if not os.path.exists(mpiexec):
         pytest.skip("no mpiexec beside the interpreter (pip install mpich)")
