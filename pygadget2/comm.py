@@ -186,7 +186,9 @@ class MPIComm:
         out = np.empty((int(recv_counts.sum()),) + array.shape[1:], dtype=array.dtype)
         send, send_displ = _counts_and_displacements(send_counts, row)
         recv, recv_displ = _counts_and_displacements(recv_counts, row)
-        mpitype = _mpi()._typedict[array.dtype.char]
+        from mpi4py import MPI
+
+        mpitype = MPI._typedict[array.dtype.char]
         self._comm.Alltoallv([array, send, send_displ, mpitype], [out, recv, recv_displ, mpitype])
         return out
 
@@ -227,9 +229,10 @@ class MPIComm:
         size = records.dtype.itemsize
         send, send_displ = _counts_and_displacements(send_counts, size)
         recv, recv_displ = _counts_and_displacements(recv_counts, size)
-        byte = _mpi().BYTE
-        self._comm.Alltoallv([_as_bytes(records), send, send_displ, byte],
-                             [_as_bytes(out), recv, recv_displ, byte])
+        from mpi4py import MPI
+
+        self._comm.Alltoallv([_as_bytes(records), send, send_displ, MPI.BYTE],
+                             [_as_bytes(out), recv, recv_displ, MPI.BYTE])
         return out, np.asarray(recv_counts, np.int64)
 
     def sendrecv_records(self, records, partner, template):
@@ -259,8 +262,8 @@ class MPIComm:
     def _bytes_allgatherv(self, send, out, byte_counts):
         from mpi4py import MPI
 
-        displ = np.concatenate(([0], np.cumsum(byte_counts)[:-1]))
-        self._comm.Allgatherv([_as_bytes(send), MPI.BYTE], [_as_bytes(out), byte_counts, displ, MPI.BYTE])
+        counts, displ = _counts_and_displacements(byte_counts, 1)
+        self._comm.Allgatherv([_as_bytes(send), MPI.BYTE], [_as_bytes(out), counts, displ, MPI.BYTE])
 
     def abort(self, code):
         sys.stdout.flush()
@@ -301,12 +304,6 @@ def _counts_and_displacements(counts, unit):
     for k in range(1, len(scaled)):
         displ[k] = displ[k - 1] + scaled[k - 1]
     return scaled, displ
-
-
-def _mpi():
-    from mpi4py import MPI
-
-    return MPI
 
 
 def _copy(value):
@@ -356,6 +353,16 @@ def _bunch_bounds(counts, limit):
     return out[:nb]
 
 
+def _bunch_by_task(bounds, targets, tasks, r, size):
+    """The local targets of bunch `r` (none past this rank's last bunch), one array per rank."""
+    if r < len(bounds):
+        e0, e1 = bounds[r][2], bounds[r][3]
+        bunch_targets, bunch_tasks = targets[e0:e1], tasks[e0:e1]
+    else:
+        bunch_targets = bunch_tasks = np.zeros(0, np.int64)
+    return [bunch_targets[bunch_tasks == j] for j in range(size)]
+
+
 def export_rounds(comm, export_flags, bunch_size, make_payload, evaluate_imported, add_result):
     """GADGET-2's bunch loop for one walk whose local part is done (its export flags known).
 
@@ -374,26 +381,19 @@ def export_rounds(comm, export_flags, bunch_size, make_payload, evaluate_importe
         return (1 if export_flags.shape[0] else 0), 0
     bounds = bunch_bounds(targets, export_flags.shape[0], bunch_size, size)
     order = hypercube_partners(comm.rank, size)
-    rounds = None
-    r = 0
-    while rounds is None or r < rounds:
-        if r < len(bounds):
-            e0, e1 = bounds[r][2], bounds[r][3]
-            bunch_targets, bunch_tasks = targets[e0:e1], tasks[e0:e1]
-        else:
-            bunch_targets = bunch_tasks = np.zeros(0, np.int64)
-        by_task = [bunch_targets[bunch_tasks == j] for j in range(size)]
-        lengths_out = [len(t) for t in by_task]
-        recv_counts = None
-        if rounds is None:
-            # the first exchange of the counts carries each rank's number of bunches as well
-            # (GADGET-2's loop runs until every rank is done: the largest number of bunches)
-            both = comm.alltoall_counts(np.array([[n, len(bounds)] for n in lengths_out], np.int64))
-            rounds = int(both[:, 1].max())
-            if rounds == 0:
-                break
-            recv_counts = both[:, 0]
-        payload = make_payload(np.concatenate(by_task)) if bunch_targets.size else make_payload(bunch_targets)
+    by_task = _bunch_by_task(bounds, targets, tasks, 0, size)
+    lengths_out = [len(t) for t in by_task]
+    # the first exchange of the counts carries each rank's number of bunches as well (GADGET-2's
+    # loop runs until every rank is done: the largest number of bunches)
+    both = comm.alltoall_counts(np.array([[n, len(bounds)] for n in lengths_out], np.int64))
+    rounds = int(both[:, 1].max())
+    recv_counts = both[:, 0]
+    for r in range(rounds):
+        if r > 0:
+            by_task = _bunch_by_task(bounds, targets, tasks, r, size)
+            lengths_out = [len(t) for t in by_task]
+            recv_counts = None
+        payload = make_payload(np.concatenate(by_task))
         # one record array per direction, no copies beyond MPI's buffers: every bunch array
         # is gone before the next one is made
         imported, lengths = comm.alltoallv_packed(payload, lengths_out, recv_counts)
@@ -407,5 +407,4 @@ def export_rounds(comm, export_flags, bunch_size, make_payload, evaluate_importe
         for partner in order:
             if len(by_task[partner]):
                 add_result(by_task[partner], returned[partner])
-        r += 1
     return rounds, int(targets.size)

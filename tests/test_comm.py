@@ -95,6 +95,10 @@ assert np.array_equal(out, np.concatenate([base[2 * me:2 * me + 2] + 10 * r for 
 parts = comm.alltoallv_records([mine[:1], mine[1:3]], rec_dtype)
 expected = {0: [[0], [100]], 1: [[1, 2], [101, 102]]}[me]
 assert [list(p["id"]) for p in parts] == expected, parts
+# every rank's records, rank 0 with one, rank 1 with two
+gathered = comm.allgatherv_records(mine[:me + 1])
+assert [list(g["id"]) for g in gathered] == [[0], [100, 101]], gathered
+
 # export_rounds: rank 0 exports 5 targets to rank 1 in bunches of 3 (two rounds), rank 1
 # exports nothing; both ranks run both rounds
 from pygadget2.comm import export_rounds
@@ -138,8 +142,8 @@ open(sys.argv[1] + "/ok%d" % me, "w").close()
 
 
 def test_array_collectives_at_two_ranks(tmp_path):
-    """alltoallv_packed (with and without known counts), alltoallv_array and
-    alltoallv_records deliver every record to its rank, in rank order, at 2 real ranks; the
+    """alltoallv_packed (with and without known counts), alltoallv_array, alltoallv_records
+    and allgatherv_records deliver every record to its rank, in rank order, at 2 real ranks; the
     export rounds run as many rounds on every rank as the rank with the most bunches."""
     mpiexec = os.path.join(os.path.dirname(sys.executable), "mpiexec")
     if not os.path.exists(mpiexec):
