@@ -5,7 +5,8 @@ GADGET-2 calls `fflush(stdout)` after each of its lines.  Under `mpiexec` every 
 wakes the launcher's proxy, which reads the pipe and writes the file; on a machine whose cores
 all run ranks, the proxy takes a core from one rank for a moment, and the other ranks wait for
 that rank at the next collective.  gassphere at 2 ranks prints 15 lines in each of its 890
-steps of about 10 ms, and ran 0.81x as long (farm-bench, 3 pairs) with them written in blocks.
+steps of about 10 ms, and ran 0.90-0.93x as long with its flushes held back as below
+(farm-bench, two series of 4 pairs against the line-by-line flushes).
 
 So while the steps are fast (the previous one took less than FAST_STEP_S), a flush is held
 back until MAX_HOLD_S have passed since the last one; after a slower step, and when the run

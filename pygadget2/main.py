@@ -86,8 +86,7 @@ def main(argv=None) -> int:
             console.release()
             code = _end(comm, stop)
         except (KeyboardInterrupt, SystemExit):
-            console.release()
-            raise
+            raise  # (leaving console.installed() writes out what is held)
         except BrokenPipeError:
             return _stdout_closed(comm)
         except Exception:

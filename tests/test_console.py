@@ -57,7 +57,7 @@ def test_step_done_holds_after_a_fast_step_only(monkeypatch):
     console.step_done(console.FAST_STEP_S * 2)
     assert not out.holding
     console.release()
-    assert not out.holding and inner.flushes >= 2
+    assert not out.holding and inner.flushes == 2  # the slow step's flush and the release's
 
 
 def test_step_done_leaves_other_streams_alone(monkeypatch):
