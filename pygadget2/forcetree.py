@@ -55,7 +55,7 @@ from .endrun import EndRun
 from .ewald import NO_TABLES, ewald_corr, ewald_pot_corr
 from .peano import leaves_of_positions, peano_hilbert_key
 from .rng import id_words, low_id, rnd_index
-from numba.cpython.unsafe.numbers import trailing_zeros
+from numba.cpython.unsafe.numbers import leading_zeros, trailing_zeros
 
 # column indices of nf / ni
 S0, S1, S2, MASS, LEN, C0, C1, C2 = range(8)
@@ -867,6 +867,15 @@ def lowest_bit(bits):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _lane_span(mask):
+    """The lanes [lo, hi) of a packet that hold every bit of `mask`, widened to whole groups
+    of four (the SIMD width of the vector loops)."""
+    lo = lowest_bit(mask) & ~np.int64(3)
+    hi = ((np.int64(63) - np.int64(leading_zeros(mask))) | np.int64(3)) + 1
+    return lo, hi
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _nearest(d, periodic, boxsize, boxhalf):
     if periodic:
         if d > boxhalf:
@@ -952,8 +961,47 @@ def _interaction(dx, dy, dz, r2, mass, h, h_inv, h3_inv, recompute_inv, want_pot
     return dx * fac, dy * fac, dz * fac, 0.0, 0.0, True
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _softened_lanes(lanes, sx, sy, sz, mass, px, py, pz, hinv_row, h3inv_row, ax, ay, az, periodic,
+                    boxsize, boxhalf):
+    """The terms of the lanes in the bit mask `lanes` (within their softening h: r < h) of a
+    particle or node at (sx, sy, sz) of mass `mass`, added to their sums one at a time."""
+    while lanes:
+        j = lowest_bit(lanes)
+        lanes &= lanes - np.uint64(1)
+        dx = _nearest(sx - px[j], periodic, boxsize, boxhalf)
+        dy = _nearest(sy - py[j], periodic, boxsize, boxhalf)
+        dz = _nearest(sz - pz[j], periodic, boxsize, boxhalf)
+        r = np.sqrt(dx * dx + dy * dy + dz * dz)
+        fac = mass * h3inv_row[j] * spline_force_factor(r * hinv_row[j])
+        ax[j] += dx * fac
+        ay[j] += dy * fac
+        az[j] += dz * fac
+
+
+@numba.njit(cache=True, nogil=True)
+def _lane_softenings(nq, tp, h0, hinv0, h3inv0, unequal, hpair_t, hraise_t, hinv_t, h3inv_t):
+    """For the vector loops of a packet of `nq` targets of types `tp`: row k, lane j holds the
+    softening h of lane j against a partner of softening type k, whether it is raised above
+    the target's own, 1/h and 1/h³ (UNEQUALSOFTENINGS: `_softening_tables`' values); without
+    UNEQUALSOFTENINGS every row holds the target's own (`h0`, `hinv0`, `h3inv0`).  Row 7 (a
+    node without a softening type, always opened) and the unused lanes hold h = 1."""
+    hp = np.ones((8, PACKET))
+    hpr = np.zeros((8, PACKET), np.bool_)
+    hpi = np.ones((8, PACKET))
+    hp3 = np.ones((8, PACKET))
+    for k in range(8):
+        for j in range(nq):
+            if not unequal:
+                hp[k, j], hpi[k, j], hp3[k, j] = h0[j], hinv0[j], h3inv0[j]
+            elif k < 6:
+                i = tp[j]
+                hp[k, j], hpr[k, j], hpi[k, j], hp3[k, j] = hpair_t[i, k], hraise_t[i, k], hinv_t[i, k], h3inv_t[i, k]
+    return hp, hpr, hpi, hp3
+
+
 def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True, ewald=False,
-                      shortrange=False):
+                      shortrange=False, vector=None):
     """The parallel walk over a list of targets, compiled for one option set: the flags are
     compile-time constants of the closure, so their branches vanish (numba caches each option
     set separately; the closure must capture nothing but these plain flags, or its cache key
@@ -967,7 +1015,21 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
     own walk's decision (open, use, or skip); the packet descends with the openers and takes
     the others up again at the node's sibling (a stack of (sibling, mask)).  So every target
     meets exactly the nodes and particles of its own walk, in the same order, and its sums
-    have the same bits; the tree rows are read once per packet instead of once per target."""
+    have the same bits; the tree rows are read once per packet instead of once per target.
+
+    `vector` (the default wherever the option set allows it: the force walk without
+    ADAPTIVE_GRAVSOFT_FORGAS or PMGRID): at a node or particle, all lanes of the packet between
+    its lowest and highest bit are computed at once, with no branch, so that the compiler
+    forms them four at a time in SIMD registers; the decisions and terms of lanes outside the
+    mask are discarded, and the few terms within a softening length are added one lane at a
+    time afterwards.  Each lane still adds exactly its own walk's terms in its own order: a
+    discarded term adds +0.0, which leaves the bits of a sum alone (the sums start at +0.0
+    and so never become -0.0)."""
+
+    if vector is None:
+        vector = not (adaptive or want_pot or shortrange)
+    elif vector and (adaptive or want_pot or shortrange):
+        raise ValueError("the vector walk has no ADAPTIVE_GRAVSOFT_FORGAS, potential or PMGRID form")
 
     @numba.njit(cache=True, parallel=True, error_model="numpy")
     def walk_kernel(targets, tree, params, results):
@@ -1023,6 +1085,11 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                 h0[j] = soft[j] if (adaptive and tp[j] == 0) else fsoft[tp[j]]
                 hinv0[j] = 1.0 / h0[j] if h0[j] > 0 else 0.0
                 h3inv0[j] = hinv0[j] * hinv0[j] * hinv0[j]
+            if vector:
+                for j in range(nq, PACKET):  # the vector loops also compute the unused lanes
+                    px[j] = py[j] = pz[j] = aold[j] = 0.0
+                hp, hpr, hpi, hp3 = _lane_softenings(nq, tp, h0, hinv0, h3inv0, unequal, hpair_t, hraise_t,
+                                                    hinv_t, h3inv_t)
             stack_node = np.empty(PACKET_STACK, np.int64)
             stack_mask = np.empty(PACKET_STACK, np.uint64)
             sp = 0
@@ -1049,6 +1116,27 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                     sz = np.float64(ppos[t, 2])
                     mass = np.float64(pmass[t])
                     pt = ptype[t]
+                    if vector:  # every lane of the span at once, unused ones discarded
+                        lo, hi = _lane_span(mask)
+                        near = np.uint64(0)
+                        for j in range(lo, hi):
+                            live = ((mask >> np.uint64(j)) & np.uint64(1)) != 0
+                            dx = _nearest(sx - px[j], periodic, boxsize, boxhalf)
+                            dy = _nearest(sy - py[j], periodic, boxsize, boxhalf)
+                            dz = _nearest(sz - pz[j], periodic, boxsize, boxhalf)
+                            r2 = dx * dx + dy * dy + dz * dz
+                            r = np.sqrt(r2)
+                            fac = mass / (r2 * r)
+                            far = live & (r >= hp[pt, j])
+                            ax[j] += dx * fac if far else 0.0
+                            ay[j] += dy * fac if far else 0.0
+                            az[j] += dz * fac if far else 0.0
+                            nint[j] += np.int64(live)
+                            near |= np.uint64(live & ~far) << np.uint64(j)
+                        _softened_lanes(near, sx, sy, sz, mass, px, py, pz, hpi[pt], hp3[pt], ax, ay, az,
+                                        periodic, boxsize, boxhalf)
+                        no = pnext[t]
+                        continue
                     mm = mask
                     while mm:
                         j = lowest_bit(mm)
@@ -1099,7 +1187,56 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                         no = nbi[t, NB_SIBLING]
                         continue
                 openers = np.uint64(0)
-                mm = mask
+                if vector:  # every lane of the span at once, unused ones discarded
+                    mst = (bf >> 2) & 7 if unequal else 0
+                    raise_opens = ((bf >> 5) & 1) != 0
+                    unsoftened = unequal and mst == 7
+                    mlen2 = _open_rel(nb, t)
+                    len2 = _open_bh(nb, t)
+                    lim = 0.60 * nb[t, LEN]
+                    cx = nb[t, C0]
+                    cy = nb[t, C1]
+                    cz = nb[t, C2]
+                    lo, hi = _lane_span(mask)
+                    near = np.uint64(0)
+                    fails = np.uint64(0)
+                    for j in range(lo, hi):
+                        live = ((mask >> np.uint64(j)) & np.uint64(1)) != 0
+                        dx = _nearest(sx - px[j], periodic, boxsize, boxhalf)
+                        dy = _nearest(sy - py[j], periodic, boxsize, boxhalf)
+                        dz = _nearest(sz - pz[j], periodic, boxsize, boxhalf)
+                        r2 = dx * dx + dy * dy + dz * dz
+                        if relative:
+                            op = (mlen2 > r2 * r2 * aold[j]) | ((abs(cx - px[j]) < lim) & (abs(cy - py[j]) < lim)
+                                                                & (abs(cz - pz[j]) < lim))
+                        else:
+                            op = len2 > r2 * theta * theta
+                        h = hp[mst, j]
+                        fail = (~op) & unsoftened
+                        if unequal:
+                            op = op | unsoftened | (hpr[mst, j] & (r2 < h * h) & raise_opens)
+                        use = live & (~op)
+                        if mode == 1:
+                            use = use & ((bf & 1) == 0)
+                        r = np.sqrt(r2)
+                        fac = mass / (r2 * r)
+                        far = use & (r >= h)
+                        ax[j] += dx * fac if far else 0.0
+                        ay[j] += dy * fac if far else 0.0
+                        az[j] += dz * fac if far else 0.0
+                        nint[j] += np.int64(use)
+                        near |= np.uint64(use & ~far) << np.uint64(j)
+                        openers |= np.uint64(live & op) << np.uint64(j)
+                        fails |= np.uint64(live & fail) << np.uint64(j)
+                    _softened_lanes(near, sx, sy, sz, mass, px, py, pz, hpi[mst], hp3[mst], ax, ay, az,
+                                    periodic, boxsize, boxhalf)
+                    if fails and mass > 0:
+                        while fails:
+                            failed[lowest_bit(fails)] = True  # their walks end here (endrun follows)
+                            fails &= fails - np.uint64(1)
+                    mm = np.uint64(0)
+                else:
+                    mm = mask
                 while mm:
                     j = lowest_bit(mm)
                     bit = np.uint64(1) << np.uint64(j)

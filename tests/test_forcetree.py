@@ -409,6 +409,44 @@ def test_other_option_sets_compile_and_run(mixed_run):
             assert acc.tobytes() == base.tobytes() and cost.tobytes() == cost0.tobytes()
 
 
+def _kernel_walk(run, targets_bundle, flags, params, vector):
+    """One walk of `run.tree` by the kernel compiled with (`vector`) or without its SIMD loops."""
+    kernel = forcetree._make_walk_kernel(*flags, vector=vector)
+    m = targets_bundle.pos.shape[0]
+    res = forcetree.WalkResults(np.zeros((m, 3)), np.zeros(m), np.zeros(m, np.int32),
+                                np.zeros((m, 1), np.uint8), np.zeros(m, np.int64))
+    kernel(targets_bundle, forcetree.walk_tree(run.tree, run.P, run.state.force_softening), params, res)
+    return res
+
+
+@pytest.mark.parametrize("unequal,theta,mode,boxsize", [(False, 0.0, 0, 9.0), (True, 0.5, 1, 0.0)])
+def test_vector_walk_equals_the_walk_one_lane_at_a_time(mixed_run, unequal, theta, mode, boxsize):
+    """The SIMD form of the walk (all lanes of a packet's span computed, the unused discarded)
+    gives every target the bits and the interaction count of the lane-by-lane walk: with and
+    without UNEQUALSOFTENINGS, both opening criteria, local and imported targets, a periodic box
+    small enough that nearest images matter, full packets and scattered targets."""
+    run = mixed_run
+    P = run.P
+    flags = forcetree.WalkFlags(unequal=unequal, adaptive=False, periodic=boxsize > 0, want_pot=False,
+                                relative=theta == 0.0, mode=mode, pseudo=False)
+    params = forcetree.WalkParams(0.005, theta, boxsize)
+    for targets in (np.arange(P.n), np.arange(3, P.n, 41)):
+        bundle = forcetree.WalkTargets(P.pos[targets], P.type[targets].astype(np.int32),
+                                       np.zeros(targets.size), P.old_acc[targets])
+        vec = _kernel_walk(run, bundle, flags, params, vector=True)
+        lanes = _kernel_walk(run, bundle, flags, params, vector=False)
+        assert vec.acc.tobytes() == lanes.acc.tobytes()
+        assert np.array_equal(vec.cost, lanes.cost) and lanes.cost.min() > 0
+    if boxsize:  # the box really folds some separations
+        direct = _kernel_walk(run, bundle, flags._replace(periodic=False), params, vector=True)
+        assert not np.array_equal(direct.acc, vec.acc)
+
+
+def test_vector_walk_is_refused_where_it_has_no_form():
+    with pytest.raises(ValueError, match="vector walk"):
+        forcetree._make_walk_kernel(True, False, False, True, True, 0, vector=True)
+
+
 @pytest.mark.parametrize("theta,want_pot", [(0.5, False), (0.0, False), (0.0, True)])
 def test_export_mode_walk_matches_the_plain_imported_walk_bit_for_bit(mixed_run, theta, want_pot):
     """Imported targets (mode 1, as another rank would send them) walk the tree as GADGET-2's
