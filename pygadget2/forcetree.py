@@ -55,6 +55,7 @@ from .endrun import EndRun
 from .ewald import NO_TABLES, ewald_corr, ewald_pot_corr
 from .peano import leaves_of_positions, peano_hilbert_key
 from .rng import id_words, low_id, rnd_index
+from .stackbuf import stack_array_maker
 from numba.cpython.unsafe.numbers import leading_zeros, trailing_zeros
 
 # column indices of nf / ni
@@ -914,6 +915,11 @@ def check_walk_size(tree):
 
 PACKET = 64  # targets walking the tree together (the bits of one uint64 mask)
 PACKET_STACK = 1024  # nested subsets of a packet (far beyond any tree's depth)
+# a packet's lanes on the walk's stack (see stackbuf): one row and eight rows (by softening type)
+_lanes_f64 = stack_array_maker(np.float64, PACKET)
+_lanes_i64 = stack_array_maker(np.int64, PACKET)
+_lane_rows_f64 = stack_array_maker(np.float64, 8 * PACKET)
+_lane_rows_bool = stack_array_maker(np.bool_, 8 * PACKET)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -980,16 +986,18 @@ def _softened_lanes(lanes, sx, sy, sz, mass, px, py, pz, hinv_row, h3inv_row, ax
 
 
 @numba.njit(cache=True, nogil=True)
-def _lane_softenings(nq, tp, h0, hinv0, h3inv0, unequal, hpair_t, hraise_t, hinv_t, h3inv_t):
-    """For the vector loops of a packet of `nq` targets of types `tp`: row k, lane j holds the
-    softening h of lane j against a partner of softening type k, whether it is raised above
-    the target's own, 1/h and 1/h³ (UNEQUALSOFTENINGS: `_softening_tables`' values); without
-    UNEQUALSOFTENINGS every row holds the target's own (`h0`, `hinv0`, `h3inv0`).  Row 7 (a
-    node without a softening type, always opened) and the unused lanes hold h = 1."""
-    hp = np.ones((8, PACKET))
-    hpr = np.zeros((8, PACKET), np.bool_)
-    hpi = np.ones((8, PACKET))
-    hp3 = np.ones((8, PACKET))
+def _lane_softenings(nq, tp, h0, hinv0, h3inv0, unequal, hpair_t, hraise_t, hinv_t, h3inv_t, hp, hpr, hpi,
+                     hp3):
+    """Fill the (8, PACKET) arrays `hp`, `hpr`, `hpi`, `hp3` for the vector loops of a packet of
+    `nq` targets of types `tp`: row k, lane j holds the softening h of lane j against a partner
+    of softening type k, whether it is raised above the target's own, 1/h and 1/h³
+    (UNEQUALSOFTENINGS: `_softening_tables`' values); without UNEQUALSOFTENINGS every row holds
+    the target's own (`h0`, `hinv0`, `h3inv0`).  Row 7 (a node without a softening type, always
+    opened) and the unused lanes hold h = 1."""
+    hp[:] = 1.0
+    hpr[:] = False
+    hpi[:] = 1.0
+    hp3[:] = 1.0
     for k in range(8):
         for j in range(nq):
             if not unequal:
@@ -997,7 +1005,6 @@ def _lane_softenings(nq, tp, h0, hinv0, h3inv0, unequal, hpair_t, hraise_t, hinv
             elif k < 6:
                 i = tp[j]
                 hp[k, j], hpr[k, j], hpi[k, j], hp3[k, j] = hpair_t[i, k], hraise_t[i, k], hinv_t[i, k], h3inv_t[i, k]
-    return hp, hpr, hpi, hp3
 
 
 def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True, ewald=False,
@@ -1059,20 +1066,23 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
         for b in numba.prange((m + PACKET - 1) // PACKET):
             q0 = b * PACKET
             nq = min(PACKET, m - q0)
-            px = np.empty(PACKET)
-            py = np.empty(PACKET)
-            pz = np.empty(PACKET)
+            px = numba.carray(_lanes_f64(), PACKET)
+            py = numba.carray(_lanes_f64(), PACKET)
+            pz = numba.carray(_lanes_f64(), PACKET)
             soft = np.empty(PACKET)
-            aold = np.empty(PACKET)
+            aold = numba.carray(_lanes_f64(), PACKET)
             h0 = np.empty(PACKET)  # a target's softening of all interactions without UNEQUALSOFTENINGS
             hinv0 = np.empty(PACKET)
             h3inv0 = np.empty(PACKET)
             tp = np.empty(PACKET, np.int64)
-            ax = np.zeros(PACKET)
-            ay = np.zeros(PACKET)
-            az = np.zeros(PACKET)
+            ax = numba.carray(_lanes_f64(), PACKET)
+            ay = numba.carray(_lanes_f64(), PACKET)
+            az = numba.carray(_lanes_f64(), PACKET)
+            nint = numba.carray(_lanes_i64(), PACKET)
+            for j in range(PACKET):  # (a slice assignment here made the walk 1.4x slower, measured)
+                ax[j] = ay[j] = az[j] = 0.0
+                nint[j] = 0
             pt_ = np.zeros(PACKET)
-            nint = np.zeros(PACKET, np.int64)
             failed = np.zeros(PACKET, np.bool_)
             for j in range(nq):
                 q = q0 + j
@@ -1088,8 +1098,12 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
             if vector:
                 for j in range(nq, PACKET):  # the vector loops also compute the unused lanes
                     px[j] = py[j] = pz[j] = aold[j] = 0.0
-                hp, hpr, hpi, hp3 = _lane_softenings(nq, tp, h0, hinv0, h3inv0, unequal, hpair_t, hraise_t,
-                                                    hinv_t, h3inv_t)
+                hp = numba.carray(_lane_rows_f64(), (8, PACKET))
+                hpr = numba.carray(_lane_rows_bool(), (8, PACKET))
+                hpi = numba.carray(_lane_rows_f64(), (8, PACKET))
+                hp3 = numba.carray(_lane_rows_f64(), (8, PACKET))
+                _lane_softenings(nq, tp, h0, hinv0, h3inv0, unequal, hpair_t, hraise_t, hinv_t, h3inv_t,
+                                 hp, hpr, hpi, hp3)
             stack_node = np.empty(PACKET_STACK, np.int64)
             stack_mask = np.empty(PACKET_STACK, np.uint64)
             sp = 0
