@@ -919,7 +919,6 @@ PACKET_STACK = 1024  # nested subsets of a packet (far beyond any tree's depth)
 _lanes_f64 = stack_array_maker(np.float64, PACKET)
 _lanes_i64 = stack_array_maker(np.int64, PACKET)
 _lane_rows_f64 = stack_array_maker(np.float64, 8 * PACKET)
-_lane_rows_bool = stack_array_maker(np.bool_, 8 * PACKET)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -986,16 +985,17 @@ def _softened_lanes(lanes, sx, sy, sz, mass, px, py, pz, hinv_row, h3inv_row, ax
 
 
 @numba.njit(cache=True, nogil=True)
-def _lane_softenings(nq, tp, h0, hinv0, h3inv0, unequal, hpair_t, hraise_t, hinv_t, h3inv_t, hp, hpr, hpi,
+def _lane_softenings(nq, tp, h0, hinv0, h3inv0, unequal, hpair_t, hraise_t, hinv_t, h3inv_t, hp, hr2, hpi,
                      hp3):
-    """Fill the (8, PACKET) arrays `hp`, `hpr`, `hpi`, `hp3` for the vector loops of a packet of
+    """Fill the (8, PACKET) arrays `hp`, `hr2`, `hpi`, `hp3` for the vector loops of a packet of
     `nq` targets of types `tp`: row k, lane j holds the softening h of lane j against a partner
-    of softening type k, whether it is raised above the target's own, 1/h and 1/h³
-    (UNEQUALSOFTENINGS: `_softening_tables`' values); without UNEQUALSOFTENINGS every row holds
-    the target's own (`h0`, `hinv0`, `h3inv0`).  Row 7 (a node without a softening type, always
-    opened) and the unused lanes hold h = 1."""
+    of softening type k, h² where h is raised above the target's own softening (else 0: no
+    separation is below it), 1/h and 1/h³ (UNEQUALSOFTENINGS: `_softening_tables`' values);
+    without UNEQUALSOFTENINGS every row holds the target's own (`h0`, `hinv0`, `h3inv0`).  Row 7
+    (a node without a softening type: the lane-by-lane walk takes it) and the unused lanes hold
+    h = 1."""
     hp[:] = 1.0
-    hpr[:] = False
+    hr2[:] = 0.0
     hpi[:] = 1.0
     hp3[:] = 1.0
     for k in range(8):
@@ -1004,7 +1004,9 @@ def _lane_softenings(nq, tp, h0, hinv0, h3inv0, unequal, hpair_t, hraise_t, hinv
                 hp[k, j], hpi[k, j], hp3[k, j] = h0[j], hinv0[j], h3inv0[j]
             elif k < 6:
                 i = tp[j]
-                hp[k, j], hpr[k, j], hpi[k, j], hp3[k, j] = hpair_t[i, k], hraise_t[i, k], hinv_t[i, k], h3inv_t[i, k]
+                hp[k, j], hpi[k, j], hp3[k, j] = hpair_t[i, k], hinv_t[i, k], h3inv_t[i, k]
+                if hraise_t[i, k]:
+                    hr2[k, j] = hpair_t[i, k] * hpair_t[i, k]
 
 
 def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pseudo=True, ewald=False,
@@ -1099,11 +1101,11 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                 for j in range(nq, PACKET):  # the vector loops also compute the unused lanes
                     px[j] = py[j] = pz[j] = aold[j] = 0.0
                 hp = numba.carray(_lane_rows_f64(), (8, PACKET))
-                hpr = numba.carray(_lane_rows_bool(), (8, PACKET))
+                hr2 = numba.carray(_lane_rows_f64(), (8, PACKET))
                 hpi = numba.carray(_lane_rows_f64(), (8, PACKET))
                 hp3 = numba.carray(_lane_rows_f64(), (8, PACKET))
                 _lane_softenings(nq, tp, h0, hinv0, h3inv0, unequal, hpair_t, hraise_t, hinv_t, h3inv_t,
-                                 hp, hpr, hpi, hp3)
+                                 hp, hr2, hpi, hp3)
             stack_node = np.empty(PACKET_STACK, np.int64)
             stack_mask = np.empty(PACKET_STACK, np.uint64)
             sp = 0
@@ -1201,10 +1203,9 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                         no = nbi[t, NB_SIBLING]
                         continue
                 openers = np.uint64(0)
-                if vector:  # every lane of the span at once, unused ones discarded
-                    mst = (bf >> 2) & 7 if unequal else 0
+                mst = (bf >> 2) & 7 if unequal else 0
+                if vector and mst != 7:  # every lane of the span at once, unused ones discarded
                     raise_opens = ((bf >> 5) & 1) != 0
-                    unsoftened = unequal and mst == 7
                     mlen2 = _open_rel(nb, t)
                     len2 = _open_bh(nb, t)
                     lim = 0.60 * nb[t, LEN]
@@ -1213,7 +1214,6 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                     cz = nb[t, C2]
                     lo, hi = _lane_span(mask)
                     near = np.uint64(0)
-                    fails = np.uint64(0)
                     for j in range(lo, hi):
                         live = ((mask >> np.uint64(j)) & np.uint64(1)) != 0
                         dx = _nearest(sx - px[j], periodic, boxsize, boxhalf)
@@ -1226,9 +1226,8 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                         else:
                             op = len2 > r2 * theta * theta
                         h = hp[mst, j]
-                        fail = (~op) & unsoftened
                         if unequal:
-                            op = op | unsoftened | (hpr[mst, j] & (r2 < h * h) & raise_opens)
+                            op = op | ((r2 < hr2[mst, j]) & raise_opens)
                         use = live & (~op)
                         if mode == 1:
                             use = use & ((bf & 1) == 0)
@@ -1241,15 +1240,10 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                         nint[j] += np.int64(use)
                         near |= np.uint64(use & ~far) << np.uint64(j)
                         openers |= np.uint64(live & op) << np.uint64(j)
-                        fails |= np.uint64(live & fail) << np.uint64(j)
                     _softened_lanes(near, sx, sy, sz, mass, px, py, pz, hpi[mst], hp3[mst], ax, ay, az,
                                     periodic, boxsize, boxhalf)
-                    if fails and mass > 0:
-                        while fails:
-                            failed[lowest_bit(fails)] = True  # their walks end here (endrun follows)
-                            fails &= fails - np.uint64(1)
                     mm = np.uint64(0)
-                else:
+                else:  # (and a node without softening type: opened, or the walk fails there)
                     mm = mask
                 while mm:
                     j = lowest_bit(mm)
