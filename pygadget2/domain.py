@@ -719,9 +719,9 @@ def _swap(run, domain, keys, dest, partner, sphflag, send_count, recv_count):
     in_p = run.comm.sendrecv_records(out_p, partner, p_dtype)
     out_p = None
     n_in = in_p.shape[0]
-    order = receive_order(kept.shape[0], n_gas, n_in, sphflag)
     new_keys = np.concatenate((keys[kept], peano.peano_keys(np.ascontiguousarray(in_p["pos"]), domain.corner,
                                                              domain.fac)))
+    new_dest = np.concatenate((dest[kept], np.full(n_in, run.comm.rank, np.int64)))
     if sphflag:
         s_dtype = SphParticles.empty(1, cfg.FLOAT_DTYPE).record_dtype()
         in_s = run.comm.sendrecv_records(SphP.pack(sent, s_dtype), partner, s_dtype)
@@ -729,7 +729,9 @@ def _swap(run, domain, keys, dest, partner, sphflag, send_count, recv_count):
         in_s = None
     P.keep_and_append(kept, in_p)  # in place, field by field (GADGET-2 moves the particles in place too)
     in_p = None
-    P.reorder(order)
-    new_keys = new_keys[order]
-    new_dest = np.concatenate((dest[kept], np.full(n_in, run.comm.rank, np.int64)))[order]
+    if sphflag:  # (without gas the received rows stay where they were appended)
+        order = receive_order(kept.shape[0], n_gas, n_in, sphflag)
+        P.reorder(order)
+        new_keys = new_keys[order]
+        new_dest = new_dest[order]
     return new_keys, new_dest
