@@ -974,14 +974,22 @@ def _softened_lanes(lanes, sx, sy, sz, mass, px, py, pz, hinv_row, h3inv_row, ax
     while lanes:
         j = lowest_bit(lanes)
         lanes &= lanes - np.uint64(1)
-        dx = _nearest(sx - px[j], periodic, boxsize, boxhalf)
-        dy = _nearest(sy - py[j], periodic, boxsize, boxhalf)
-        dz = _nearest(sz - pz[j], periodic, boxsize, boxhalf)
-        r = np.sqrt(dx * dx + dy * dy + dz * dz)
+        _, dx, dy, dz, r2 = _lane_separation(np.uint64(0), j, sx, sy, sz, px, py, pz, periodic, boxsize, boxhalf)
+        r = np.sqrt(r2)
         fac = mass * h3inv_row[j] * spline_force_factor(r * hinv_row[j])
         ax[j] += dx * fac
         ay[j] += dy * fac
         az[j] += dz * fac
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _lane_separation(mask, j, sx, sy, sz, px, py, pz, periodic, boxsize, boxhalf):
+    """Whether lane j is in `mask`, and its separation (dx, dy, dz, r2) from (sx, sy, sz)."""
+    live = ((mask >> np.uint64(j)) & np.uint64(1)) != 0
+    dx = _nearest(sx - px[j], periodic, boxsize, boxhalf)
+    dy = _nearest(sy - py[j], periodic, boxsize, boxhalf)
+    dz = _nearest(sz - pz[j], periodic, boxsize, boxhalf)
+    return live, dx, dy, dz, dx * dx + dy * dy + dz * dz
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1136,11 +1144,7 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                         lo, hi = _lane_span(mask)
                         near = np.uint64(0)
                         for j in range(lo, hi):
-                            live = ((mask >> np.uint64(j)) & np.uint64(1)) != 0
-                            dx = _nearest(sx - px[j], periodic, boxsize, boxhalf)
-                            dy = _nearest(sy - py[j], periodic, boxsize, boxhalf)
-                            dz = _nearest(sz - pz[j], periodic, boxsize, boxhalf)
-                            r2 = dx * dx + dy * dy + dz * dz
+                            live, dx, dy, dz, r2 = _lane_separation(mask, j, sx, sy, sz, px, py, pz, periodic, boxsize, boxhalf)
                             r = np.sqrt(r2)
                             fac = mass / (r2 * r)
                             far = live & (r >= hp[pt, j])
@@ -1215,11 +1219,7 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                     lo, hi = _lane_span(mask)
                     near = np.uint64(0)
                     for j in range(lo, hi):
-                        live = ((mask >> np.uint64(j)) & np.uint64(1)) != 0
-                        dx = _nearest(sx - px[j], periodic, boxsize, boxhalf)
-                        dy = _nearest(sy - py[j], periodic, boxsize, boxhalf)
-                        dz = _nearest(sz - pz[j], periodic, boxsize, boxhalf)
-                        r2 = dx * dx + dy * dy + dz * dz
+                        live, dx, dy, dz, r2 = _lane_separation(mask, j, sx, sy, sz, px, py, pz, periodic, boxsize, boxhalf)
                         if relative:
                             op = (mlen2 > r2 * r2 * aold[j]) | ((abs(cx - px[j]) < lim) & (abs(cy - py[j]) < lim)
                                                                 & (abs(cz - pz[j]) < lim))
