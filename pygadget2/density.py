@@ -16,6 +16,11 @@ At several ranks a target whose search reached another rank's pseudo-particle is
 there through :func:`pygadget2.comm.export_rounds` (bunches of BunchSizeDensity), evaluated
 there without export, and the FLOAT partial sums are added in GADGET-2's order.
 
+The neighbours of a target are taken ngb.CHUNK at a time: those within h are gathered into
+lanes on the stack, their terms computed with no branch (four lanes at a time in AVX2), and
+the terms added in the walk's order, so the sums are GADGET-2's to the bit
+(tests/test_sph_kernels.py compares them with density.c's loop written out in Python).
+
 Arithmetic as GADGET-2's: sums in double, stored as FLOAT; coordinate and velocity
 differences formed in FLOAT; the final operations in FLOAT where GADGET-2's operands are all
 FLOAT (e.g. `1 / (1 + Hsml·DhsmlDensityFactor / (3·ρ))`) and in double where C promotes.
@@ -33,7 +38,7 @@ from .allvars import MAXITER, gamma_of
 from .comm import export_rounds
 from .endrun import EndRun
 from .logs import c_g, c_int32, d09, print_root
-from .ngb import in_box, in_box_periodic, n_packets, nearest, run_packets
+from .ngb import CHUNK, chunk_float, chunk_index, in_box, in_box_periodic, n_packets, run_packets, within
 
 # GADGET-2's spline kernel constants (allvars.h), 3D
 KERNEL_COEFF_1 = 2.546479089470
@@ -74,23 +79,21 @@ def sph_kernel(cfg, boxsize=0.0) -> SphKernel:
 
 
 @numba.njit(cache=True, inline="always")
-def kernel_w_dw(u, hinv3, hinv4, k):
-    """(W, dW/dr) of the cubic spline at u = r/h < 1, GADGET-2's expressions."""
-    if u < 0.5:
-        wk = hinv3 * (k.c1 + k.c2 * (u - 1) * u * u)
-        dwk = hinv4 * u * (k.c3 * u - k.c4)
-    else:
-        wk = hinv3 * k.c5 * (1.0 - u) * (1.0 - u) * (1.0 - u)
-        dwk = hinv4 * k.c6 * (1.0 - u) * (1.0 - u)
-    return wk, dwk
+def kernel_dw(u, hinv4, k):
+    """dW/dr of the cubic spline at u = r/h < 1 (hydra.c's expressions), selected as above."""
+    inner = hinv4 * u * (k.c3 * u - k.c4)
+    outer = hinv4 * k.c6 * (1.0 - u) * (1.0 - u)
+    return inner if u < 0.5 else outer
 
 
 @numba.njit(cache=True, inline="always")
-def kernel_dw(u, hinv4, k):
-    """dW/dr of the cubic spline at u = r/h < 1 (hydra.c's expressions)."""
-    if u < 0.5:
-        return hinv4 * u * (k.c3 * u - k.c4)
-    return hinv4 * k.c6 * (1.0 - u) * (1.0 - u)
+def kernel_w_dw(u, hinv3, hinv4, k):
+    """(W, dW/dr) of the cubic spline at u = r/h < 1, GADGET-2's expressions.  Both halves are
+    computed and one is selected (no branch: the neighbour loops run four lanes at once)."""
+    inner = u < 0.5
+    wk = hinv3 * (k.c1 + k.c2 * (u - 1) * u * u) if inner else hinv3 * k.c5 * (1.0 - u) * (1.0 - u) * (1.0 - u)
+    dwk = kernel_dw(u, hinv4, k)
+    return wk, dwk
 
 
 class DensityTargets(NamedTuple):
@@ -117,6 +120,79 @@ def density_sums(m, ntask, fdt) -> DensitySums:
                        np.zeros((m, 3), fdt), np.zeros((m, max(1, ntask)), np.uint8))
 
 
+
+class DensityLanes(NamedTuple):
+    """A chunk of a target's neighbours on the stack (ngb.CHUNK lanes): index, separation and
+    velocity difference (double), mass, and the terms of the sums."""
+
+    j: np.ndarray
+    dx: np.ndarray
+    dy: np.ndarray
+    dz: np.ndarray
+    dvx: np.ndarray
+    dvy: np.ndarray
+    dvz: np.ndarray
+    mass: np.ndarray
+    rho: np.ndarray
+    ngb: np.ndarray
+    dhsml: np.ndarray
+    div: np.ndarray
+    rot0: np.ndarray
+    rot1: np.ndarray
+    rot2: np.ndarray
+
+
+@numba.njit(cache=True, inline="always")
+def _density_lanes():
+    """DensityLanes on the caller's stack (inlined: the buffers must be the caller's own)."""
+    return DensityLanes(numba.carray(chunk_index(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                        numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                        numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                        numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                        numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                        numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                        numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                        numba.carray(chunk_float(), CHUNK))
+
+
+@numba.njit(cache=True, inline="always")
+def _gather_velocities(live, j, tvel, vel_pred, mass, lane):
+    """The FLOAT velocity differences (in double) and masses of the `live` lanes."""
+    for n in range(live):
+        jn = np.uint64(j[n])
+        lane.dvx[n] = np.float64(tvel[0] - vel_pred[jn, 0])
+        lane.dvy[n] = np.float64(tvel[1] - vel_pred[jn, 1])
+        lane.dvz[n] = np.float64(tvel[2] - vel_pred[jn, 2])
+        lane.mass[n] = np.float64(mass[jn])
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _density_terms(live, hinv, hinv3, hinv4, k, lane):
+    """density_evaluate's term of each of the `live` lanes, in its arithmetic; no branch (the
+    velocity terms of a neighbour at r = 0, which GADGET-2 skips, are +0: the sums, which start
+    at +0 and so never hold -0, are unchanged by them)."""
+    for n in range(live):
+        dx = lane.dx[n]
+        dy = lane.dy[n]
+        dz = lane.dz[n]
+        r = math.sqrt(dx * dx + dy * dy + dz * dz)
+        u = r * hinv
+        wk, dwk = kernel_w_dw(u, hinv3, hinv4, k)
+        mass_j = lane.mass[n]
+        lane.rho[n] = mass_j * wk
+        lane.ngb[n] = k.norm * wk / hinv3
+        lane.dhsml[n] = -mass_j * (k.numdims * hinv * wk + u * dwk)
+        fac = mass_j * dwk / r
+        dvx = lane.dvx[n]
+        dvy = lane.dvy[n]
+        dvz = lane.dvz[n]
+        moving = r > 0
+        lane.div[n] = fac * (dx * dvx + dy * dvy + dz * dvz) if moving else 0.0
+        lane.rot0[n] = fac * (dz * dvy - dy * dvz) if moving else 0.0
+        lane.rot1[n] = fac * (dx * dvz - dz * dvx) if moving else 0.0
+        lane.rot2[n] = fac * (dy * dvx - dx * dvy) if moving else 0.0
+
+
 @functools.lru_cache(maxsize=None)
 def density_kernel(periodic):
     """The compiled density walk for PERIODIC on or off (made on first use, cached on disk)."""
@@ -126,6 +202,57 @@ def density_kernel(periodic):
 def _make_density_kernel(periodic):
     """`periodic` is a compile-time constant of the closure (it captures nothing else, so that
     numba's disk cache finds the kernel again in the next process)."""
+
+    @numba.njit(cache=True, error_model="numpy")
+    def packet_sums(b, targets, tree, vel_pred, mass, k, ngb_out, rho_out, div_out, dhsml_out, rot_out,
+                    export_flags):
+        """density_evaluate for packet b of the targets.  Each target's neighbours are taken
+        CHUNK at a time: those within h are gathered into lanes on this function's stack
+        (`ngb.within`, `_gather_velocities`; a plain function, not the prange body, where numba
+        drops stores through a tuple's arrays), their terms computed four lanes at a time
+        (`_density_terms`), and the terms summed in the walk's order."""
+        tpos = targets.pos
+        if periodic:
+            q0, m, lists, counts = in_box_periodic(tree, tpos, targets.hsml, b, export_flags)
+        else:
+            q0, m, lists, counts = in_box(tree, tpos, targets.hsml, b, export_flags)
+        lane = _density_lanes()
+        for i in range(m):
+            q = q0 + i
+            h = np.float64(targets.hsml[q])
+            hinv = 1.0 / h
+            if k.twodims:
+                hinv3 = hinv * hinv / k.box_z
+            else:
+                hinv3 = hinv * hinv * hinv
+            hinv4 = hinv3 * hinv
+            rho = 0.0
+            divv = 0.0
+            rot0 = 0.0
+            rot1 = 0.0
+            rot2 = 0.0
+            weighted_numngb = 0.0
+            dhsmlrho = 0.0
+            for n0 in range(0, counts[i], CHUNK):
+                live = within(lists[i, n0:min(counts[i], n0 + CHUNK)], tpos[q], h * h, tree.hsml, False, tree,
+                              periodic, lane)
+                _gather_velocities(live, lane.j, targets.vel[q], vel_pred, mass, lane)
+                _density_terms(live, hinv, hinv3, hinv4, k, lane)
+                for n in range(live):  # in the walk's order
+                    rho += lane.rho[n]
+                    weighted_numngb += lane.ngb[n]
+                    dhsmlrho += lane.dhsml[n]
+                    divv -= lane.div[n]
+                    rot0 += lane.rot0[n]
+                    rot1 += lane.rot1[n]
+                    rot2 += lane.rot2[n]
+            ngb_out[q] = weighted_numngb
+            rho_out[q] = rho
+            div_out[q] = divv
+            dhsml_out[q] = dhsmlrho
+            rot_out[q, 0] = rot0
+            rot_out[q, 1] = rot1
+            rot_out[q, 2] = rot2
 
     @numba.njit(cache=True, parallel=True)
     def kernel(targets, tree, vel_pred, mass, k, out):
@@ -142,69 +269,9 @@ def _make_density_kernel(periodic):
         dhsml_out = out.dhsml
         rot_out = out.rot
         export_flags = out.export_flags
-        tpos = targets.pos
-        for b in numba.prange(n_packets(tpos.shape[0])):
-            if periodic:
-                q0, m, lists, counts = in_box_periodic(tree, tpos, targets.hsml, b, export_flags)
-            else:
-                q0, m, lists, counts = in_box(tree, tpos, targets.hsml, b, export_flags)
-            for i in range(m):
-                q = q0 + i
-                px = tpos[q, 0]
-                py = tpos[q, 1]
-                pz = tpos[q, 2]
-                vx = targets.vel[q, 0]
-                vy = targets.vel[q, 1]
-                vz = targets.vel[q, 2]
-                h = np.float64(targets.hsml[q])
-                h2 = h * h
-                hinv = 1.0 / h
-                if k.twodims:
-                    hinv3 = hinv * hinv / k.box_z
-                else:
-                    hinv3 = hinv * hinv * hinv
-                hinv4 = hinv3 * hinv
-                rho = 0.0
-                divv = 0.0
-                rot0 = 0.0
-                rot1 = 0.0
-                rot2 = 0.0
-                weighted_numngb = 0.0
-                dhsmlrho = 0.0
-                for n in range(counts[i]):
-                    j = lists[i, n]
-                    dx = np.float64(px - tree.pos[j, 0])
-                    dy = np.float64(py - tree.pos[j, 1])
-                    dz = np.float64(pz - tree.pos[j, 2])
-                    if periodic:  # density.c's two ifs give the same image as `nearest`
-                        dx = nearest(dx, tree.box[0], tree.boxhalf[0])
-                        dy = nearest(dy, tree.box[1], tree.boxhalf[1])
-                        dz = nearest(dz, tree.box[2], tree.boxhalf[2])
-                    r2 = dx * dx + dy * dy + dz * dz
-                    if r2 < h2:
-                        r = math.sqrt(r2)
-                        u = r * hinv
-                        wk, dwk = kernel_w_dw(u, hinv3, hinv4, k)
-                        mass_j = np.float64(mass[j])
-                        rho += mass_j * wk
-                        weighted_numngb += k.norm * wk / hinv3
-                        dhsmlrho += -mass_j * (k.numdims * hinv * wk + u * dwk)
-                        if r > 0:
-                            fac = mass_j * dwk / r
-                            dvx = np.float64(vx - vel_pred[j, 0])
-                            dvy = np.float64(vy - vel_pred[j, 1])
-                            dvz = np.float64(vz - vel_pred[j, 2])
-                            divv -= fac * (dx * dvx + dy * dvy + dz * dvz)
-                            rot0 += fac * (dz * dvy - dy * dvz)
-                            rot1 += fac * (dx * dvz - dz * dvx)
-                            rot2 += fac * (dy * dvx - dx * dvy)
-                ngb_out[q] = weighted_numngb
-                rho_out[q] = rho
-                div_out[q] = divv
-                dhsml_out[q] = dhsmlrho
-                rot_out[q, 0] = rot0
-                rot_out[q, 1] = rot1
-                rot_out[q, 2] = rot2
+        for b in numba.prange(n_packets(targets.pos.shape[0])):
+            packet_sums(b, targets, tree, vel_pred, mass, k, ngb_out, rho_out, div_out, dhsml_out, rot_out,
+                        export_flags)
 
     return kernel
 

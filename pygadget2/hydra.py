@@ -17,6 +17,11 @@ At several ranks the targets whose search reached another rank are exported thro
 :func:`pygadget2.comm.export_rounds` (bunches of BunchSizeHydro); the FLOAT partial forces and
 entropy rates are added in GADGET-2's order, MaxSignalVel is the maximum.
 
+The pairs of a target are taken ngb.CHUNK at a time, as in the density loop: gathered into
+lanes, their terms computed with no branch (the viscosity and its limiter for every lane,
+selected where GADGET-2 computes them), and added in the walk's order
+(tests/test_sph_kernels.py compares them with hydra.c's loop written out in Python).
+
 Arithmetic as GADGET-2's (`FLOAT` locals for the target's data, sums in double): e.g.
 `P/(ρ·ρ)·f` in FLOAT, ρ_i + ρ_j and F_i + F_j in FLOAT, differences of positions and
 velocities in FLOAT.
@@ -33,7 +38,7 @@ import numpy as np
 from .allvars import gamma_of
 from .comm import export_rounds
 from .density import LoopTimes, kernel_dw, sph_kernel, sph_tree
-from .ngb import n_packets, nearest, pairs, pairs_periodic, run_packets
+from .ngb import CHUNK, chunk_float, chunk_index, n_packets, pairs, pairs_periodic, run_packets, within
 
 
 class HydroConfig(NamedTuple):
@@ -145,6 +150,120 @@ def local_f1(targets, s, c, out):
         out[k] = d / (d + np.float64(s.curl_vel[i]) + 0.0001 * cs / np.float64(s.hsml[i]) / c.fac_mu)
 
 
+
+class HydroLanes(NamedTuple):
+    """A chunk of a target's neighbours on the stack (ngb.CHUNK lanes): index, separation and
+    velocity difference (double), the pair's FLOAT sums ρ_i + ρ_j, F_i + F_j, m_i + m_j (in
+    double), the pair's step max(Δt_i, Δt_j)·Timebase_interval, the neighbour's HydroNeighbours
+    values, and the terms of the sums."""
+
+    j: np.ndarray
+    dx: np.ndarray
+    dy: np.ndarray
+    dz: np.ndarray
+    dvx: np.ndarray
+    dvy: np.ndarray
+    dvz: np.ndarray
+    rho_sum: np.ndarray
+    f_sum: np.ndarray
+    mass_sum: np.ndarray
+    dt: np.ndarray
+    h2: np.ndarray
+    hinv: np.ndarray
+    hinv4: np.ndarray
+    soundspeed: np.ndarray
+    mass: np.ndarray
+    pressure_term: np.ndarray
+    ax: np.ndarray
+    ay: np.ndarray
+    az: np.ndarray
+    dt_entropy: np.ndarray
+    vsig: np.ndarray
+
+
+@numba.njit(cache=True, inline="always")
+def _hydro_lanes():
+    """HydroLanes on the caller's stack (inlined: the buffers must be the caller's own)."""
+    return HydroLanes(numba.carray(chunk_index(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK))
+
+
+@numba.njit(cache=True, inline="always")
+def _gather_neighbours(live, targets, q, p, s, nb, c, lane):
+    """What the terms of target q read of each of the `live` neighbours, in GADGET-2's FLOAT
+    or double arithmetic (a difference or sum of two FLOATs is formed in FLOAT).  The pair's
+    step: max(Δt_i, Δt_j)·interval = max(Δt_i·interval, Δt_j·interval) for interval > 0."""
+    vx = targets.vel[q, 0]
+    vy = targets.vel[q, 1]
+    vz = targets.vel[q, 2]
+    rho = targets.density[q]
+    f1 = targets.f1[q]
+    mass = targets.mass[q]
+    timestep = targets.timestep[q]
+    for n in range(live):
+        j = np.uint64(lane.j[n])
+        lane.dvx[n] = np.float64(vx - s.vel_pred[j, 0])
+        lane.dvy[n] = np.float64(vy - s.vel_pred[j, 1])
+        lane.dvz[n] = np.float64(vz - s.vel_pred[j, 2])
+        lane.rho_sum[n] = np.float64(rho + s.density[j])
+        lane.f_sum[n] = np.float64(f1 + nb.f2[j])
+        lane.mass_sum[n] = np.float64(mass + p.mass[j])
+        lane.dt[n] = max(timestep, nb.timestep[j]) * c.interval if c.limiter else 0.0
+        lane.h2[n] = nb.h2[j]
+        lane.hinv[n] = nb.hinv[j]
+        lane.hinv4[n] = nb.hinv4[j]
+        lane.soundspeed[n] = nb.soundspeed[j]
+        lane.mass[n] = nb.mass[j]
+        lane.pressure_term[n] = nb.pressure_term[j]
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _hydro_terms(live, h_i2, hinv_i, hinv4_i, soundspeed_i, p_over_rho2_i, k, c, lane):
+    """hydro_evaluate's terms of each of the `live` lanes (r > 0, within h_i or h_j), in its
+    arithmetic, with no branch: what GADGET-2 computes only for approaching pairs (vdotr2 < 0)
+    or under the limiter's conditions is computed for every lane and selected.  lane.vsig is
+    the pair's candidate for MaxSignalVel: c_i + c_j, or v_sig where that is larger."""
+    for n in range(live):
+        dx = lane.dx[n]
+        dy = lane.dy[n]
+        dz = lane.dz[n]
+        r2 = dx * dx + dy * dy + dz * dz
+        r = math.sqrt(r2)
+        vdotr = dx * lane.dvx[n] + dy * lane.dvy[n] + dz * lane.dvz[n]
+        vdotr2 = vdotr + c.hubble_a2 * r2 if c.comoving else vdotr
+        dwk_i = kernel_dw(r * hinv_i, hinv4_i, k) if r2 < h_i2 else 0.0
+        dwk_j = kernel_dw(r * lane.hinv[n], lane.hinv4[n], k) if r2 < lane.h2[n] else 0.0
+        signal = soundspeed_i + lane.soundspeed[n]
+        approaching = vdotr2 < 0
+        mu_ij = c.fac_mu * vdotr2 / r  # negative where approaching
+        vsig = signal - 3 * mu_ij
+        lane.vsig[n] = vsig if approaching & (vsig > signal) else signal
+        rho_ij = 0.5 * lane.rho_sum[n]
+        visc = 0.25 * c.art_bulk_visc * vsig * (-mu_ij) / rho_ij * lane.f_sum[n]
+        if c.limiter:  # the viscous acceleration must not reverse the approach in one step
+            dt = lane.dt[n]
+            limit = 0.5 * c.fac_vsic_fix * vdotr2 / (0.5 * lane.mass_sum[n] * (dwk_i + dwk_j) * r * dt)
+            if (dt > 0) & ((dwk_i + dwk_j) < 0) & (not visc < limit):
+                visc = limit
+        visc = visc if approaching else 0.0
+        mass_j = lane.mass[n]
+        hfc_visc = 0.5 * mass_j * visc * (dwk_i + dwk_j) / r
+        hfc = hfc_visc + mass_j * (p_over_rho2_i * dwk_i + lane.pressure_term[n] * dwk_j) / r
+        lane.ax[n] = hfc * dx
+        lane.ay[n] = hfc * dy
+        lane.az[n] = hfc * dz
+        lane.dt_entropy[n] = 0.5 * hfc_visc * vdotr2
+
+
 @functools.lru_cache(maxsize=None)
 def hydro_kernel(periodic):
     """The compiled hydro walk for PERIODIC on or off (made on first use, cached on disk)."""
@@ -153,6 +272,52 @@ def hydro_kernel(periodic):
 
 def _make_hydro_kernel(periodic):
     """`periodic` is a compile-time constant of the closure (it captures nothing else)."""
+
+    @numba.njit(cache=True, error_model="numpy")
+    def packet_sums(b, targets, tree, p, s, nb, k, c, acc_out, dt_entropy_out, max_signal_vel_out, export_flags):
+        """hydro_evaluate for packet b of the targets.  Each target's neighbours are taken
+        CHUNK at a time: those within max(h_i, h_j) are gathered into lanes on this function's
+        stack (`ngb.within`, `_gather_neighbours`; a plain function, not the prange body, where
+        numba drops stores through a tuple's arrays), their terms computed four lanes at a
+        time (`_hydro_terms`), and the terms summed in the walk's order."""
+        tpos = targets.pos
+        if periodic:
+            q0, m, lists, counts = pairs_periodic(tree, tpos, targets.hsml, b, export_flags)
+        else:
+            q0, m, lists, counts = pairs(tree, tpos, targets.hsml, b, export_flags)
+        lane = _hydro_lanes()
+        for i in range(m):
+            q = q0 + i
+            h_i = targets.hsml[q]
+            rho = targets.density[q]
+            pressure = targets.pressure[q]
+            soundspeed_i = math.sqrt(c.gamma * np.float64(pressure) / np.float64(rho))
+            p_over_rho2_i = np.float64(pressure / (rho * rho) * targets.dhsml[q])
+            h_i2 = np.float64(h_i * h_i)
+            hinv_i = 1.0 / np.float64(h_i)
+            hinv4_i = _hinv4(hinv_i, k)
+            ax = 0.0
+            ay = 0.0
+            az = 0.0
+            dt_entropy = 0.0
+            max_signal_vel = 0.0
+            for n0 in range(0, counts[i], CHUNK):
+                live = within(lists[i, n0:min(counts[i], n0 + CHUNK)], tpos[q], h_i2, nb.h2, True, tree,
+                              periodic, lane)
+                _gather_neighbours(live, targets, q, p, s, nb, c, lane)
+                _hydro_terms(live, h_i2, hinv_i, hinv4_i, soundspeed_i, p_over_rho2_i, k, c, lane)
+                for n in range(live):  # in the walk's order
+                    ax -= lane.ax[n]
+                    ay -= lane.ay[n]
+                    az -= lane.az[n]
+                    dt_entropy += lane.dt_entropy[n]
+                    if lane.vsig[n] > max_signal_vel:
+                        max_signal_vel = lane.vsig[n]
+            acc_out[q, 0] = ax
+            acc_out[q, 1] = ay
+            acc_out[q, 2] = az
+            dt_entropy_out[q] = dt_entropy
+            max_signal_vel_out[q] = max_signal_vel
 
     @numba.njit(cache=True, parallel=True)
     def kernel(targets, tree, p, s, nb, k, c, out):
@@ -163,97 +328,8 @@ def _make_hydro_kernel(periodic):
         dt_entropy_out = out.dt_entropy
         max_signal_vel_out = out.max_signal_vel
         export_flags = out.export_flags
-        tpos = targets.pos
-        for b in numba.prange(n_packets(tpos.shape[0])):
-            if periodic:
-                q0, m, lists, counts = pairs_periodic(tree, tpos, targets.hsml, b, export_flags)
-            else:
-                q0, m, lists, counts = pairs(tree, tpos, targets.hsml, b, export_flags)
-            for i in range(m):
-                q = q0 + i
-                px = targets.pos[q, 0]
-                py = targets.pos[q, 1]
-                pz = targets.pos[q, 2]
-                vx = targets.vel[q, 0]
-                vy = targets.vel[q, 1]
-                vz = targets.vel[q, 2]
-                h_i = targets.hsml[q]
-                mass = targets.mass[q]
-                rho = targets.density[q]
-                pressure = targets.pressure[q]
-                f1 = targets.f1[q]
-                timestep = targets.timestep[q]
-                soundspeed_i = math.sqrt(c.gamma * np.float64(pressure) / np.float64(rho))
-                p_over_rho2_i = np.float64(pressure / (rho * rho) * targets.dhsml[q])
-                h_i2 = np.float64(h_i * h_i)
-                hinv_i = 1.0 / np.float64(h_i)
-                hinv4_i = _hinv4(hinv_i, k)
-                ax = 0.0
-                ay = 0.0
-                az = 0.0
-                dt_entropy = 0.0
-                max_signal_vel = 0.0
-                box, half = tree.box, tree.boxhalf
-                for n in range(counts[i]):
-                    j = np.uint64(lists[i, n])  # unsigned: no negative-index fix-up at each load (4% of the loop)
-                    dx = np.float64(px - tree.pos[j, 0])
-                    dy = np.float64(py - tree.pos[j, 1])
-                    dz = np.float64(pz - tree.pos[j, 2])
-                    if periodic:
-                        dx = nearest(dx, box[0], half[0])
-                        dy = nearest(dy, box[1], half[1])
-                        dz = nearest(dz, box[2], half[2])
-                    r2 = dx * dx + dy * dy + dz * dz
-                    h_j2 = nb.h2[j]
-                    if not (r2 < h_i2 or r2 < h_j2):
-                        continue
-                    r = math.sqrt(r2)
-                    if not r > 0:
-                        continue
-                    soundspeed_j = nb.soundspeed[j]
-                    dvx = np.float64(vx - s.vel_pred[j, 0])
-                    dvy = np.float64(vy - s.vel_pred[j, 1])
-                    dvz = np.float64(vz - s.vel_pred[j, 2])
-                    vdotr = dx * dvx + dy * dvy + dz * dvz
-                    if c.comoving:
-                        vdotr2 = vdotr + c.hubble_a2 * r2
-                    else:
-                        vdotr2 = vdotr
-                    dwk_i = 0.0
-                    if r2 < h_i2:
-                        dwk_i = kernel_dw(r * hinv_i, hinv4_i, k)
-                    dwk_j = 0.0
-                    if r2 < h_j2:
-                        dwk_j = kernel_dw(r * nb.hinv[j], nb.hinv4[j], k)
-                    if soundspeed_i + soundspeed_j > max_signal_vel:
-                        max_signal_vel = soundspeed_i + soundspeed_j
-                    visc = 0.0
-                    if vdotr2 < 0:  # artificial viscosity
-                        mu_ij = c.fac_mu * vdotr2 / r  # negative
-                        vsig = soundspeed_i + soundspeed_j - 3 * mu_ij
-                        if vsig > max_signal_vel:
-                            max_signal_vel = vsig
-                        rho_ij = 0.5 * np.float64(rho + s.density[j])
-                        visc = 0.25 * c.art_bulk_visc * vsig * (-mu_ij) / rho_ij * np.float64(f1 + nb.f2[j])
-                        if c.limiter:  # the viscous acceleration must not reverse the approach in one step
-                            dt = max(timestep, nb.timestep[j]) * c.interval
-                            if dt > 0 and (dwk_i + dwk_j) < 0:
-                                limit = (0.5 * c.fac_vsic_fix * vdotr2
-                                         / (0.5 * np.float64(mass + p.mass[j]) * (dwk_i + dwk_j) * r * dt))
-                                if not visc < limit:
-                                    visc = limit
-                    mass_j = nb.mass[j]
-                    hfc_visc = 0.5 * mass_j * visc * (dwk_i + dwk_j) / r
-                    hfc = hfc_visc + mass_j * (p_over_rho2_i * dwk_i + nb.pressure_term[j] * dwk_j) / r
-                    ax -= hfc * dx
-                    ay -= hfc * dy
-                    az -= hfc * dz
-                    dt_entropy += 0.5 * hfc_visc * vdotr2
-                acc_out[q, 0] = ax
-                acc_out[q, 1] = ay
-                acc_out[q, 2] = az
-                dt_entropy_out[q] = dt_entropy
-                max_signal_vel_out[q] = max_signal_vel
+        for b in numba.prange(n_packets(targets.pos.shape[0])):
+            packet_sums(b, targets, tree, p, s, nb, k, c, acc_out, dt_entropy_out, max_signal_vel_out, export_flags)
 
     return kernel
 

@@ -19,6 +19,10 @@ needed: there is no MAX_NGB limit.  (Only a search whose cube holds more than MA
 gas particles would have its candidates reordered by GADGET-2's `ngb_clear_buf`; that is not
 reproduced.)
 
+The tests of a node or particle for the PACKET targets are written per lane into bytes on the
+stack and packed into the mask by one instruction (`stackbuf.movemask32`); a particle is then
+stored in the lists of the set bits only.
+
 Arithmetic as in GADGET-2: the search cube `center ± hsml` (and `± (hsml + hdiff)`) is formed
 in FLOAT, the node extent `center ± 0.5·len` in double (compared in FLOAT after rounding it
 outwards, which gives the same answers: `node_extent`); periodic distances are mapped to the
@@ -31,6 +35,7 @@ import numba
 import numpy as np
 
 from .forcetree import C0, C1, C2, FATHER, LEN, NEXTNODE, SIBLING, lowest_bit
+from .stackbuf import movemask32, stack_array_like_maker, stack_array_maker
 
 
 class NgbTree(NamedTuple):
@@ -99,7 +104,9 @@ def nearest(d, box, half):
     return d
 
 
-PACKET = 32  # targets that walk together (the bits of a uint32 mask)
+PACKET = 32  # targets that walk together (the bits of a uint32 mask: movemask32 packs 32 lanes)
+_lane_float = stack_array_like_maker(PACKET)  # lanes of the targets' FLOAT
+_lane_byte = stack_array_maker(np.uint8, PACKET)
 
 
 def run_packets(kernel, *args):
@@ -128,10 +135,18 @@ def _make_packet_walk(periodic, pairs):
         is never rebound here: numba would count references at every stored particle.)"""
         npart = t.npart
         first_pseudo = npart + t.max_nodes
-        cx = np.empty(PACKET, tpos.dtype)
-        cy = np.empty(PACKET, tpos.dtype)
-        cz = np.empty(PACKET, tpos.dtype)
-        h = np.empty(PACKET, tpos.dtype)
+        cx = numba.carray(_lane_float(tpos), PACKET)
+        cy = numba.carray(_lane_float(tpos), PACKET)
+        cz = numba.carray(_lane_float(tpos), PACKET)
+        h = numba.carray(_lane_float(tpos), PACKET)
+        smin0 = numba.carray(_lane_float(tpos), PACKET)
+        smin1 = numba.carray(_lane_float(tpos), PACKET)
+        smin2 = numba.carray(_lane_float(tpos), PACKET)
+        smax0 = numba.carray(_lane_float(tpos), PACKET)
+        smax1 = numba.carray(_lane_float(tpos), PACKET)
+        smax2 = numba.carray(_lane_float(tpos), PACKET)
+        inside_p = _lane_byte()  # per lane: does the item pass its tests? (packed by movemask32)
+        inside = numba.carray(inside_p, PACKET)
         for i in range(PACKET):
             q = q0 + (i if i < m else 0)  # unused lanes copy the first target; masked out
             cx[i] = tpos[q, 0]
@@ -139,12 +154,13 @@ def _make_packet_walk(periodic, pairs):
             cz[i] = tpos[q, 2]
             h[i] = th[q]
         zero = h[0] - h[0]
-        smin0 = cx - h
-        smin1 = cy - h
-        smin2 = cz - h
-        smax0 = cx + h
-        smax1 = cy + h
-        smax2 = cz + h
+        for i in range(PACKET):
+            smin0[i] = cx[i] - h[i]
+            smin1[i] = cy[i] - h[i]
+            smin2[i] = cz[i] - h[i]
+            smax0[i] = cx[i] + h[i]
+            smax1[i] = cy[i] + h[i]
+            smax2[i] = cz[i] + h[i]
         valid = np.uint32((1 << m) - 1)
         while no >= 0:
             if no < npart:  # a particle
@@ -152,7 +168,6 @@ def _make_packet_walk(periodic, pairs):
                 no = t.nextnode[p]
                 if t.ptype[p] > 0:
                     continue
-                bits = np.uint32(0)
                 x = t.pos[p, 0]
                 y = t.pos[p, 1]
                 z = t.pos[p, 2]
@@ -174,16 +189,19 @@ def _make_packet_walk(periodic, pairs):
                     else:
                         fail = ((x < smin0[i]) | (x > smax0[i]) | (y < smin1[i])
                                 | (y > smax1[i]) | (z < smin2[i]) | (z > smax2[i]))
-                    bits |= np.uint32(1 - np.uint32(fail)) << np.uint32(i)
-                bits &= opened[t.father[p] - npart]
+                    inside[i] = np.uint8(not fail)
+                bits = movemask32(inside_p) & opened[t.father[p] - npart]
                 if bits:
                     if longest == lists.shape[1]:  # `longest` bounds the lists: one may be full
                         longest = _longest(counts)
                         if longest == lists.shape[1]:
                             return p, longest
-                    for i in range(PACKET):  # branch-free: store in every list, count where set
+                    stored = bits
+                    while stored:
+                        i = lowest_bit(stored)
+                        stored &= stored - np.uint32(1)
                         lists[i, counts[i]] = p
-                        counts[i] += (bits >> np.uint32(i)) & np.uint32(1)
+                        counts[i] += 1
                     longest += 1
                 continue
             if no >= first_pseudo:  # another rank's top-level leaf
@@ -206,7 +224,6 @@ def _make_packet_walk(periodic, pairs):
             e4 = t.extent[k, 4]
             e5 = t.extent[k, 5]
             half = 0.5 * t.nf[k, LEN]
-            bits = np.uint32(0)
             for i in range(PACKET):
                 hdiff = zero
                 if pairs:
@@ -224,8 +241,8 @@ def _make_packet_walk(periodic, pairs):
                 else:
                     fail = ((e1 < smin0[i]) | (e0 > smax0[i]) | (e3 < smin1[i])
                             | (e2 > smax1[i]) | (e5 < smin2[i]) | (e4 > smax2[i]))
-                bits |= np.uint32(1 - np.uint32(fail)) << np.uint32(i)
-            bits &= reached
+                inside[i] = np.uint8(not fail)
+            bits = movemask32(inside_p) & reached
             opened[k] = bits
             if bits:
                 no = t.ni[k, NEXTNODE]
@@ -296,3 +313,37 @@ packet_pairs_periodic, pairs_periodic = _make_packet_walk(True, True)
 @numba.njit(cache=True, inline="always")
 def n_packets(n_targets):
     return (n_targets + PACKET - 1) // PACKET
+
+
+CHUNK = 64  # a target's neighbours are taken this many at a time into stack lanes
+chunk_float = stack_array_maker(np.float64, CHUNK)
+chunk_index = stack_array_maker(np.int64, CHUNK)
+
+
+@numba.njit(cache=True, inline="always")
+def within(candidates, tpos, h2, hj2, pairs, tree, periodic, lane):
+    """The candidates of a target at `tpos` (FLOAT (3,)) that its loop takes: r² < h² (`pairs`:
+    also r² < h_j² from `hj2`, and r > 0, as hydro_evaluate), compacted in the walk's order into
+    `lane.j`, with their separations (double, from FLOAT differences as GADGET-2's; the nearest
+    image where `periodic`) in `lane.dx/dy/dz`.  Branch-free: every candidate is stored at the
+    next free slot, which advances only when it is taken.  Returns the number taken."""
+    taken = 0
+    for n in range(candidates.shape[0]):
+        j = np.uint64(candidates[n])  # unsigned: no negative-index fix-up at each load
+        dx = np.float64(tpos[0] - tree.pos[j, 0])
+        dy = np.float64(tpos[1] - tree.pos[j, 1])
+        dz = np.float64(tpos[2] - tree.pos[j, 2])
+        if periodic:
+            dx = nearest(dx, tree.box[0], tree.boxhalf[0])
+            dy = nearest(dy, tree.box[1], tree.boxhalf[1])
+            dz = nearest(dz, tree.box[2], tree.boxhalf[2])
+        r2 = dx * dx + dy * dy + dz * dz
+        lane.j[taken] = j
+        lane.dx[taken] = dx
+        lane.dy[taken] = dy
+        lane.dz[taken] = dz
+        if pairs:
+            taken += ((r2 < h2) | (r2 < hj2[j])) & (r2 > 0)  # r > 0 exactly when r² > 0
+        else:
+            taken += r2 < h2
+    return taken

@@ -17,6 +17,7 @@ or stored).
 
 import numba
 import numpy as np
+from llvmlite import ir
 from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
@@ -33,3 +34,29 @@ def stack_array_maker(dtype, size):
         return types.CPointer(nbtype)(), codegen
 
     return stack_buffer
+
+
+def stack_array_like_maker(size):
+    """The intrinsic `f(a)` -> pointer to `size` values of the array `a`'s dtype on the
+    caller's stack (FLOAT lanes: float32, or float64 with DOUBLEPRECISION)."""
+
+    @intrinsic
+    def stack_buffer_like(typingctx, a):
+        def codegen(context, builder, signature, args):
+            return cgutils.alloca_once(builder, context.get_data_type(a.dtype), size=size)
+        return types.CPointer(a.dtype)(a), codegen
+
+    return stack_buffer_like
+
+
+@intrinsic
+def movemask32(typingctx, ptr):
+    """The 32 bytes at `ptr` (a pointer of `stack_array_maker(np.uint8, 32)`) as a uint32 lane
+    mask: bit i set where byte i is not 0.  A loop that writes a comparison per lane into such
+    bytes becomes vector compares, and this is one `vpmovmskb`: numba's `bits |= ok << i` loop
+    over the lanes stays a chain of scalar shifts."""
+    def codegen(context, builder, signature, args):
+        lanes = ir.VectorType(ir.IntType(8), 32)
+        loaded = builder.load(builder.bitcast(args[0], lanes.as_pointer()), align=1)
+        return builder.bitcast(builder.icmp_unsigned("!=", loaded, ir.Constant(lanes, None)), ir.IntType(32))
+    return types.uint32(ptr), codegen

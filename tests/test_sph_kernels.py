@@ -215,3 +215,169 @@ def test_node_edges_in_float_answer_as_the_double_tests(dtype):
             assert np.array_equal(upper < v.astype(np.float64), out[:, 2 * d + 1] < v)
     if dtype == np.float32:  # the rounding did happen for some edges
         assert np.any(out[:, 0].astype(np.float64) != nf[:, C0].astype(np.float64) - half)
+
+
+# --------------------------------------------------------------------------------------------
+# the chunked, four-lanes-at-a-time loops give GADGET-2's per-pair loops, bit for bit
+# --------------------------------------------------------------------------------------------
+
+def reference_density(t, lists, tpos, tvel, th, vel_pred, mass, k):
+    """density_evaluate for each target over its walk's list, written out in Python with numpy
+    float32 scalars where density.c's operands are FLOAT and Python floats (double) elsewhere:
+    (ngb, rho, div, dhsml, rot) as FLOAT rows."""
+    f64 = np.float64
+    out = []
+    for q, found in enumerate(lists):
+        h = f64(th[q])
+        h2, hinv = h * h, 1.0 / h
+        hinv3 = hinv * hinv * hinv
+        hinv4 = hinv3 * hinv
+        rho = divv = rot0 = rot1 = rot2 = numngb = dhsml = 0.0
+        for j in found:
+            d = [f64(tpos[q, i] - t.pos[j, i]) for i in range(3)]
+            if t.periodic:
+                d = [ngb.nearest(d[i], t.box[i], t.boxhalf[i]) for i in range(3)]
+            dx, dy, dz = d
+            r2 = dx * dx + dy * dy + dz * dz
+            if not r2 < h2:
+                continue
+            r = math.sqrt(r2)
+            u = r * hinv
+            if u < 0.5:
+                wk = hinv3 * (k.c1 + k.c2 * (u - 1) * u * u)
+                dwk = hinv4 * u * (k.c3 * u - k.c4)
+            else:
+                wk = hinv3 * k.c5 * (1.0 - u) * (1.0 - u) * (1.0 - u)
+                dwk = hinv4 * k.c6 * (1.0 - u) * (1.0 - u)
+            mass_j = f64(mass[j])
+            rho += mass_j * wk
+            numngb += k.norm * wk / hinv3
+            dhsml += -mass_j * (3 * hinv * wk + u * dwk)
+            if r > 0:
+                fac = mass_j * dwk / r
+                dvx, dvy, dvz = (f64(tvel[q, i] - vel_pred[j, i]) for i in range(3))
+                divv -= fac * (dx * dvx + dy * dvy + dz * dvz)
+                rot0 += fac * (dz * dvy - dy * dvz)
+                rot1 += fac * (dx * dvz - dz * dvx)
+                rot2 += fac * (dy * dvx - dx * dvy)
+        out.append(np.array([numngb, rho, divv, dhsml, rot0, rot1, rot2], np.float32))
+    return np.array(out)
+
+
+def reference_hydro(t, lists, tg, p_mass, vel_pred, density_j, nb, k, c, seen):
+    """hydro_evaluate for each target over its pairwise walk's list, written out in Python as
+    hydra.c (FLOAT operands in numpy float32): (acc, dt_entropy, max_signal_vel) as FLOAT rows.
+    `seen` counts the approaching pairs and the pairs the viscosity limiter caps."""
+    f64 = np.float64
+    out = []
+    for q, found in enumerate(lists):
+        rho, pressure, mass = tg.density[q], tg.pressure[q], tg.mass[q]
+        soundspeed_i = math.sqrt(c.gamma * f64(pressure) / f64(rho))
+        p_over_rho2_i = f64(pressure / (rho * rho) * tg.dhsml[q])
+        h_i2 = f64(tg.hsml[q] * tg.hsml[q])
+        hinv_i = 1.0 / f64(tg.hsml[q])
+        hinv4_i = hinv_i * hinv_i * hinv_i * hinv_i
+        ax = ay = az = dt_entropy = max_signal_vel = 0.0
+        for j in found:
+            d = [f64(tg.pos[q, i] - t.pos[j, i]) for i in range(3)]
+            if t.periodic:
+                d = [ngb.nearest(d[i], t.box[i], t.boxhalf[i]) for i in range(3)]
+            dx, dy, dz = d
+            r2 = dx * dx + dy * dy + dz * dz
+            if not (r2 < h_i2 or r2 < nb.h2[j]):
+                continue
+            r = math.sqrt(r2)
+            if not r > 0:
+                continue
+            dvx, dvy, dvz = (f64(tg.vel[q, i] - vel_pred[j, i]) for i in range(3))
+            vdotr2 = dx * dvx + dy * dvy + dz * dvz
+            if c.comoving:
+                vdotr2 = vdotr2 + c.hubble_a2 * r2
+            dwk_i = density.kernel_dw(r * hinv_i, hinv4_i, k) if r2 < h_i2 else 0.0
+            dwk_j = density.kernel_dw(r * nb.hinv[j], nb.hinv4[j], k) if r2 < nb.h2[j] else 0.0
+            if soundspeed_i + nb.soundspeed[j] > max_signal_vel:
+                max_signal_vel = soundspeed_i + nb.soundspeed[j]
+            visc = 0.0
+            if vdotr2 < 0:
+                seen["approaching"] += 1
+                mu_ij = c.fac_mu * vdotr2 / r
+                vsig = soundspeed_i + nb.soundspeed[j] - 3 * mu_ij
+                if vsig > max_signal_vel:
+                    max_signal_vel = vsig
+                rho_ij = 0.5 * f64(rho + density_j[j])
+                visc = 0.25 * c.art_bulk_visc * vsig * (-mu_ij) / rho_ij * f64(tg.f1[q] + nb.f2[j])
+                if c.limiter:
+                    dt = max(int(tg.timestep[q]), int(nb.timestep[j])) * c.interval
+                    if dt > 0 and (dwk_i + dwk_j) < 0:
+                        limit = 0.5 * c.fac_vsic_fix * vdotr2 / (0.5 * f64(mass + p_mass[j]) * (dwk_i + dwk_j) * r * dt)
+                        if not visc < limit:
+                            visc = limit
+                            seen["limited"] += 1
+            hfc_visc = 0.5 * nb.mass[j] * visc * (dwk_i + dwk_j) / r
+            hfc = hfc_visc + nb.mass[j] * (p_over_rho2_i * dwk_i + nb.pressure_term[j] * dwk_j) / r
+            ax -= hfc * dx
+            ay -= hfc * dy
+            az -= hfc * dz
+            dt_entropy += 0.5 * hfc_visc * vdotr2
+        out.append(np.array([ax, ay, az, dt_entropy, max_signal_vel], np.float32))
+    return np.array(out)
+
+
+def _kernel_targets(run):
+    """Targets: the local gas (each pairs with itself at r = 0) and points that are not
+    particles, two of them exactly on particles (imported targets); random velocities."""
+    rng = np.random.default_rng(17)
+    n = run.SphP.n
+    extra = np.concatenate([rng.uniform(-0.1, 1.1, (20, 3)), run.P.pos[[3, 50]]]).astype(np.float32)
+    tpos = np.concatenate([run.P.pos[:n], extra])
+    th = np.concatenate([run.SphP.hsml, np.full(extra.shape[0], 0.15, np.float32)])
+    tvel = rng.normal(0, 1, tpos.shape).astype(np.float32)
+    vel_pred = rng.normal(0, 1, (n, 3)).astype(np.float32)
+    return tpos, th, tvel, vel_pred
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+def test_density_loop_gives_gadgets_pair_loop_bits(clouds, periodic):
+    run = clouds[periodic]
+    t = density.sph_tree(run)
+    k = density.sph_kernel(run.cfg)
+    tpos, th, tvel, vel_pred = _kernel_targets(run)
+    lists = [reference_walk(t, tpos[q], th[q], False) for q in range(tpos.shape[0])]
+    out = density.density_sums(tpos.shape[0], 1, np.float32)
+    density.density_kernel(periodic)(density.DensityTargets(tpos, tvel, th), t, vel_pred, run.P.mass, k, out)
+    got = np.column_stack([out.ngb, out.rho, out.div, out.dhsml, out.rot])
+    ref = reference_density(t, lists, tpos, tvel, th, vel_pred, run.P.mass, k)
+    assert max(len(x) for x in lists) > ngb.CHUNK  # lists longer than a chunk of lanes
+    assert np.count_nonzero(got[:, 2]) > 0.9 * got.shape[0]
+    assert got.tobytes() == ref.tobytes()
+
+
+@pytest.mark.parametrize("periodic, comoving, limiter", [(False, False, True), (False, True, False),
+                                                         (True, True, True)])
+def test_hydro_loop_gives_gadgets_pair_loop_bits(clouds, periodic, comoving, limiter):
+    run = clouds[periodic]
+    S, P = run.SphP, run.P
+    t = density.sph_tree(run)
+    k = density.sph_kernel(run.cfg)
+    config = hydra.hydro_config(run)._replace(interval=0.02, comoving=comoving, limiter=limiter)
+    if comoving:
+        config = config._replace(hubble_a2=0.7, fac_mu=0.9, fac_vsic_fix=1.3)
+    tpos, th, tvel, vel_pred = _kernel_targets(run)
+    rng = np.random.default_rng(23)
+    # Balsara factors and steps drawn at random (at rest, the run's are 0: no viscosity)
+    nb = hydra.neighbour_data(run, config, k)._replace(timestep=rng.integers(0, 60, S.n),
+                                                      f2=rng.uniform(0, 1, S.n).astype(np.float32))
+    m = tpos.shape[0]
+    pick = np.concatenate([np.arange(S.n), rng.integers(0, S.n, m - S.n)])  # the extra targets' data
+    f1 = rng.uniform(0, 1, m).astype(np.float32)
+    tg = hydra.HydroTargets(tpos, tvel, th, P.mass[pick], S.density[pick], S.pressure[pick],
+                            S.dhsml_density_factor[pick], f1, rng.integers(0, 60, m).astype(np.int32))
+    out = hydra.hydro_sums(m, 1, np.float32)
+    sph = S.arrays()._replace(vel_pred=vel_pred)
+    hydra.hydro_kernel(periodic)(tg, t, P.arrays(), sph, nb, k, config, out)
+    lists = [reference_walk(t, tpos[q], th[q], True) for q in range(m)]
+    seen = {"approaching": 0, "limited": 0}
+    ref = reference_hydro(t, lists, tg, P.mass, vel_pred, S.density, nb, k, config, seen)
+    got = np.column_stack([out.acc, out.dt_entropy, out.max_signal_vel])
+    assert seen["approaching"] > 1000 and (seen["limited"] > 10) == limiter
+    assert got.tobytes() == ref.tobytes()
