@@ -199,9 +199,9 @@ def density_kernel(periodic):
     return _make_density_kernel(bool(periodic))
 
 
-def _make_density_kernel(periodic):
-    """`periodic` is a compile-time constant of the closure (it captures nothing else, so that
-    numba's disk cache finds the kernel again in the next process)."""
+def _density_packet_maker(periodic):
+    """The per-packet loop for PERIODIC on or off (a compile-time constant of the closure,
+    which captures nothing else, so that numba's disk cache finds it again)."""
 
     @numba.njit(cache=True, error_model="numpy")
     def packet_sums(b, targets, tree, vel_pred, mass, k, ngb_out, rho_out, div_out, dhsml_out, rot_out,
@@ -254,6 +254,18 @@ def _make_density_kernel(periodic):
             rot_out[q, 1] = rot1
             rot_out[q, 2] = rot2
 
+    return packet_sums
+
+
+# module globals: a kernel that captured them in its closure would not be cached
+_density_packet_open = _density_packet_maker(False)
+_density_packet_periodic = _density_packet_maker(True)
+
+
+def _make_density_kernel(periodic):
+    """`periodic` is a compile-time constant of the closure (it captures nothing else, so that
+    numba's disk cache finds the kernel again in the next process)."""
+
     @numba.njit(cache=True, parallel=True)
     def kernel(targets, tree, vel_pred, mass, k, out):
         """`density_evaluate` for every target q, PACKET targets per walk (independent of each
@@ -270,8 +282,12 @@ def _make_density_kernel(periodic):
         rot_out = out.rot
         export_flags = out.export_flags
         for b in numba.prange(n_packets(targets.pos.shape[0])):
-            packet_sums(b, targets, tree, vel_pred, mass, k, ngb_out, rho_out, div_out, dhsml_out, rot_out,
-                        export_flags)
+            if periodic:
+                _density_packet_periodic(b, targets, tree, vel_pred, mass, k, ngb_out, rho_out, div_out,
+                                         dhsml_out, rot_out, export_flags)
+            else:
+                _density_packet_open(b, targets, tree, vel_pred, mass, k, ngb_out, rho_out, div_out, dhsml_out,
+                                     rot_out, export_flags)
 
     return kernel
 

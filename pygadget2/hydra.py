@@ -270,8 +270,9 @@ def hydro_kernel(periodic):
     return _make_hydro_kernel(bool(periodic))
 
 
-def _make_hydro_kernel(periodic):
-    """`periodic` is a compile-time constant of the closure (it captures nothing else)."""
+def _hydro_packet_maker(periodic):
+    """The per-packet loop for PERIODIC on or off (a compile-time constant of the closure,
+    which captures nothing else, so that numba's disk cache finds it again)."""
 
     @numba.njit(cache=True, error_model="numpy")
     def packet_sums(b, targets, tree, p, s, nb, k, c, acc_out, dt_entropy_out, max_signal_vel_out, export_flags):
@@ -319,6 +320,17 @@ def _make_hydro_kernel(periodic):
             dt_entropy_out[q] = dt_entropy
             max_signal_vel_out[q] = max_signal_vel
 
+    return packet_sums
+
+
+# module globals: a kernel that captured them in its closure would not be cached
+_hydro_packet_open = _hydro_packet_maker(False)
+_hydro_packet_periodic = _hydro_packet_maker(True)
+
+
+def _make_hydro_kernel(periodic):
+    """`periodic` is a compile-time constant of the closure (it captures nothing else)."""
+
     @numba.njit(cache=True, parallel=True)
     def kernel(targets, tree, p, s, nb, k, c, out):
         """`hydro_evaluate` for every target (independent: the same bits at any thread count);
@@ -329,7 +341,12 @@ def _make_hydro_kernel(periodic):
         max_signal_vel_out = out.max_signal_vel
         export_flags = out.export_flags
         for b in numba.prange(n_packets(targets.pos.shape[0])):
-            packet_sums(b, targets, tree, p, s, nb, k, c, acc_out, dt_entropy_out, max_signal_vel_out, export_flags)
+            if periodic:
+                _hydro_packet_periodic(b, targets, tree, p, s, nb, k, c, acc_out, dt_entropy_out, max_signal_vel_out,
+                                       export_flags)
+            else:
+                _hydro_packet_open(b, targets, tree, p, s, nb, k, c, acc_out, dt_entropy_out, max_signal_vel_out,
+                                   export_flags)
 
     return kernel
 

@@ -381,3 +381,34 @@ def test_hydro_loop_gives_gadgets_pair_loop_bits(clouds, periodic, comoving, lim
     got = np.column_stack([out.acc, out.dt_entropy, out.max_signal_vel])
     assert seen["approaching"] > 1000 and (seen["limited"] > 10) == limiter
     assert got.tobytes() == ref.tobytes()
+
+
+_SECOND_PROCESS = """
+import sys
+sys.path.insert(0, {tests!r})
+import numpy as np
+from pygadget2 import density, hydra
+from sph_runs import gas_run, hydro_forces
+pos = np.random.default_rng(1).uniform(0, 1, (300, 3)).astype(np.float32)
+run = gas_run(pos, DesNumNgb=20, MaxNumNgbDeviation=2)
+hydro_forces(run)
+kernels = [density.density_kernel(False), hydra.hydro_kernel(False)]  # (the packet loops are in their code)
+print(sum(sum(k.stats.cache_misses.values()) for k in kernels), sum(sum(k.stats.cache_hits.values()) for k in kernels))
+"""
+
+
+def test_sph_kernels_are_loaded_from_the_disk_cache_by_the_next_process():
+    """The density and hydro kernels (and the per-packet loops they call) compile once: a
+    kernel whose closure captured another dispatcher would get a new cache key in every
+    process and compile again at every start (seconds of a short gas run)."""
+    import os
+    import subprocess
+    import sys
+
+    code = _SECOND_PROCESS.format(tests=os.path.dirname(__file__))
+    first = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert first.returncode == 0, first.stderr
+    second = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert second.returncode == 0, second.stderr
+    misses, hits = map(int, second.stdout.split()[-2:])
+    assert (misses, hits) == (0, 2)
