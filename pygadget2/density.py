@@ -38,7 +38,7 @@ from .allvars import MAXITER, gamma_of
 from .comm import export_rounds
 from .endrun import EndRun
 from .logs import c_g, c_int32, d09, print_root
-from .ngb import CHUNK, chunk_float, chunk_index, in_box, in_box_periodic, n_packets, run_packets, within
+from .ngb import CHUNK, float_lanes7, index_lane, in_box, in_box_periodic, n_packets, run_packets, within
 
 # GADGET-2's spline kernel constants (allvars.h), 3D
 KERNEL_COEFF_1 = 2.546479089470
@@ -145,14 +145,7 @@ class DensityLanes(NamedTuple):
 @numba.njit(cache=True, inline="always")
 def _density_lanes():
     """DensityLanes on the caller's stack (inlined: the buffers must be the caller's own)."""
-    return DensityLanes(numba.carray(chunk_index(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                        numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                        numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                        numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                        numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                        numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                        numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                        numba.carray(chunk_float(), CHUNK))
+    return DensityLanes(index_lane(), *float_lanes7(), *float_lanes7())
 
 
 @numba.njit(cache=True, inline="always")

@@ -38,7 +38,7 @@ import numpy as np
 from .allvars import gamma_of
 from .comm import export_rounds
 from .density import LoopTimes, kernel_dw, sph_kernel, sph_tree
-from .ngb import CHUNK, chunk_float, chunk_index, n_packets, pairs, pairs_periodic, run_packets, within
+from .ngb import CHUNK, float_lanes7, index_lane, n_packets, pairs, pairs_periodic, run_packets, within
 
 
 class HydroConfig(NamedTuple):
@@ -184,17 +184,7 @@ class HydroLanes(NamedTuple):
 @numba.njit(cache=True, inline="always")
 def _hydro_lanes():
     """HydroLanes on the caller's stack (inlined: the buffers must be the caller's own)."""
-    return HydroLanes(numba.carray(chunk_index(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
-                      numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK))
+    return HydroLanes(index_lane(), *float_lanes7(), *float_lanes7(), *float_lanes7())
 
 
 @numba.njit(cache=True, inline="always")

@@ -321,6 +321,22 @@ chunk_index = stack_array_maker(np.int64, CHUNK)
 
 
 @numba.njit(cache=True, inline="always")
+def index_lane():
+    """CHUNK int64 lanes on the caller's stack (inlined: the buffer must be the caller's own)."""
+    return numba.carray(chunk_index(), CHUNK)
+
+
+@numba.njit(cache=True, inline="always")
+def float_lanes7():
+    """Seven rows of CHUNK double lanes, each its own buffer on the caller's stack (a lane struct
+    is an index_lane and 7·k float rows, built as `Lanes(index_lane(), *float_lanes7(), ...)`)."""
+    return (numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+            numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+            numba.carray(chunk_float(), CHUNK), numba.carray(chunk_float(), CHUNK),
+            numba.carray(chunk_float(), CHUNK))
+
+
+@numba.njit(cache=True, inline="always")
 def within(candidates, tpos, h2, hj2, pairs, tree, periodic, lane):
     """The candidates of a target at `tpos` (FLOAT (3,)) that its loop takes: r² < h² (`pairs`:
     also r² < h_j² from `hj2`, and r > 0, as hydro_evaluate), compacted in the walk's order into
