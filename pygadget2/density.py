@@ -38,7 +38,7 @@ from .allvars import MAXITER, gamma_of
 from .comm import export_rounds
 from .endrun import EndRun
 from .logs import c_g, c_int32, d09, print_root
-from .ngb import CHUNK, float_lanes7, index_lane, in_box, in_box_periodic, n_packets, run_packets, within
+from .ngb import CHUNK, float_lanes7, index_lane, n_packets, packet_neighbours, run_packets, within
 
 # GADGET-2's spline kernel constants (allvars.h), 3D
 KERNEL_COEFF_1 = 2.546479089470
@@ -205,10 +205,7 @@ def _density_packet_maker(periodic):
         drops stores through a tuple's arrays), their terms computed four lanes at a time
         (`_density_terms`), and the terms summed in the walk's order."""
         tpos = targets.pos
-        if periodic:
-            q0, m, lists, counts = in_box_periodic(tree, tpos, targets.hsml, b, export_flags)
-        else:
-            q0, m, lists, counts = in_box(tree, tpos, targets.hsml, b, export_flags)
+        q0, m, lists, counts = packet_neighbours(tree, tpos, targets.hsml, b, export_flags, periodic, False)
         lane = _density_lanes()
         for i in range(m):
             q = q0 + i

@@ -38,7 +38,7 @@ import numpy as np
 from .allvars import gamma_of
 from .comm import export_rounds
 from .density import LoopTimes, kernel_dw, sph_kernel, sph_tree
-from .ngb import CHUNK, float_lanes7, index_lane, n_packets, pairs, pairs_periodic, run_packets, within
+from .ngb import CHUNK, float_lanes7, index_lane, n_packets, packet_neighbours, run_packets, within
 
 
 class HydroConfig(NamedTuple):
@@ -266,16 +266,11 @@ def _hydro_packet_maker(periodic):
 
     @numba.njit(cache=True, error_model="numpy")
     def packet_sums(b, targets, tree, p, s, nb, k, c, acc_out, dt_entropy_out, max_signal_vel_out, export_flags):
-        """hydro_evaluate for packet b of the targets.  Each target's neighbours are taken
-        CHUNK at a time: those within max(h_i, h_j) are gathered into lanes on this function's
-        stack (`ngb.within`, `_gather_neighbours`; a plain function, not the prange body, where
-        numba drops stores through a tuple's arrays), their terms computed four lanes at a
-        time (`_hydro_terms`), and the terms summed in the walk's order."""
+        """hydro_evaluate for packet b of the targets, in the form of density's packet loop:
+        the pairs within max(h_i, h_j) into stack lanes (`_gather_neighbours`), their terms
+        (`_hydro_terms`), summed in the walk's order."""
         tpos = targets.pos
-        if periodic:
-            q0, m, lists, counts = pairs_periodic(tree, tpos, targets.hsml, b, export_flags)
-        else:
-            q0, m, lists, counts = pairs(tree, tpos, targets.hsml, b, export_flags)
+        q0, m, lists, counts = packet_neighbours(tree, tpos, targets.hsml, b, export_flags, periodic, True)
         lane = _hydro_lanes()
         for i in range(m):
             q = q0 + i

@@ -311,6 +311,16 @@ packet_pairs_periodic, pairs_periodic = _make_packet_walk(True, True)
 
 
 @numba.njit(cache=True, inline="always")
+def packet_neighbours(tree, tpos, th, b, export_flags, periodic, pairs_search):
+    """The neighbour lists of packet b of the targets (`packet`'s (q0, m, lists, counts)) for
+    the search kind and PERIODIC setting of the caller (compile-time constants there)."""
+    if periodic:
+        return pairs_periodic(tree, tpos, th, b, export_flags) if pairs_search else \
+            in_box_periodic(tree, tpos, th, b, export_flags)
+    return pairs(tree, tpos, th, b, export_flags) if pairs_search else in_box(tree, tpos, th, b, export_flags)
+
+
+@numba.njit(cache=True, inline="always")
 def n_packets(n_targets):
     return (n_targets + PACKET - 1) // PACKET
 
