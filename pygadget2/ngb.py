@@ -104,6 +104,7 @@ def nearest(d, box, half):
     return d
 
 
+LIST_ROOM = 128  # the first room of each neighbour list (doubled as needed)
 PACKET = 32  # targets that walk together (the bits of a uint32 mask: movemask32 packs 32 lanes)
 _lane_float = stack_array_like_maker(PACKET)  # lanes of the targets' FLOAT
 _lane_byte = stack_array_maker(np.uint8, PACKET)
@@ -250,16 +251,23 @@ def _make_packet_walk(periodic, pairs):
                 no = t.ni[k, SIBLING]
         return -1, longest
 
-    @numba.njit(cache=True, inline="always")
-    def grown_lists(t, tpos, th, q0, m, lists, counts, export_flags):
-        """The walk of targets q0 .. q0+m-1 into `lists` (counts zero), the lists doubled
-        whenever one is full: returns the lists, target q0+i's being lists[i, :counts[i]]."""
+    @numba.njit(cache=True)
+    def grown_lists(t, tpos, th, q0, m, export_flags, room):
+        """The walk of targets q0 .. q0+m-1: (lists, counts), target q0+i's list being
+        lists[i, :counts[i]], the lists (`room` entries at first) doubled whenever one is
+        full.  Not inlined into the SPH loops: each inlined copy of the walk cost them minutes
+        of compilation.  The walk is inlined here, once, where the lists are this function's
+        own (fresh arrays: LLVM knows that no store to them changes the tree)."""
+        counts = np.zeros(PACKET, np.int64)
+        lists = np.empty((PACKET, room), np.int32)
         opened = np.empty(max(t.extent.shape[0], 1), np.uint32)
-        no, longest = walk(t, tpos, th, q0, m, lists, counts, export_flags, opened, t.npart, 0)
-        while no >= 0:
-            lists = _doubled(lists, longest)
+        no = t.npart
+        longest = 0
+        while True:
             no, longest = walk(t, tpos, th, q0, m, lists, counts, export_flags, opened, no, longest)
-        return lists
+            if no < 0:
+                return lists, counts
+            lists = _doubled(lists, longest)
 
     @numba.njit(cache=True, inline="always")
     def packet(t, tpos, th, b, export_flags):
@@ -267,8 +275,7 @@ def _make_packet_walk(periodic, pairs):
         lists, counts), target q0+i's list being lists[i, :counts[i]]."""
         q0 = b * PACKET
         m = min(PACKET, tpos.shape[0] - q0)
-        counts = np.zeros(PACKET, np.int64)
-        lists = grown_lists(t, tpos, th, q0, m, np.empty((PACKET, 128), np.int32), counts, export_flags)
+        lists, counts = grown_lists(t, tpos, th, q0, m, export_flags, LIST_ROOM)
         return q0, m, lists, counts
 
     return grown_lists, packet

@@ -107,16 +107,15 @@ def packet_lists(t, tpos, th, pairs, periodic):
     found = np.zeros(0, np.int64)
     for q0 in range(0, nt, ngb.PACKET):
         m = min(ngb.PACKET, nt - q0)
-        lists = np.empty((ngb.PACKET, 4), np.int32)  # small: the lists must grow
-        counts = np.zeros(ngb.PACKET, np.int64)
+        room = 4  # small: the lists must grow
         if pairs and periodic:
-            lists = ngb.packet_pairs_periodic(t, tpos, th, q0, m, lists, counts, flags)
+            lists, counts = ngb.packet_pairs_periodic(t, tpos, th, q0, m, flags, room)
         elif pairs:
-            lists = ngb.packet_pairs(t, tpos, th, q0, m, lists, counts, flags)
+            lists, counts = ngb.packet_pairs(t, tpos, th, q0, m, flags, room)
         elif periodic:
-            lists = ngb.packet_in_box_periodic(t, tpos, th, q0, m, lists, counts, flags)
+            lists, counts = ngb.packet_in_box_periodic(t, tpos, th, q0, m, flags, room)
         else:
-            lists = ngb.packet_in_box(t, tpos, th, q0, m, lists, counts, flags)
+            lists, counts = ngb.packet_in_box(t, tpos, th, q0, m, flags, room)
         for i in range(m):
             counts_all[q0 + i] = counts[i]
             found = np.concatenate((found, lists[i, :counts[i]].astype(np.int64)))
