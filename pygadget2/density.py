@@ -149,10 +149,10 @@ def _density_lanes():
 
 
 @numba.njit(cache=True, inline="always")
-def _gather_velocities(live, j, tvel, vel_pred, mass, lane):
+def _gather_velocities(live, tvel, vel_pred, mass, lane):
     """The FLOAT velocity differences (in double) and masses of the `live` lanes."""
     for n in range(live):
-        jn = np.uint64(j[n])
+        jn = np.uint64(lane.j[n])
         lane.dvx[n] = np.float64(tvel[0] - vel_pred[jn, 0])
         lane.dvy[n] = np.float64(tvel[1] - vel_pred[jn, 1])
         lane.dvz[n] = np.float64(tvel[2] - vel_pred[jn, 2])
@@ -226,7 +226,7 @@ def _density_packet_maker(periodic):
             for n0 in range(0, counts[i], CHUNK):
                 live = within(lists[i, n0:min(counts[i], n0 + CHUNK)], tpos[q], h * h, tree.hsml, False, tree,
                               periodic, lane)
-                _gather_velocities(live, lane.j, targets.vel[q], vel_pred, mass, lane)
+                _gather_velocities(live, targets.vel[q], vel_pred, mass, lane)
                 _density_terms(live, hinv, hinv3, hinv4, k, lane)
                 for n in range(live):  # in the walk's order
                     rho += lane.rho[n]
