@@ -51,12 +51,17 @@ def _set_tag(text, tag, value):
     return "\n".join(lines) + "\n"
 
 
-def run_cli(directory, args, ranks=None, timeout=300):
+# The timeouts catch a hang, not slowness: a run whose option set is new compiles its kernels
+# cold, which took over 300 s on a busy 2-core machine (test_external's orbit case).
+RUN_TIMEOUT = 1200
+
+
+def run_cli(directory, args, ranks=None, timeout=RUN_TIMEOUT):
     """Run `python -m pygadget2 ARGS` in `directory` (under mpiexec with `ranks`); must succeed."""
     return _run([sys.executable, "-m", "pygadget2"] + list(args), directory, ranks, timeout)
 
 
-def run_script(directory, source, ranks=None, timeout=300):
+def run_script(directory, source, ranks=None, timeout=RUN_TIMEOUT):
     """Run the Python `source` in `directory` (under mpiexec with `ranks`); must succeed."""
     path = os.path.join(str(directory), "script.py")
     with open(path, "w") as fh:
