@@ -255,9 +255,8 @@ def _make_packet_walk(periodic, pairs):
     def grown_lists(t, tpos, th, q0, m, export_flags, room):
         """The walk of targets q0 .. q0+m-1: (lists, counts), target q0+i's list being
         lists[i, :counts[i]], the lists (`room` entries at first) doubled whenever one is
-        full.  Not inlined into the SPH loops: each inlined copy of the walk cost them minutes
-        of compilation.  The walk is inlined here, once, where the lists are this function's
-        own (fresh arrays: LLVM knows that no store to them changes the tree)."""
+        full.  Not inlined into the SPH loops: the copies of the walk inlined there took minutes
+        to compile (550 s for the hydro loop).  The walk is inlined here, at one call site."""
         counts = np.zeros(PACKET, np.int64)
         lists = np.empty((PACKET, room), np.int32)
         opened = np.empty(max(t.extent.shape[0], 1), np.uint32)
