@@ -271,12 +271,14 @@ def _make_density_kernel(periodic):
         dhsml_out = out.dhsml
         rot_out = out.rot
         export_flags = out.export_flags
+        # (the packet index as int64: the parallel loop's own index is unsigned, and the
+        # packet loop would be compiled a second time for it)
         for b in numba.prange(n_packets(targets.pos.shape[0])):
             if periodic:
-                _density_packet_periodic(b, targets, tree, vel_pred, mass, k, ngb_out, rho_out, div_out,
+                _density_packet_periodic(np.int64(b), targets, tree, vel_pred, mass, k, ngb_out, rho_out, div_out,
                                          dhsml_out, rot_out, export_flags)
             else:
-                _density_packet_open(b, targets, tree, vel_pred, mass, k, ngb_out, rho_out, div_out, dhsml_out,
+                _density_packet_open(np.int64(b), targets, tree, vel_pred, mass, k, ngb_out, rho_out, div_out, dhsml_out,
                                      rot_out, export_flags)
 
     return kernel

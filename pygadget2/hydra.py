@@ -325,12 +325,14 @@ def _make_hydro_kernel(periodic):
         dt_entropy_out = out.dt_entropy
         max_signal_vel_out = out.max_signal_vel
         export_flags = out.export_flags
+        # (the packet index as int64: the parallel loop's own index is unsigned, and the
+        # packet loop would be compiled a second time for it)
         for b in numba.prange(n_packets(targets.pos.shape[0])):
             if periodic:
-                _hydro_packet_periodic(b, targets, tree, p, s, nb, k, c, acc_out, dt_entropy_out, max_signal_vel_out,
+                _hydro_packet_periodic(np.int64(b), targets, tree, p, s, nb, k, c, acc_out, dt_entropy_out, max_signal_vel_out,
                                        export_flags)
             else:
-                _hydro_packet_open(b, targets, tree, p, s, nb, k, c, acc_out, dt_entropy_out, max_signal_vel_out,
+                _hydro_packet_open(np.int64(b), targets, tree, p, s, nb, k, c, acc_out, dt_entropy_out, max_signal_vel_out,
                                    export_flags)
 
     return kernel

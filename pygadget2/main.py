@@ -101,12 +101,13 @@ def main(argv=None) -> int:
 
 def prepare_process() -> None:
     """Process settings of every pygadget2 run (command line and :class:`pygadget2.Simulation`)."""
-    # numba's OpenMP threads spin between the parallel kernels only when they have their cores
-    # to themselves (on a busy machine spinning made a run several times slower)
+    # numba's threads: the ranks on a machine share its cores, and the threads spin between
+    # the parallel kernels only when they have their cores to themselves (on a busy machine
+    # spinning made a run several times slower)
     from . import kernelcache
-    from .system import choose_omp_wait_policy, disable_numpy_hugepages, pin_malloc_mmap_threshold
+    from .system import choose_thread_settings, disable_numpy_hugepages, pin_malloc_mmap_threshold
 
-    choose_omp_wait_policy(os.environ)
+    choose_thread_settings(os.environ)
     pin_malloc_mmap_threshold()
     disable_numpy_hugepages()
     kernelcache.install()  # several ranks compiling at once must not mix up the cache entries

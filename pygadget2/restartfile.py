@@ -317,8 +317,9 @@ def _stream_sums_parallel(data, pieces):
     s_part = np.zeros(pieces, np.uint64)
     t_part = np.zeros(pieces, np.uint64)
     for c in numba.prange(pieces):
-        lo = n * c // pieces
-        s_part[c], t_part[c] = _word_sums_serial(words[lo:n * (c + 1) // pieces], lo)
+        piece = np.int64(c)  # (the parallel loop's index is unsigned: one type for the callee)
+        lo = n * piece // pieces
+        s_part[c], t_part[c] = _word_sums_serial(words[lo:n * (piece + 1) // pieces], lo)
     return _tail_sums(data, n8, s_part.sum(), t_part.sum())
 
 

@@ -5,8 +5,8 @@ With WALLCLOCK GADGET-2 times with `MPI_Wtime()` (wall clock); without it with `
 clocks.  The clock choice is made from the active option set by the caller.
 
 Process settings made before the run starts (pygadget2 additions, no GADGET-2 counterpart):
-malloc's mmap threshold, numpy's huge-page advice, and the OpenMP wait policy of numba's
-worker threads (:func:`choose_omp_wait_policy`).
+malloc's mmap threshold, numpy's huge-page advice, and numba's worker threads: how many per
+rank and their OpenMP wait policy (:func:`choose_thread_settings`).
 """
 
 import os
@@ -160,22 +160,40 @@ def local_rank_count(environ) -> int:
     return 1
 
 
-def choose_omp_wait_policy(environ) -> dict:
-    """Set (in `environ`) and return what :func:`omp_wait_settings` chooses for this process;
-    must run before numba's threading layer starts (libgomp reads them once)."""
+def thread_settings(environ, cpus: int, local_ranks: int) -> dict:
+    """NUMBA_NUM_THREADS to set (a dict, empty if the user chose already or one rank runs
+    here): the ranks on this machine share its `cpus` usable processors, at least one thread
+    each.  numba's default, every processor in every rank, oversubscribes the cores as soon as
+    two ranks share a machine (`mpirun -np 16` on a 16-core node: 256 threads).  On this
+    project's 2-core machine gassphere_np2 ran 0.97x the wall time of two threads per rank
+    (median of 5 pairs, 0.91-1.04): the gain there is small, the harm avoided grows with the
+    node."""
+    if "NUMBA_NUM_THREADS" in environ or local_ranks <= 1:
+        return {}
+    return {"NUMBA_NUM_THREADS": str(max(1, cpus // local_ranks))}
+
+
+def choose_thread_settings(environ) -> dict:
+    """Set (in `environ`) and return what :func:`thread_settings` and :func:`omp_wait_settings`
+    choose for this process; must run before numba is imported (it reads NUMBA_NUM_THREADS
+    once) and before its threading layer starts (libgomp reads its variables once)."""
     try:
         cpus = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         cpus = os.cpu_count() or 1
+    ranks = local_rank_count(environ)
+    chosen = thread_settings(environ, cpus, ranks)
+    if chosen and "numba" in sys.modules:
+        chosen = {}  # numba has read its thread count already (an embedding program imported it)
+    environ.update(chosen)
     try:
         threads = int(environ.get("NUMBA_NUM_THREADS", "") or cpus)
     except ValueError:
         threads = cpus
-    ranks = local_rank_count(environ)
 
     def others():
         return max(0.0, other_runnable_threads() - (ranks - 1))  # the sibling ranks start with us
 
-    chosen = omp_wait_settings(environ, cpus, others, threads, ranks)
-    environ.update(chosen)
-    return chosen
+    waiting = omp_wait_settings(environ, cpus, others, threads, ranks)
+    environ.update(waiting)
+    return dict(chosen, **waiting)

@@ -19,7 +19,7 @@ UNDER_CI = os.environ.get("CI", "").lower() == "true"
 # add minutes.  The tests of make (made_example) turn it back on.
 os.environ.setdefault("PYGADGET2_POTENTIAL_TWINS", "0")
 # Two workers share the cores: numba's threads sleep between kernels rather than spin
-# (system.choose_omp_wait_policy would look only at the moment a run starts).
+# (system.choose_thread_settings would look only at the moment a run starts).
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 

@@ -56,15 +56,18 @@ def test_galaxy_fmt1_timings_and_cpu_have_gadget_shape(cases):
 def test_galaxy_fmt1_snapshots_are_bit_identical_to_gadget(cases):
     """The README's claim: same algorithm in the same order gives GADGET-2's bits."""
     run = cases("galaxy_fmt1")
-    for k in range(4):
-        name = "snapshot_%03d" % k
-        assert (run.output / name).read_bytes() == (run.reference / "output" / name).read_bytes(), name
-    assert (run.output / "energy.txt").read_bytes() == (run.reference / "output" / "energy.txt").read_bytes()
+    _same_bytes(run, ["snapshot_%03d" % k for k in range(4)] + ["energy.txt"])
 
 
 def _same_bytes(run, names):
+    """Each named output equals GADGET-2's byte for byte; a difference is reported by its first
+    offset (pytest's own report of two unequal megabyte strings took over 20 minutes)."""
     for name in names:
-        assert (run.output / name).read_bytes() == (run.reference / "output" / name).read_bytes(), name
+        ours, theirs = (run.output / name).read_bytes(), (run.reference / "output" / name).read_bytes()
+        if ours != theirs:
+            first = next((k for k, (a, b) in enumerate(zip(ours, theirs)) if a != b), min(len(ours), len(theirs)))
+            pytest.fail("%s differs from GADGET-2's from byte %d on (sizes %d and %d)"
+                        % (name, first, len(ours), len(theirs)), pytrace=False)
 
 
 def _snapshot_names(run, count):

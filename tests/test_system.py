@@ -79,6 +79,16 @@ def test_worker_threads_spin_only_when_the_cores_are_free():
         assert omp_wait_settings(user, cpus=8, other_runnable=unread, threads=2, local_ranks=1) == {}
 
 
+def test_ranks_on_one_machine_share_its_cores_between_their_threads():
+    from pygadget2.system import thread_settings
+
+    assert thread_settings({}, cpus=2, local_ranks=2) == {"NUMBA_NUM_THREADS": "1"}
+    assert thread_settings({}, cpus=16, local_ranks=4) == {"NUMBA_NUM_THREADS": "4"}
+    assert thread_settings({}, cpus=2, local_ranks=3) == {"NUMBA_NUM_THREADS": "1"}  # at least one
+    assert thread_settings({}, cpus=8, local_ranks=1) == {}  # numba's default: every processor
+    assert thread_settings({"NUMBA_NUM_THREADS": "2"}, cpus=2, local_ranks=2) == {}  # the user's choice
+
+
 def test_local_rank_count_from_the_launchers_environment():
     from pygadget2.system import local_rank_count
 
@@ -103,6 +113,23 @@ def test_prepare_process_sets_the_wait_policy_and_keeps_the_users():
     user = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
                           env=dict(os.environ, OMP_WAIT_POLICY="ACTIVE"))
     assert user.stdout.split()[0] == "ACTIVE"
+
+
+def test_prepare_process_gives_each_local_rank_its_share_of_the_cores():
+    """Two ranks on the machine (as mpich's mpiexec says): numba runs cpus // 2 threads (at
+    least one) in each; an explicit NUMBA_NUM_THREADS stands."""
+    probe = ("from pygadget2.main import prepare_process\nprepare_process()\n"
+             "import numba\nprint(numba.get_num_threads())\n")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
+    shared = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
+                            env=dict(env, MPI_LOCALNRANKS="2"))
+    assert int(shared.stdout) == max(1, len(os.sched_getaffinity(0)) // 2)
+    cpus = len(os.sched_getaffinity(0))
+    if cpus < 2:
+        return  # the user's choice could not differ from the share
+    user = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
+                          env=dict(env, MPI_LOCALNRANKS="2", NUMBA_NUM_THREADS=str(cpus)))
+    assert int(user.stdout) == cpus  # not cpus // 2
 
 
 BLAS_PROBE = """
