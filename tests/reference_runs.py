@@ -14,6 +14,9 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 REFERENCE_RUNS = SHARED / "reference" / "runs"
@@ -86,3 +89,22 @@ def run_in(case: str, workdir: Path, args, extra_env=None, timeout=1200, ranks=1
         env.setdefault("NUMBA_NUM_THREADS", "1")
     proc = subprocess.run(command, cwd=workdir, env=env, capture_output=True, text=True, timeout=timeout)
     return CaseRun(case, workdir, proc.returncode, proc.stdout, proc.stderr)
+
+
+def assert_same_bytes(ours: Path, theirs: Path) -> None:
+    """`ours` equals `theirs` byte for byte; a difference is reported by its first offset
+    (pytest's own report of two unequal megabyte strings took over 20 minutes)."""
+    a, b = Path(ours).read_bytes(), Path(theirs).read_bytes()
+    if a == b:
+        return
+    n = min(len(a), len(b))
+    unequal = np.flatnonzero(np.frombuffer(a, np.uint8, n) != np.frombuffer(b, np.uint8, n))
+    first = int(unequal[0]) if unequal.size else n
+    pytest.fail("%s differs from %s from byte %d on (sizes %d and %d)" % (ours, theirs, first, len(a), len(b)),
+                pytrace=False)
+
+
+def assert_same_outputs(ours: Path, theirs: Path, names) -> None:
+    """Each named file of directory `ours` equals the one in `theirs` byte for byte."""
+    for name in names:
+        assert_same_bytes(Path(ours) / name, Path(theirs) / name)

@@ -5,6 +5,7 @@ requested pericentre and energy (two-body check) and the requested spins."""
 
 import numpy as np
 import pytest
+from reference_runs import assert_same_bytes
 
 from pygadget2 import snapformat as sf
 from pygadget2.tools.ics import combine, common, diskgalaxy
@@ -123,7 +124,7 @@ def test_disk_cli_is_deterministic_and_rejects_bad_input(tmp_path, capsys):
     args = ["--n-halo", "300", "--n-disk", "200", "--seed", "9"]
     diskgalaxy.main([str(tmp_path / "a.dat")] + args)
     diskgalaxy.main([str(tmp_path / "b.dat")] + args)
-    assert (tmp_path / "a.dat").read_bytes() == (tmp_path / "b.dat").read_bytes()
+    assert_same_bytes(tmp_path / "a.dat", tmp_path / "b.dat")
     diskgalaxy.main([str(tmp_path / "c.dat")] + args[:-1] + ["10"])
     assert (tmp_path / "a.dat").read_bytes() != (tmp_path / "c.dat").read_bytes()
     snap = sf.read_snapshot(tmp_path / "a.dat")

@@ -12,6 +12,7 @@ from scipy.special import erfc
 
 import cosmo_cases as cc
 import gravity_config as gc
+from reference_runs import assert_same_bytes, assert_same_outputs
 from pygadget2 import longrange, pm_mesh
 
 G = 43007.1
@@ -232,8 +233,7 @@ def test_zoom_run_stopped_and_continued_gives_the_uninterrupted_bytes(tmp_path):
     cont = cc.run_pygadget2(runs["stopped"], options, params, restart_flag=1)
     assert cont.returncode == 0, cont.stdout[-3000:] + cont.stderr[-3000:]
     whole, stopped = runs["whole"] / "output", runs["stopped"] / "output"
-    for name in ("info.txt", "energy.txt"):
-        assert (stopped / name).read_bytes() == (whole / name).read_bytes(), name
+    assert_same_outputs(stopped, whole, ["info.txt", "energy.txt"])
     final = sorted(whole.glob("snapshot_*"))[-1]
     # the continued run writes the output at its start time once more (GADGET-2 does so too)
-    assert sorted(stopped.glob("snapshot_*"))[-1].read_bytes() == final.read_bytes()
+    assert_same_bytes(sorted(stopped.glob("snapshot_*"))[-1], final)

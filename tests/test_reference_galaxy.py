@@ -11,7 +11,7 @@ import numba
 import numpy as np
 import pytest
 
-from reference_runs import REFERENCE_RUNS, run_case
+from reference_runs import REFERENCE_RUNS, assert_same_outputs, run_case
 
 pytestmark = pytest.mark.usefixtures("reference_runs_present")
 
@@ -36,7 +36,7 @@ def test_galaxy_fmt1_stdout_and_info_match_gadget(cases):
     run = cases("galaxy_fmt1")
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     assert run.gadget_lines() == reference_stdout("galaxy_fmt1")
-    assert (run.output / "info.txt").read_bytes() == (run.reference / "output" / "info.txt").read_bytes()
+    assert_same_outputs(run.output, run.reference / "output", ["info.txt"])
 
 
 def test_galaxy_fmt1_timings_and_cpu_have_gadget_shape(cases):
@@ -60,14 +60,8 @@ def test_galaxy_fmt1_snapshots_are_bit_identical_to_gadget(cases):
 
 
 def _same_bytes(run, names):
-    """Each named output equals GADGET-2's byte for byte; a difference is reported by its first
-    offset (pytest's own report of two unequal megabyte strings took over 20 minutes)."""
-    for name in names:
-        ours, theirs = (run.output / name).read_bytes(), (run.reference / "output" / name).read_bytes()
-        if ours != theirs:
-            first = next((k for k, (a, b) in enumerate(zip(ours, theirs)) if a != b), min(len(ours), len(theirs)))
-            pytest.fail("%s differs from GADGET-2's from byte %d on (sizes %d and %d)"
-                        % (name, first, len(ours), len(theirs)), pytrace=False)
+    """Each named output equals GADGET-2's byte for byte."""
+    assert_same_outputs(run.output, run.reference / "output", names)
 
 
 def _snapshot_names(run, count):

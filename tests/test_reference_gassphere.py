@@ -9,7 +9,7 @@ import os
 import numpy as np
 import pytest
 
-from reference_runs import MPIEXEC, REFERENCE_RUNS, run_case
+from reference_runs import MPIEXEC, REFERENCE_RUNS, assert_same_outputs, run_case
 
 pytestmark = pytest.mark.skipif(not REFERENCE_RUNS.is_dir(),
                                 reason="GADGET-2 reference runs not found at %s" % REFERENCE_RUNS)
@@ -30,8 +30,7 @@ def cases(tmp_path_factory):
 def assert_logs_and_stdout_identical(run):
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-3000:]
     assert run.gadget_lines() == (run.reference / "stdout.txt").read_text().splitlines()
-    for name in ("info.txt", "energy.txt"):
-        assert (run.output / name).read_bytes() == (run.reference / "output" / name).read_bytes(), name
+    assert_same_outputs(run.output, run.reference / "output", ["info.txt", "energy.txt"])
 
 
 def snapshot_names(run):
@@ -41,15 +40,13 @@ def snapshot_names(run):
 def assert_snapshots_identical(run):
     names = snapshot_names(run)
     assert names and sorted(p.name for p in run.output.glob("snapshot_*")) == names
-    for name in names:
-        assert (run.output / name).read_bytes() == (run.reference / "output" / name).read_bytes(), name
+    assert_same_outputs(run.output, run.reference / "output", names)
 
 
 def test_forcetest_case_identical_to_gadget(cases):
     run = cases("gassphere_forcetest")
     assert_logs_and_stdout_identical(run)
-    name = "forcetest.txt"
-    assert (run.output / name).read_bytes() == (run.reference / "output" / name).read_bytes()
+    assert_same_outputs(run.output, run.reference / "output", ["forcetest.txt"])
     assert_snapshots_identical(run)
 
 

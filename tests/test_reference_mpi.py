@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reference_runs import REFERENCE_RUNS, run_case
+from reference_runs import REFERENCE_RUNS, assert_same_outputs, run_case
 
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
 
@@ -51,7 +51,7 @@ def test_first_snapshot_after_the_exchange_is_gadgets_np2_file(short_np2):
     np-2 file byte for byte (same decomposition, same exchange order, same Peano-Hilbert order)."""
     run = short_np2
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
-    assert (run.output / "snapshot_000").read_bytes() == (run.reference / "output" / "snapshot_000").read_bytes()
+    assert_same_outputs(run.output, run.reference / "output", ["snapshot_000"])
 
 
 def test_info_and_tree_numbers_equal_gadgets_np2_run(short_np2):
@@ -80,8 +80,8 @@ def test_thread_count_does_not_change_the_bits(short_np2, tmp_path):
     other = run_case("galaxy_np2", tmp_path, prepare=short_galaxy_np2, ranks=2,
                      extra_env={"NUMBA_NUM_THREADS": "2"})
     assert other.returncode == 0, other.stdout[-2000:]
-    for name in sorted(p.name for p in short_np2.output.glob("snapshot_*")) + ["energy.txt", "info.txt"]:
-        assert (other.output / name).read_bytes() == (short_np2.output / name).read_bytes(), name
+    names = sorted(p.name for p in short_np2.output.glob("snapshot_*")) + ["energy.txt", "info.txt"]
+    assert_same_outputs(other.output, short_np2.output, names)
 
 
 def test_four_ranks_stay_within_gadgets_own_rank_spread(short_np2, tmp_path):
@@ -167,8 +167,8 @@ def test_galaxy_np2_full_run_is_byte_identical_to_gadget(tmp_path):
     GADGET-2's np-2 run byte for byte, and its stdout line for line."""
     run = run_case("galaxy_np2", tmp_path, ranks=2, timeout=3000)
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
-    for name in ["info.txt", "energy.txt"] + ["snapshot_%03d" % k for k in range(6)]:
-        assert (run.output / name).read_bytes() == (run.reference / "output" / name).read_bytes(), name
+    assert_same_outputs(run.output, run.reference / "output",
+                        ["info.txt", "energy.txt"] + ["snapshot_%03d" % k for k in range(6)])
     assert run.gadget_lines() == (run.reference / "stdout.txt").read_text().splitlines()
 
 
@@ -186,8 +186,7 @@ def test_a_small_communication_buffer_splits_the_exports_into_bunches(short_np2,
     iters = [line.split("iter=")[1].strip() for line in (run.output / "timings.txt").read_text().splitlines()
              if "iter=" in line]
     assert iters[:4] == ["2", "2", "1", "1"]
-    for name in ["snapshot_000", "snapshot_001", "energy.txt", "info.txt"]:
-        assert (run.output / name).read_bytes() == (short_np2.output / name).read_bytes(), name
+    assert_same_outputs(run.output, short_np2.output, ["snapshot_000", "snapshot_001", "energy.txt", "info.txt"])
 
 
 def test_bunches_follow_gadgets_export_loop():
@@ -239,5 +238,4 @@ def test_byte_identical_to_a_gadget2_run_side_by_side(tmp_path, ranks, files, pa
                    capture_output=True, check=True, timeout=600)
     names = sorted(p.name for p in (theirs / "output").glob("snapshot_*")) + ["energy.txt", "info.txt"]
     assert len(names) >= 4
-    for name in names:
-        assert (ours.output / name).read_bytes() == (theirs / "output" / name).read_bytes(), name
+    assert_same_outputs(ours.output, theirs / "output", names)

@@ -10,6 +10,7 @@ import random
 import numpy as np
 import pytest
 
+from reference_runs import assert_same_bytes
 from restart_cases import (REFERENCE, SNAPSHOTS, assert_no_torn_file, differing, galaxy, ok,
                            start)
 
@@ -80,7 +81,7 @@ def test_cpu_time_limit_at_an_output_time_resubmits_and_continues_as_gadget2(tmp
     assert not (work / "resubmit-saw.txt").exists() and not (out / "cont").exists()
     assert differing(out, REFERENCE, ["energy.txt", "info.txt", "snapshot_000"]) == []
     for k in range(1, 4):  # the uninterrupted run's snapshot k is the continued run's k + 1
-        assert (out / ("snapshot_%03d" % (k + 1))).read_bytes() == (REFERENCE / SNAPSHOTS[k]).read_bytes()
+        assert_same_bytes(out / ("snapshot_%03d" % (k + 1)), REFERENCE / SNAPSHOTS[k])
     from pygadget2.snapformat import read_snapshot
 
     extra, first_snap = read_snapshot(str(out / "snapshot_001")), read_snapshot(str(REFERENCE / "snapshot_000"))

@@ -9,6 +9,7 @@ import shutil
 import numpy as np
 import pytest
 
+from reference_runs import assert_same_bytes
 from restart_cases import REFERENCE, differing, galaxy, ok, start
 
 pytestmark = [pytest.mark.mpi, pytest.mark.usefixtures("reference_runs_present")]
@@ -61,7 +62,7 @@ def test_cpu_time_limit_then_restart_flag_1_at_two_ranks(uninterrupted, tmp_path
     ok(start(work, flag=1, ranks=2))
     out = work / "output"
     assert differing(out, uninterrupted, ["snapshot_000", "energy.txt", "info.txt"]) == []
-    assert (out / "snapshot_002").read_bytes() == (uninterrupted / "snapshot_001").read_bytes()
+    assert_same_bytes(out / "snapshot_002", uninterrupted / "snapshot_001")
 
 
 def test_killed_between_the_ranks_renames_continues_from_the_previous_checkpoint(uninterrupted, tmp_path):
@@ -102,5 +103,4 @@ def test_written_at_two_ranks_continued_at_another_rank_count(stopped, ranks, tm
     # GADGET-2's np-1 run of the same steps (galaxy_fmt1 differs only in the output schedule)
     d = np.linalg.norm(_positions_by_id(out / "snapshot_001") - _positions_by_id(REFERENCE / "snapshot_003"), axis=1)
     assert 0 < np.sqrt(np.mean(d * d)) < 1.6e-5 and d.max() < 1.9e-3
-    gadget_np1_info = (REFERENCE / "info.txt").read_bytes()
-    assert (out / "info.txt").read_bytes() == gadget_np1_info  # GADGET-2: the same at np 1 and 2
+    assert_same_bytes(out / "info.txt", REFERENCE / "info.txt")  # GADGET-2: the same at np 1 and 2
