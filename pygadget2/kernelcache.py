@@ -15,8 +15,9 @@ of a shared file system where it supports locks): a save is one step for every o
 and a load never sees an index entry before its data.
 
 It also wraps `Dispatcher.compile` (the look-up in the cache, the compilation and the save of
-one signature) in a second lock per function (`<index>.compile`): of the processes that need
-a kernel nobody has compiled yet, one compiles it and the others wait and then load it from
+one signature) in a second lock per function (`<index>.compile`), taken only when the index
+does not hold the signature yet: of the processes that need a kernel nobody has compiled yet,
+one compiles it and the others wait and then load it from
 the cache, instead of every rank compiling every kernel (N times the CPU and the compiler's
 memory on a node, and twice the wall time when the ranks outnumber the cores).  A compilation
 that compiles a callee takes the callee's lock while holding its own: without recursion among
@@ -59,13 +60,23 @@ def install() -> None:
 
     def compile(self, sig):
         cache_file = getattr(self._cache, "_cache_file", None)  # None: a kernel without cache=True
-        if cache_file is None:
-            return plain_compile(self, sig)
+        if cache_file is None or _in_index(self, sig, cache_file):
+            return plain_compile(self, sig)  # (a load: the ranks of a warm run load side by side)
         with locked(cache_file._index_path + ".compile", exclusive=True):
             return plain_compile(self, sig)
 
     dispatcher.Dispatcher.compile = compile
     _INSTALLED = True
+
+
+def _in_index(dispatcher, sig, cache_file) -> bool:
+    """Whether the cache index already holds `sig` of `dispatcher` for this source."""
+    try:
+        key = dispatcher._cache._index_key(sig, dispatcher.targetctx.codegen())
+        with locked(cache_file._index_path + ".lock", exclusive=False):
+            return key in cache_file._load_index()
+    except Exception:  # numba's internals moved: take the compile lock as before
+        return False
 
 
 _HELD = set()  # lock files this process holds (POSIX locks are per process: never taken twice)
