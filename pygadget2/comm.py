@@ -69,6 +69,9 @@ class SerialComm:
     def allgather(self, obj):
         return [obj]
 
+    def allgather_array(self, array):
+        return np.array(array, copy=True)[None]
+
     def gather(self, obj, root=0):
         return [obj]
 
@@ -103,7 +106,7 @@ class SerialComm:
 
 
 LOCAL_AT_ONE_RANK = ("barrier", "bcast", "allreduce_sum", "allreduce_max", "allreduce_min", "reduce_sum",
-                     "allgather", "gather", "alltoall", "alltoallv_array", "allgatherv_records",
+                     "allgather", "allgather_array", "gather", "alltoall", "alltoallv_array", "allgatherv_records",
                      "alltoallv_records", "alltoallv_packed", "alltoall_counts")
 
 
@@ -169,6 +172,14 @@ class MPIComm:
 
     def allgather(self, obj):
         return self._comm.allgather(obj)
+
+    def allgather_array(self, array):
+        """Every rank's `array` (one shape and dtype on all ranks), stacked in rank order: one
+        buffer collective (a pickled allgather of two small arrays costs eight times as much)."""
+        array = np.ascontiguousarray(array)
+        out = np.empty((self.size,) + array.shape, array.dtype)
+        self._comm.Allgather(array, out)
+        return out
 
     def gather(self, obj, root=0):
         return self._comm.gather(obj, root=root)

@@ -358,12 +358,30 @@ def _extent(pos):
     return xmin, xmax
 
 
-def find_extent(pos, comm):
+class _Summary:
+    """What every rank needs to know of every other before a decomposition, gathered in one
+    collective (GADGET-2 makes three: the type counts of the softening check, the extent's
+    MPI_Allreduce and the MPI_Allgather of NumPart and N_gas): per rank the particles per
+    type, NumPart, N_gas and the local extent (as doubles: the counts are exact below 2^53 and
+    the minimum over ranks is the same as MPI's)."""
+
+    def __init__(self, run):
+        P = run.P
+        xmin, xmax = _extent(P.pos)
+        ntype = np.bincount(P.type, minlength=6)[:6]
+        row = np.concatenate((ntype.astype(np.float64), np.array([P.n, run.n_gas], np.float64),
+                              np.asarray(xmin, np.float64), np.asarray(xmax, np.float64)))
+        rows = run.comm.allgather_array(row)
+        self.ntype_total = rows[:, :6].sum(axis=0).astype(np.int64)
+        self.numpart = rows[:, 6].astype(np.int64)
+        self.n_gas = rows[:, 7].astype(np.int64)
+        self.xmin = rows[:, 8:11].min(axis=0)
+        self.xmax = rows[:, 11:14].max(axis=0)
+
+
+def find_extent(summary):
     """`domain_findExtent()`: (corner, center, len, fac) of the particle-extent cube."""
-    xmin, xmax = _extent(pos)
-    # one reduction for both: min(-x) is -max(x), exactly
-    both = comm.allreduce_min(np.concatenate((np.asarray(xmin, np.float64), -np.asarray(xmax, np.float64))))
-    xmin, xmax = both[:3], -both[3:]
+    xmin, xmax = summary.xmin, summary.xmax
     length = 0.0
     for j in range(3):
         if xmax[j] - xmin[j] > length:
@@ -373,6 +391,9 @@ def find_extent(pos, comm):
     corner = 0.5 * (xmin + xmax) - 0.5 * length
     fac = 1.0 / length * float(1 << BITS_PER_DIMENSION)
     return corner, center, length, fac
+
+
+_LEAF_RECORD = np.dtype([("key", np.int64), ("count", np.int64)])
 
 
 def determine_top_tree(keys, tot_num_part, comm):
@@ -387,10 +408,10 @@ def determine_top_tree(keys, tot_num_part, comm):
         raise EndRun(13213, "task=%d: We are out of Topnodes. Increasing the constant MAXTOPNODES "
                             "might help.\n" % comm.rank, collective=False)
     is_leaf = daughter == -1
-    local = (startkey[is_leaf].copy(), count[is_leaf].copy())
-    gathered = comm.allgather(local)
-    all_keys = np.concatenate([g[0] for g in gathered])
-    all_counts = np.concatenate([g[1] for g in gathered])
+    local = np.empty(int(is_leaf.sum()), _LEAF_RECORD)
+    local["key"], local["count"] = startkey[is_leaf], count[is_leaf]
+    gathered = np.concatenate(comm.allgatherv_records(local))
+    all_keys, all_counts = gathered["key"].copy(), gathered["count"].copy()
     order = np.argsort(all_keys, kind="stable")
     all_keys, all_counts = all_keys[order], all_counts[order]
     thr_global = tot_num_part / (TOPNODEFACTOR * ntask)
@@ -403,12 +424,11 @@ def determine_top_tree(keys, tot_num_part, comm):
     return daughter, size, startkey, count, leaf, ntop, nleaves
 
 
-def check_softenings(run):
-    """Without UNEQUALSOFTENINGS two present types must have equal SofteningTable values."""
+def check_softenings(run, ntype):
+    """Without UNEQUALSOFTENINGS two present types (`ntype`: particles per type, all ranks)
+    must have equal SofteningTable values."""
     if run.cfg.UNEQUALSOFTENINGS:
         return
-    ntype = np.bincount(run.P.type, minlength=6)[:6]
-    ntype = np.asarray(run.comm.allreduce_sum(ntype))
     present = [t for t in range(6) if ntype[t] > 0]
     table = run.state.softening_table
     for t in present[1:]:
@@ -461,9 +481,10 @@ def domain_decomposition(run, force: bool = False) -> bool:
     run.tree = None  # stale once the particles move (rebuilt before its next use): not held at the exchange peak
     if root:
         print("domain decomposition... ", flush=True)
-    check_softenings(run)
-    domain = decompose(run)
-    keys = exchange_particles(run, domain)
+    summary = _Summary(run)
+    check_softenings(run, summary.ntype_total)
+    domain = decompose(run, summary)
+    keys = exchange_particles(run, domain, summary)
     if root:
         print("domain decomposition done. ", flush=True)
     st.cpu["Domain"] += time.perf_counter() - t0
@@ -476,13 +497,13 @@ def domain_decomposition(run, force: bool = False) -> bool:
     return True
 
 
-def decompose(run) -> DomainState:
+def decompose(run, summary) -> DomainState:
     """`domain_decompose()` up to the exchange: extent, keys, top-level tree, costs, the split
     and its work-load shift, with GADGET's stdout lines."""
     comm = run.comm
     root = comm.rank == 0
     P = run.P
-    corner, center, length, fac = find_extent(P.pos, comm)
+    corner, center, length, fac = find_extent(summary)
     keys = peano.peano_keys(P.pos, corner, fac)
     tot = int(run.state.tot_num_part)
     daughter, size, startkey, count, leaf, ntop, nleaves = determine_top_tree(keys, tot, comm)
@@ -490,9 +511,9 @@ def decompose(run) -> DomainState:
                                   daughter, size, startkey, leaf, nleaves)
     if root:
         print("NTopleaves= %d" % nleaves, flush=True)
-    work = np.asarray(comm.allreduce_sum(work), np.float64)
-    counts = comm.allreduce_sum(np.stack((np.asarray(cnt, np.int64), np.asarray(cnt_sph, np.int64))))
-    cnt, cnt_sph = counts[0].copy(), counts[1].copy()
+    # one reduction for the work and both counts (as doubles: exact below 2^53)
+    sums = comm.allreduce_sum(np.stack((work, cnt.astype(np.float64), cnt_sph.astype(np.float64))))
+    work, cnt, cnt_sph = sums[0].copy(), sums[1].astype(np.int64), sums[2].astype(np.int64)
     split = _find_split(run, nleaves, cnt, cnt_sph)
     list_work = split.shift(work, comm.size, nleaves)
     if root:
@@ -609,12 +630,10 @@ class _ExchangeBook:
     """The global bookkeeping every rank keeps identically (list_NumPart, list_N_gas, toGo,
     toGoSph) and `domain_findExchangeNumbers`."""
 
-    def __init__(self, run, to_go, to_go_sph):
-        comm = run.comm
-        self.ntask = comm.size
-        counts = np.array(comm.allgather((run.P.n, run.n_gas)), np.int64).reshape(comm.size, 2)
-        self.numpart = counts[:, 0].copy()
-        self.n_gas = counts[:, 1].copy()
+    def __init__(self, run, summary, to_go, to_go_sph):
+        self.ntask = run.comm.size
+        self.numpart = summary.numpart.copy()
+        self.n_gas = summary.n_gas.copy()
         self.to_go = to_go
         self.to_go_sph = to_go_sph
         self.bunch = int(run.bunch_sizes.domain)
@@ -655,7 +674,7 @@ def _fixed_point(send, recv, limit, n_a, n_b):
             return send, recv
 
 
-def exchange_particles(run, domain) -> np.ndarray:
+def exchange_particles(run, domain, summary) -> np.ndarray:
     """GADGET-2's exchange loop of `domain_decompose()`: while particles are on the wrong rank,
     print `exchange of %d%09d particles`, and for each partner group `ngrp` and each pair
     (task, task^ngrp), exchange gas and then the other particles within the bunch and memory
@@ -665,7 +684,7 @@ def exchange_particles(run, domain) -> np.ndarray:
     if comm.size == 1:
         return keys
     dest = _destinations(domain, keys)
-    book = _ExchangeBook(run, *_count_to_go(run, dest))
+    book = _ExchangeBook(run, summary, *_count_to_go(run, dest))
     ptask = 0
     while (1 << ptask) < comm.size:
         ptask += 1
@@ -680,6 +699,8 @@ def exchange_particles(run, domain) -> np.ndarray:
                     for sphflag in ((True, False) if run.state.tot_n_gas > 0 else (False,)):
                         send, recv = book.numbers(task, partner, sphflag)
                         book.book(task, partner, sphflag, send, recv)
+                        if send == 0 and recv == 0:
+                            continue  # (GADGET-2's exchange of nothing changes nothing)
                         if comm.rank == task:
                             keys, dest = _swap(run, domain, keys, dest, partner, sphflag, send, recv)
                         elif comm.rank == partner:
@@ -702,7 +723,7 @@ def _count_to_go(run, dest):
     leaving = dest != comm.rank
     local = np.bincount(dest[leaving], minlength=comm.size).astype(np.int64)
     local_sph = np.bincount(dest[leaving & (run.P.type == 0)], minlength=comm.size).astype(np.int64)
-    both = np.array(comm.allgather(np.stack((local, local_sph))), np.int64).reshape(comm.size, 2, comm.size)
+    both = comm.allgather_array(np.stack((local, local_sph)))
     return both[:, 0].copy(), both[:, 1].copy()
 
 
