@@ -184,10 +184,15 @@ class _Rows:
         # others: those the records do not carry are the former and keep their empty arrays
         names = [name for name in names if name in records.dtype.names]
         k = kept.shape[0]
+        # `kept` is the identity but for the few places the exchange refilled (GADGET-2's
+        # exchange moves the last particles into the gaps): a block copy and a gather of those
+        moved = np.flatnonzero(kept != np.arange(k))
+        sources = kept[moved]
         for name in names:
             array = getattr(self, name)
             new = np.empty((k + records.shape[0],) + array.shape[1:], array.dtype)
-            np.take(array, kept, axis=0, out=new[:k])
+            new[:k] = array[:k]
+            new[moved] = array[sources]
             new[k:] = records[name]
             setattr(self, name, new)
 

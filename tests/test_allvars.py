@@ -48,6 +48,34 @@ def test_keep_and_append_fills_an_empty_rank_and_keeps_fields_of_options_off_emp
         holder.keep_and_append(np.arange(2), records)
 
 
+def test_keep_and_append_equals_take_then_concatenate_for_the_exchanges_orders():
+    """The rows the particle exchange keeps (the last particles moved into the gaps of those
+    sent, as domain.removal_plan orders them) followed by the received ones: the same rows as
+    `take(kept)` then `concatenate`, every field."""
+    from pygadget2.domain import removal_plan
+
+    cfg = full_config()
+    rng = np.random.default_rng(11)
+    n, n_gas = 40, 25
+    P = Particles.empty(n, cfg=cfg)
+    P.pos[:] = rng.random((n, 3))
+    P.id[:] = np.arange(100, 100 + n)
+    P.type[:] = np.where(np.arange(n) < n_gas, 0, 1)
+    dest = rng.integers(0, 2, n).astype(np.int64)
+    arriving = Particles.empty(4, cfg=cfg)
+    arriving.pos[:] = rng.random((4, 3))
+    arriving.id[:] = [1, 2, 3, 4]
+    records = arriving.pack(np.arange(4), P.record_dtype())
+    for sphflag in (True, False):
+        sent, kept, _ = removal_plan(P.type, dest, 1, sphflag, 6, n_gas)
+        assert sent.shape[0] == 6 and not np.array_equal(kept, np.arange(kept.shape[0]))
+        expected = P.take(kept).concatenate(arriving)
+        got = P.take(np.arange(n))
+        got.keep_and_append(kept, records)
+        for name in P.fields():
+            assert getattr(got, name).tobytes() == getattr(expected, name).tobytes(), name
+
+
 def test_permuted_rows_threaded_gather_equals_fancy_indexing():
     from pygadget2.allvars import PARALLEL_GATHER_MIN, permuted_rows
 
