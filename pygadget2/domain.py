@@ -11,8 +11,9 @@ GADGET's lines and, with PEANOHILBERT, puts the particles into PH order (`peano.
 
 The result is a :class:`DomainState` stored as `run.domain`; the tree build (`forcetree.py`)
 uses its cube and top-level tree.  Kernels here are numba functions of arrays; MPI goes through
-`run.comm`.  With more than one rank the top-level tree and the split are computed through
-`run.comm`, but the particle exchange itself is left to the MPI issue (an EndRun says so).
+`run.comm`: one allgather of every rank's counts and extent, the gathered local leaves of the
+top-level tree, one reduction of the work and counts per leaf, the gathered toGo table and
+GADGET-2's pairwise exchange of particles in its partner order.
 """
 
 import time
