@@ -78,9 +78,14 @@ class SerialComm:
     def alltoall(self, objs):
         return list(objs)
 
-    def alltoallv_array(self, array, send_counts):
-        """Send `array[start_j:start_j+send_counts[j]]` to rank j; returns what arrived, in rank order."""
-        return np.array(array, copy=True)
+    def alltoallv_array(self, array, send_counts, out=None):
+        """Send `array[start_j:start_j+send_counts[j]]` to rank j; returns what arrived, in rank
+        order (into `out[:received]` if given: a buffer kept by the caller)."""
+        if out is None:
+            return np.array(array, copy=True)
+        got = out[:array.shape[0]]
+        got[...] = array
+        return got
 
     def allgatherv_records(self, records):
         return [np.array(records, copy=True)]
@@ -187,14 +192,20 @@ class MPIComm:
     def alltoall(self, objs):
         return self._comm.alltoall(list(objs))
 
-    def alltoallv_array(self, array, send_counts):
+    def alltoallv_array(self, array, send_counts, out=None):
         """Send consecutive slices of `array` (first axis) to ranks 0..size-1; returns the received
-        slices concatenated in rank order."""
+        slices concatenated in rank order (in `out[:received]` if given: a buffer the caller keeps,
+        so that a large receive does not fault in fresh pages every time)."""
         array = np.ascontiguousarray(array)
         send_counts = np.asarray(send_counts, dtype=np.int64)
         recv_counts = self.alltoall_counts(send_counts)
         row = int(np.prod(array.shape[1:], dtype=np.int64))
-        out = np.empty((int(recv_counts.sum()),) + array.shape[1:], dtype=array.dtype)
+        shape = (int(recv_counts.sum()),) + array.shape[1:]
+        if out is None:
+            out = np.empty(shape, dtype=array.dtype)
+        else:
+            out = out[:shape[0]]
+            assert out.shape == shape and out.dtype == array.dtype and out.flags.c_contiguous
         send, send_displ = _counts_and_displacements(send_counts, row)
         recv, recv_displ = _counts_and_displacements(recv_counts, row)
         from mpi4py import MPI

@@ -110,7 +110,7 @@ def hypercube_levels(rank: int, size: int):
 # --------------------------------------------------------------------------------------------
 
 class MeshBuffers:
-    """The large arrays of a PM step, in four buffers kept from one PM step to the next.
+    """The large arrays of a PM step, in buffers kept from one PM step to the next.
 
     Freed meshes go back to the system (glibc's mmap threshold is pinned low for the peak
     memory, `system.pin_malloc_mmap_threshold`), so every fresh mesh faulted its pages in
@@ -123,7 +123,12 @@ class MeshBuffers:
       (after the double copy of the density), the FLOAT potential slabs (after the double
       copy of the complex mesh);
     * "real": the double real mesh of both transforms;
-    * "complex": the double complex mesh of both transforms, then the force mesh.
+    * "complex": the double complex mesh of both transforms, then the force mesh;
+    * at several ranks, for the slab transposes: "send" and "recv" (the blocks to and from the
+      other ranks), "gather" (the received blocks in x order; the result of the transpose back
+      to x-slabs) and "transposed" (the y-slab mesh).  Fresh, they faulted in about 42 MB per
+      transpose, two transposes a PM step (lcdm_gas_np2: 6.6 million page faults, 26 s of
+      system time in a 68 s run).
     """
 
     def __init__(self):
@@ -184,14 +189,20 @@ def fft_workers() -> int:
     return max(1, int(numba.get_num_threads()))
 
 
-def _exchange_blocks(comm, cplx, counts, starts, their_rows, my_count):
+def _exchange_blocks(comm, cplx, counts, starts, their_rows, my_count, buffers):
     """Send `cplx[:, starts[r]:starts[r]+counts[r], :]` to rank r (through the comm layer, as
     FLOAT parts); returns the block received from each rank r, shaped (their_rows[r], my_count,
-    Nc)."""
-    nzc = cplx.shape[2]
+    Nc).  The blocks are packed into and received in MeshBuffers' "send" and "recv"."""
+    nx, _, nzc = cplx.shape
     real = cplx.real.dtype
-    blocks = [np.ascontiguousarray(cplx[:, s:s + c, :]).view(real).reshape(-1) for c, s in zip(counts, starts)]
-    got = comm.alltoallv_array(np.concatenate(blocks), [b.size for b in blocks])
+    sizes = [nx * c * nzc * 2 for c in counts]
+    send = take(buffers, "send", (sum(sizes),), real)
+    offset = 0
+    for c, s, size in zip(counts, starts, sizes):
+        send[offset:offset + size].view(cplx.dtype).reshape(nx, c, nzc)[...] = cplx[:, s:s + c, :]
+        offset += size
+    received = sum(rows * my_count * nzc * 2 for rows in their_rows)
+    got = comm.alltoallv_array(send, sizes, out=take(buffers, "recv", (received,), real))
     out = []
     offset = 0
     for rows in their_rows:
@@ -201,19 +212,25 @@ def _exchange_blocks(comm, cplx, counts, starts, their_rows, my_count):
     return out
 
 
-def _transpose_to_y(comm, dec, cplx):
-    """(nslab_x, N_y, Nc) on each rank -> (nslab_y, N_x, Nc): the FFTW_TRANSPOSED_ORDER layout."""
-    blocks = _exchange_blocks(comm, cplx, dec.ny_per_task, dec.first_y_of_task, dec.slabs_per_task, dec.nslab_y)
-    out = np.empty((dec.n, dec.nslab_y, cplx.shape[2]), cplx.dtype)
+def _transpose_to_y(comm, dec, cplx, buffers=None):
+    """(nslab_x, N_y, Nc) on each rank -> (nslab_y, N_x, Nc): the FFTW_TRANSPOSED_ORDER layout
+    (in MeshBuffers' "transposed"; "gather" holds the blocks in x order on the way)."""
+    blocks = _exchange_blocks(comm, cplx, dec.ny_per_task, dec.first_y_of_task, dec.slabs_per_task, dec.nslab_y,
+                              buffers)
+    gathered = take(buffers, "gather", (dec.n, dec.nslab_y, cplx.shape[2]), cplx.dtype)
     for block, x0 in zip(blocks, dec.first_slab_of_task):
-        out[x0:x0 + block.shape[0]] = block
-    return np.ascontiguousarray(out.transpose(1, 0, 2))
+        gathered[x0:x0 + block.shape[0]] = block
+    out = take(buffers, "transposed", (dec.nslab_y, dec.n, cplx.shape[2]), cplx.dtype)
+    np.copyto(out, gathered.transpose(1, 0, 2))
+    return out
 
 
-def _transpose_to_x(comm, dec, cplx):
-    """(nslab_y, N_x, Nc) -> (nslab_x, N_y, Nc): the inverse of :func:`_transpose_to_y`."""
-    blocks = _exchange_blocks(comm, cplx, dec.slabs_per_task, dec.first_slab_of_task, dec.ny_per_task, dec.nslab_x)
-    out = np.empty((dec.nslab_x, dec.n, cplx.shape[2]), cplx.dtype)
+def _transpose_to_x(comm, dec, cplx, buffers=None):
+    """(nslab_y, N_x, Nc) -> (nslab_x, N_y, Nc): the inverse of :func:`_transpose_to_y` (in
+    MeshBuffers' "gather")."""
+    blocks = _exchange_blocks(comm, cplx, dec.slabs_per_task, dec.first_slab_of_task, dec.ny_per_task, dec.nslab_x,
+                              buffers)
+    out = take(buffers, "gather", (dec.nslab_x, dec.n, cplx.shape[2]), cplx.dtype)
     for block, y0 in zip(blocks, dec.first_y_of_task):
         out[:, y0:y0 + block.shape[0]] = block.transpose(1, 0, 2)
     return out
@@ -241,7 +258,7 @@ def fft_forward(comm, dec, rho, buffers=None):
     if comm.size == 1:
         cplx = scipy.fft.fft(cplx, axis=0, workers=workers, overwrite_x=True)
     else:
-        cplx = _transpose_to_y(comm, dec, cplx)
+        cplx = _transpose_to_y(comm, dec, cplx, buffers)
         cplx = scipy.fft.fft(cplx, axis=1, workers=workers, overwrite_x=True)
     if not single:
         return cplx
@@ -267,7 +284,7 @@ def fft_inverse(comm, dec, cplx, buffers=None):
         cplx = scipy.fft.ifft(cplx, axis=0, workers=workers, norm="forward", overwrite_x=True)
     else:
         cplx = scipy.fft.ifft(cplx, axis=1, workers=workers, norm="forward", overwrite_x=True)
-        cplx = _transpose_to_x(comm, dec, cplx)
+        cplx = _transpose_to_x(comm, dec, cplx, buffers)
     cplx = scipy.fft.ifft(cplx, axis=1, workers=workers, norm="forward", overwrite_x=True)
     real = _irfft_z(cplx, n, take(buffers, "real", cplx.shape[:2] + (n,), np.float64), workers)
     if not single:
