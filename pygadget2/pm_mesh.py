@@ -201,12 +201,11 @@ def _exchange_blocks(comm, cplx, counts, starts, their_rows, my_count, buffers):
     for c, s, size in zip(counts, starts, sizes):
         send[offset:offset + size].view(cplx.dtype).reshape(nx, c, nzc)[...] = cplx[:, s:s + c, :]
         offset += size
-    received = sum(rows * my_count * nzc * 2 for rows in their_rows)
-    got = comm.alltoallv_array(send, sizes, out=take(buffers, "recv", (received,), real))
+    recv_sizes = [rows * my_count * nzc * 2 for rows in their_rows]
+    got = comm.alltoallv_array(send, sizes, out=take(buffers, "recv", (sum(recv_sizes),), real))
     out = []
     offset = 0
-    for rows in their_rows:
-        size = rows * my_count * nzc * 2
+    for rows, size in zip(their_rows, recv_sizes):
         out.append(got[offset:offset + size].view(cplx.dtype).reshape(rows, my_count, nzc))
         offset += size
     return out
