@@ -53,6 +53,7 @@ import numpy as np
 from .allvars import MAXTOPNODES
 from .endrun import EndRun
 from .ewald import NO_TABLES, ewald_corr, ewald_pot_corr
+from .kernelcache import warming_up
 from .peano import leaves_of_positions, peano_hilbert_key
 from .rng import id_words, low_id, rnd_index
 from .stackbuf import stack_array_maker
@@ -582,9 +583,9 @@ def place_nodes(npart, n_top, count, dest, nf_src, suns_src, nf, suns, domain_no
 
 
 # The threaded construction splits the particles into ranges of whole top-level leaves; below
-# this many particles per thread the threads cost more than they save.  make's warm-up sets the
-# environment variable to 1, so that it compiles the threaded construction on its tiny runs.
-MIN_PARTICLES_PER_THREAD = int(os.environ.get("PYGADGET2_TREE_MIN_PER_THREAD", "20000"))
+# this many particles per thread the threads cost more than they save (1 in make's warm-up,
+# kernelcache.warming_up, so that its tiny runs compile the threaded construction).
+MIN_PARTICLES_PER_THREAD = 1 if warming_up() else 20000
 
 
 def thread_cuts(leaf_of, descents, nthreads, min_per_thread=None):

@@ -30,6 +30,19 @@ own.
 import contextlib
 import os
 
+# make's warm-up (pygadget2.warmup) sets this in its tiny runs: the code paths that only large
+# inputs take (the threaded tree construction, the restart file's parallel checksum and its
+# trimming of zero rows) are then taken on tiny inputs too, so that their kernels are compiled
+# before the first large run (which would otherwise compile them in the middle of the run, with
+# the compiler's memory on top of the run's).
+WARMUP_VARIABLE = "PYGADGET2_WARMUP"
+
+
+def warming_up() -> bool:
+    """True in the tiny runs of make's warm-up (:data:`WARMUP_VARIABLE` set to 1)."""
+    return os.environ.get(WARMUP_VARIABLE) == "1"
+
+
 _INSTALLED = False
 
 

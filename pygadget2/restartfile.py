@@ -39,12 +39,14 @@ from typing import Optional
 import numba
 import numpy as np
 
+from .kernelcache import warming_up
+
 FORMAT = "pygadget2 restart file"
 VERSION = 2  # 2: the arrays' bytes in one dataset /data (1: a dataset per array; still read)
 USERBLOCK_SIZE = 1024
 MAGIC = (FORMAT + "\n").encode()
 ALIGN = 64  # restored arrays start on a cache line, as the tree's node buffer does
-TRIM_MIN_BYTES = 1 << 16  # arrays at least this large are stored without trailing zero rows
+TRIM_MIN_BYTES = 1 if warming_up() else 1 << 16  # arrays this large are stored without trailing zero rows
 INLINE_BYTES = 4096  # smaller arrays go into their group's JSON document (hex), not a dataset
 ALIGN_MIN_BYTES = 1024  # HDF5 places objects this large at whole 64-bit words of the file, so
 # that the file's running checksum takes an array's sums from its own checksum (same words)
@@ -272,7 +274,7 @@ def _descr_items(items):
 # alone, whatever was written before or after it (RunningChecksum).
 
 _MASK64 = (1 << 64) - 1
-PARALLEL_WORDS = 1 << 16  # from this many words on, the two threads share the sums
+PARALLEL_WORDS = 1 if warming_up() else 1 << 16  # from this many words on, the threads share the sums
 
 
 @numba.njit(cache=True, nogil=True)

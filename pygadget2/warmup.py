@@ -35,6 +35,8 @@ from typing import Callable, Dict, Optional
 
 import numpy as np
 
+from . import kernelcache
+
 G_INTERNAL = 43007.1  # G in kpc, km/s, 1e10 Msun: the units of every case
 NOT_IMPLEMENTED = "pygadget2: not implemented yet:"
 
@@ -201,9 +203,8 @@ def run_case(case: Case, options_file: str, cfg, shared: Optional[str] = None) -
             handle.write(parameter_text(case, cfg))
         _copy_tables(shared, work)
         start = time.perf_counter()
-        # the tiny runs build their trees on threads too, so that the threaded construction
-        # is compiled (forcetree.MIN_PARTICLES_PER_THREAD)
-        env = dict(os.environ, PYGADGET2_TREE_MIN_PER_THREAD="1")
+        # the tiny runs take the code paths of large runs too (kernelcache.warming_up)
+        env = dict(os.environ, **{kernelcache.WARMUP_VARIABLE: "1"})
         result = subprocess.run(command, cwd=work, capture_output=True, text=True, env=env)
         seconds = time.perf_counter() - start
         _copy_tables(work, shared)
