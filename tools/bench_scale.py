@@ -12,15 +12,22 @@ before in the same session:
 * seconds per step (cpu.txt's total at the last step over the number of steps);
 * interactions per particle (the mean `ia/part` of timings.txt);
 * peak resident memory (GNU time's %M; for several ranks the largest rank) and bytes per
-  particle (of a rank: N / ranks) above the fixed cost of the same run at 1000 particles (after a first run that
-  fills numba's cache: compiling takes memory a warm run does not);
+  particle (of a rank: N / ranks) above the fixed cost of the same run at 1000 particles (after a
+  first run that fills numba's cache, the threaded tree construction included: compiling takes
+  memory a warm run does not);
 * the time per step over N log2 N, relative to the smallest N (GADGET-2's tree costs
   N log N: the column should stay flat).
+
+With `--problem cosmo-gas` the problem is a cosmological box with gas instead (issue 13's
+memory per particle of gas and PM runs): `pygadget2-ic-cosmo --gas` at n^3 dark matter + n^3 gas
+particles (n the nearest integer to (N/2)^(1/3)), 50 Mpc/h, z = 10, the lcdm_gas reference case's
+parameters with the softening scaled to the mean spacing, TreePM with PMGRID=128 (the options
+`COSMO_GAS_OPTIONS`, which a `$GADGET2_BINARY` must then be built with), a few steps to a = 0.1.
 
 Not a test: it measures, it does not judge.  Usage (a quiet machine; 10^6 takes minutes):
 
     GADGET2_BINARY=/path/to/Gadget2 .venv/bin/python tools/bench_scale.py [--sizes 1e4,1e5,1e6]
-        [--ten-million] [--ranks 2]
+        [--ten-million] [--ranks 2] [--problem collision|cosmo-gas]
 
 Without `$GADGET2_BINARY` only pygadget2's figures are printed (the reference runs hold no run
 of this problem).
@@ -40,6 +47,17 @@ REPO = Path(__file__).resolve().parents[1]
 FIXED_COST_N = 1000
 
 
+COSMO_GAS_OPTIONS = """\
+OPT += -DPERIODIC
+OPT += -DPEANOHILBERT
+OPT += -DWALLCLOCK
+OPT += -DPMGRID=128
+OPT += -DSYNCHRONIZATION
+"""
+COSMO_BOX = 50000.0
+COSMO_SOFTENING_PER_SPACING = 0.384  # lcdm_gas: 600 kpc/h at 32 particles per 50 Mpc/h
+
+
 def parameter_file(work: Path, time_max: str = "0.004", max_step: str = "0.002", more=None) -> Path:
     """collision.param with the benchmark's short run, its ICs and OutputDir in `work` (and
     the tags `more`)."""
@@ -54,18 +72,55 @@ def parameter_file(work: Path, time_max: str = "0.004", max_step: str = "0.002",
     return path
 
 
-def prepare(root: Path, n: int, label: str, **times) -> Path:
-    """A fresh run directory for `label` with the example's ICs at n particles (shared per n);
+def cosmo_side(n: int) -> int:
+    """Particles per dimension and species of the cosmological box nearest to n particles."""
+    return max(2, round((n / 2) ** (1 / 3)))
+
+
+def cosmo_parameter_file(work: Path, side: int) -> Path:
+    """lcdm_gas's parameters for the box of side^3 + side^3 particles: a = 1/11 -> 0.1, a
+    snapshot at the start and one at the end."""
+    from pygadget2.tools.ics.paramfile import write_parameter_file
+
+    soft = COSMO_SOFTENING_PER_SPACING * COSMO_BOX / side
+    return write_parameter_file(
+        work / "bench.param", InitCondFile="ics.dat", OutputDir="output/", ComovingIntegrationOn=1,
+        PeriodicBoundariesOn=1, BoxSize=COSMO_BOX, Omega0=0.3, OmegaLambda=0.7, OmegaBaryon=0.04,
+        HubbleParam=0.7, TimeBegin=0.090909091, TimeMax=0.1, TimeOfFirstSnapshot=0.090909091,
+        TimeBetSnapshot=10.0, TimeBetStatistics=0.05, MaxSizeTimestep=0.03, DesNumNgb=33,
+        InitGasTemp=1000.0, MinGasTemp=50.0, PartAllocFactor=1.6, BufferSize=30, SofteningGas=soft,
+        SofteningHalo=soft)
+
+
+def particle_count(problem: str, n: int) -> int:
+    """The number of particles of the problem's ICs for the size n asked for."""
+    return 2 * (n // 2) if problem == "collision" else 2 * cosmo_side(n) ** 3
+
+
+def make_ics(problem: str, n: int, path: Path) -> None:
+    if problem == "collision":
+        command = [sys.executable, str(REPO / "tools" / "make_example_ics.py"), "--n", str(n // 2), str(path)]
+    else:
+        command = [sys.executable, "-m", "pygadget2.tools.ics.cosmobox", str(path), "--n", str(cosmo_side(n)),
+                   "--box", str(COSMO_BOX), "--redshift", "10", "--gas", "--sigma8", "0.9"]
+    subprocess.run(command, check=True, capture_output=True)
+
+
+def prepare(root: Path, n: int, label: str, problem: str = "collision", **times) -> Path:
+    """A fresh run directory for `label` with the problem's ICs at n particles (shared per n);
     `times`: parameter_file's time_max, max_step and more."""
-    ics = root / ("ics_%d.dat" % n)
+    ics = root / ("ics_%s_%d.dat" % (problem, n))
     if not ics.exists():
-        subprocess.run([sys.executable, str(REPO / "tools" / "make_example_ics.py"), "--n", str(n // 2),
-                        str(ics)], check=True, capture_output=True)
+        make_ics(problem, n, ics)
     work = root / ("%s_%d" % (label, n))
     (work / "output").mkdir(parents=True)
     os.symlink(ics, work / "ics.dat")
-    shutil.copy(REPO / "Makefile.options", work / "Makefile.options")
-    parameter_file(work, **times)
+    if problem == "collision":
+        shutil.copy(REPO / "Makefile.options", work / "Makefile.options")
+        parameter_file(work, **times)
+    else:
+        (work / "Makefile.options").write_text(COSMO_GAS_OPTIONS)
+        cosmo_parameter_file(work, cosmo_side(n))
     return work
 
 
@@ -101,10 +156,14 @@ def figures(work: Path):
     return total / steps, sum(ia) / max(1, len(ia))
 
 
-def measure(root: Path, n: int, label: str, command, threads: int):
+def measure(root: Path, n: int, label: str, command, threads: int, problem: str, warm_up=False):
+    """(seconds per step, interactions per particle, peak RSS in kB) of one run.  A warm-up run
+    compiles what larger runs use as well (as make's warm-up: pygadget2.kernelcache.warming_up)."""
     env = dict(os.environ, NUMBA_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads))
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-    work = prepare(root, n, label)
+    if warm_up:
+        env["PYGADGET2_WARMUP"] = "1"  # as make's warm-up: the kernels of large runs compiled too
+    work = prepare(root, n, label, problem)
     rss_kb = timed_run(command, work, env)
     per_step, ia = figures(work)
     shutil.rmtree(work / "output")
@@ -128,24 +187,27 @@ def main(argv=None):
     parser.add_argument("--sizes", default="1e4,1e5,1e6", help="particle numbers, comma-separated")
     parser.add_argument("--ten-million", action="store_true", help="add 10^7 particles")
     parser.add_argument("--ranks", type=int, default=1, help="also run at this many ranks x 1 thread")
+    parser.add_argument("--problem", choices=("collision", "cosmo-gas"), default="collision",
+                        help="the two-sphere example (default) or a cosmological box with gas and PM")
     args = parser.parse_args(argv)
     sizes = [int(float(s)) for s in args.sizes.split(",")] + ([10 ** 7] if args.ten_million else [])
     binary = os.environ.get("GADGET2_BINARY")
-    print("machine: %s, %d cores; %s" % (platform.processor() or platform.machine(), os.cpu_count(),
-                                         "GADGET-2: " + binary if binary else
-                                         "no $GADGET2_BINARY: pygadget2's figures only"))
+    print("machine: %s, %d cores; %s; problem %s" % (
+        platform.processor() or platform.machine(), os.cpu_count(),
+        "GADGET-2: " + binary if binary else "no $GADGET2_BINARY: pygadget2's figures only", args.problem))
     with tempfile.TemporaryDirectory(prefix="pygadget2-bench-scale-") as tmp:
         root = Path(tmp)
         for label, command, threads, ranks in layouts(args.ranks, binary):
             tag = label.replace(" ", "_")
-            measure(root, FIXED_COST_N, tag + "_warm", command, threads)  # numba's cache filled first
-            fixed_kb = measure(root, FIXED_COST_N, tag, command, threads)[2]
+            measure(root, FIXED_COST_N, tag + "_warm", command, threads, args.problem, warm_up=True)
+            fixed_kb = measure(root, FIXED_COST_N, tag, command, threads, args.problem)[2]
             base = None
             print("\n%s (fixed cost at %d particles: %.0f MB)" % (label, FIXED_COST_N, fixed_kb / 1024))
             print("%10s %12s %10s %10s %12s %14s" % ("N", "s/step", "ia/part", "peak MB", "bytes/part",
                                                      "s/step/NlogN"))
             for n in sizes:
-                per_step, ia, rss_kb = measure(root, n, tag, command, threads)
+                per_step, ia, rss_kb = measure(root, n, tag, command, threads, args.problem)
+                n = particle_count(args.problem, n)
                 growth = per_step / (n * math.log2(n))
                 base = base or growth
                 print("%10d %12.4f %10.1f %10.0f %12.0f %14.2f" % (
