@@ -38,7 +38,8 @@ from .allvars import MAXITER, gamma_of
 from .comm import export_rounds
 from .endrun import EndRun
 from .logs import c_g, c_int32, d09, print_root
-from .ngb import CHUNK, float_lanes7, index_lane, n_packets, packet_neighbours, run_packets, within
+from .ngb import (CHUNK, float_lanes7, index_lane, n_packets, packet_neighbours, run_packets, target_slices,
+                  within)
 
 # GADGET-2's spline kernel constants (allvars.h), 3D
 KERNEL_COEFF_1 = 2.546479089470
@@ -115,9 +116,16 @@ class DensitySums(NamedTuple):
     export_flags: np.ndarray  # (m, NTask) uint8
 
 
-def density_sums(m, ntask, fdt) -> DensitySums:
+def density_sums(m, ntask, fdt, export_flags=None) -> DensitySums:
+    """Zeroed sums of m targets; their export flags `export_flags` (rows of a larger array) or new."""
+    flags = np.zeros((m, max(1, ntask)), np.uint8) if export_flags is None else export_flags
     return DensitySums(np.zeros(m, fdt), np.zeros(m, fdt), np.zeros(m, fdt), np.zeros(m, fdt),
-                       np.zeros((m, 3), fdt), np.zeros((m, max(1, ntask)), np.uint8))
+                       np.zeros((m, 3), fdt), flags)
+
+
+def local_density_targets(P, SphP, index) -> DensityTargets:
+    """The DensityTargets of the local gas particles `index`."""
+    return DensityTargets(P.pos[index], SphP.vel_pred[index], SphP.hsml[index])
 
 
 
@@ -424,7 +432,7 @@ def density(run) -> None:
     iteration = 0
     t_ngb0 = t_ngb1 = 0.0
     while True:
-        targets = np.flatnonzero(active).astype(np.int64)
+        targets = np.flatnonzero(active).astype(np.int64, copy=False)
         if ntot > 0:
             _evaluate(run, targets, tree, kern, times)
         t0 = time.perf_counter()
@@ -456,23 +464,27 @@ def _evaluate(run, targets, tree, kern, times):
     P, SphP, comm = run.P, run.SphP, run.comm
     fdt = SphP.density.dtype
     t0 = time.perf_counter()
-    local = DensityTargets(P.pos[targets], SphP.vel_pred[targets], SphP.hsml[targets])
-    out = density_sums(targets.shape[0], comm.size, fdt)
-    run_packets(density_kernel(tree.periodic), local, tree, SphP.vel_pred, P.mass, kern, out)
-    SphP.num_ngb[targets] = out.ngb
-    SphP.density[targets] = out.rho
-    SphP.div_vel[targets] = out.div
-    SphP.dhsml_density_factor[targets] = out.dhsml
-    SphP.rot[targets] = out.rot
+    export_flags = np.zeros((targets.shape[0], max(1, comm.size)), np.uint8)
+    for rows in target_slices(targets.shape[0]):
+        index = targets[rows]
+        out = density_sums(index.shape[0], comm.size, fdt, export_flags[rows])
+        run_packets(density_kernel(tree.periodic), local_density_targets(P, SphP, index), tree, SphP.vel_pred,
+                    P.mass, kern, out)
+        SphP.num_ngb[index] = out.ngb
+        SphP.density[index] = out.rho
+        SphP.div_vel[index] = out.div
+        SphP.dhsml_density_factor[index] = out.dhsml
+        SphP.rot[index] = out.rot
     times.comp += time.perf_counter() - t0
     if comm.size == 1:
         return
 
     def make_payload(k):
+        local = local_density_targets(P, SphP, targets[k])
         rec = np.zeros(k.shape[0], export_dtype(fdt))
-        rec["pos"] = local.pos[k]
-        rec["vel"] = local.vel[k]
-        rec["hsml"] = local.hsml[k]
+        rec["pos"] = local.pos
+        rec["vel"] = local.vel
+        rec["hsml"] = local.hsml
         return rec
 
     def evaluate_imported(records):
@@ -496,7 +508,7 @@ def _evaluate(run, targets, tree, kern, times):
 
     evaluated = [0.0]
     t0 = time.perf_counter()
-    export_rounds(comm, out.export_flags, run.bunch_sizes.density, make_payload, evaluate_imported, add_result)
+    export_rounds(comm, export_flags, run.bunch_sizes.density, make_payload, evaluate_imported, add_result)
     elapsed = time.perf_counter() - t0
     times.comp += evaluated[0]
     times.comm += elapsed - evaluated[0]

@@ -38,7 +38,8 @@ import numpy as np
 from .allvars import gamma_of
 from .comm import export_rounds
 from .density import LoopTimes, kernel_dw, sph_kernel, sph_tree
-from .ngb import CHUNK, float_lanes7, index_lane, n_packets, packet_neighbours, run_packets, within
+from .ngb import (CHUNK, float_lanes7, index_lane, n_packets, packet_neighbours, run_packets, target_slices,
+                  within)
 
 
 class HydroConfig(NamedTuple):
@@ -75,9 +76,17 @@ class HydroSums(NamedTuple):
     export_flags: np.ndarray  # (m, NTask) uint8
 
 
-def hydro_sums(m, ntask, fdt) -> HydroSums:
-    return HydroSums(np.zeros((m, 3), fdt), np.zeros(m, fdt), np.zeros(m, fdt),
-                     np.zeros((m, max(1, ntask)), np.uint8))
+def hydro_sums(m, ntask, fdt, export_flags=None) -> HydroSums:
+    """Zeroed sums of m targets; their export flags `export_flags` (rows of a larger array) or new."""
+    flags = np.zeros((m, max(1, ntask)), np.uint8) if export_flags is None else export_flags
+    return HydroSums(np.zeros((m, 3), fdt), np.zeros(m, fdt), np.zeros(m, fdt), flags)
+
+
+def local_hydro_targets(P, SphP, index, f1) -> HydroTargets:
+    """The HydroTargets of the local gas particles `index` (their Balsara factors `f1`)."""
+    return HydroTargets(P.pos[index], SphP.vel_pred[index], SphP.hsml[index], P.mass[index], SphP.density[index],
+                        SphP.pressure[index], SphP.dhsml_density_factor[index], f1,
+                        (P.ti_endstep[index] - P.ti_begstep[index]).astype(np.int32))
 
 
 def hydro_config(run) -> HydroConfig:
@@ -100,26 +109,22 @@ def hydro_config(run) -> HydroConfig:
 
 
 class HydroNeighbours(NamedTuple):
-    """What hydro_evaluate computes of a neighbour j from j's data alone, once per particle
-    (the same values, in the same arithmetic)."""
+    """What hydro_evaluate computes of a neighbour j from j's data alone with a square root or
+    a division, once per particle (the same values, in the same arithmetic); 1/h_j, its powers,
+    m_j and the step are formed from j's data at each pair (20 bytes a gas particle, not 60)."""
 
     pressure_term: np.ndarray  # P_j/ρ_j² (formed in FLOAT) · DhsmlDensityFactor_j
     soundspeed: np.ndarray  # c_j = sqrt(γ P_j/ρ_j² ρ_j)
     f2: np.ndarray  # FLOAT: the Balsara factor F_j
-    h2: np.ndarray  # h_j²
-    hinv: np.ndarray  # 1/h_j
-    hinv4: np.ndarray  # 1/h_j^4 (TWODIMS: 1/(h_j^3 boxSize_Z))
-    mass: np.ndarray  # m_j
-    timestep: np.ndarray  # int: Ti_endstep - Ti_begstep
+    h2: np.ndarray  # h_j² (read for every candidate neighbour)
 
 
 def hydro_neighbours(n, fdt) -> HydroNeighbours:
-    return HydroNeighbours(np.zeros(n), np.zeros(n), np.zeros(n, fdt), np.zeros(n), np.zeros(n), np.zeros(n),
-                           np.zeros(n), np.zeros(n, np.int64))
+    return HydroNeighbours(np.zeros(n), np.zeros(n), np.zeros(n, fdt), np.zeros(n))
 
 
 @numba.njit(cache=True)
-def neighbour_terms(p, s, k, c, out):
+def neighbour_terms(s, c, out):
     """HydroNeighbours of every local gas particle: `P/(ρ·ρ)` in FLOAT, c = sqrt(γ P/ρ² ρ),
     F = |div| / (|div| + curl + 0.0001 c / fac_mu / h) (hydra.c's f2, in this order)."""
     for j in range(out.f2.shape[0]):
@@ -128,15 +133,10 @@ def neighbour_terms(p, s, k, c, out):
         cs = math.sqrt(c.gamma * por2 * np.float64(rho))
         d = abs(np.float64(s.div_vel[j]))
         h = np.float64(s.hsml[j])
-        hinv = 1.0 / h
         out.pressure_term[j] = por2 * np.float64(s.dhsml_density_factor[j])
         out.soundspeed[j] = cs
         out.f2[j] = d / (d + np.float64(s.curl_vel[j]) + 0.0001 * cs / c.fac_mu / h)
         out.h2[j] = h * h
-        out.hinv[j] = hinv
-        out.hinv4[j] = _hinv4(hinv, k)
-        out.mass[j] = p.mass[j]
-        out.timestep[j] = p.ti_endstep[j] - p.ti_begstep[j]
 
 
 @numba.njit(cache=True)
@@ -188,7 +188,7 @@ def _hydro_lanes():
 
 
 @numba.njit(cache=True, inline="always")
-def _gather_neighbours(live, targets, q, p, s, nb, c, lane):
+def _gather_neighbours(live, targets, q, p, s, nb, k, c, lane):
     """What the terms of target q read of each of the `live` neighbours, in GADGET-2's FLOAT
     or double arithmetic (a difference or sum of two FLOATs is formed in FLOAT).  The pair's
     step: max(Δt_i, Δt_j)·interval = max(Δt_i·interval, Δt_j·interval) for interval > 0."""
@@ -207,12 +207,14 @@ def _gather_neighbours(live, targets, q, p, s, nb, c, lane):
         lane.rho_sum[n] = np.float64(rho + s.density[j])
         lane.f_sum[n] = np.float64(f1 + nb.f2[j])
         lane.mass_sum[n] = np.float64(mass + p.mass[j])
-        lane.dt[n] = max(timestep, nb.timestep[j]) * c.interval if c.limiter else 0.0
+        timestep_j = np.int64(p.ti_endstep[j]) - np.int64(p.ti_begstep[j])
+        lane.dt[n] = max(timestep, timestep_j) * c.interval if c.limiter else 0.0
         lane.h2[n] = nb.h2[j]
-        lane.hinv[n] = nb.hinv[j]
-        lane.hinv4[n] = nb.hinv4[j]
+        hinv = 1.0 / np.float64(s.hsml[j])
+        lane.hinv[n] = hinv
+        lane.hinv4[n] = _hinv4(hinv, k)
         lane.soundspeed[n] = nb.soundspeed[j]
-        lane.mass[n] = nb.mass[j]
+        lane.mass[n] = np.float64(p.mass[j])
         lane.pressure_term[n] = nb.pressure_term[j]
 
 
@@ -290,7 +292,7 @@ def _hydro_packet_maker(periodic):
             for n0 in range(0, counts[i], CHUNK):
                 live = within(lists[i, n0:min(counts[i], n0 + CHUNK)], tpos[q], h_i2, nb.h2, True, tree,
                               periodic, lane)
-                _gather_neighbours(live, targets, q, p, s, nb, c, lane)
+                _gather_neighbours(live, targets, q, p, s, nb, k, c, lane)
                 _hydro_terms(live, h_i2, hinv_i, hinv4_i, soundspeed_i, p_over_rho2_i, k, c, lane)
                 for n in range(live):  # in the walk's order
                     ax -= lane.ax[n]
@@ -376,9 +378,9 @@ def result_dtype(fdt):
     return np.dtype([("acc", fdt, (3,)), ("dt_entropy", fdt), ("max_signal_vel", fdt)])
 
 
-def neighbour_data(run, config, kern) -> HydroNeighbours:
+def neighbour_data(run, config) -> HydroNeighbours:
     nb = hydro_neighbours(run.n_gas, run.SphP.density.dtype)
-    neighbour_terms(run.P.arrays(), run.sph_arrays(), kern, config, nb)
+    neighbour_terms(run.sph_arrays(), config, nb)
     return nb
 
 
@@ -392,40 +394,41 @@ def hydro_force(run) -> None:
     tree = sph_tree(run)
     times = LoopTimes()
     t0 = time.perf_counter()
-    targets = np.flatnonzero(P.ti_endstep[:n_gas] == st.ti_current).astype(np.int64)
+    targets = np.flatnonzero(P.ti_endstep[:n_gas] == st.ti_current).astype(np.int64, copy=False)
     ntot = int(comm.allreduce_sum(int(targets.size)))
     sph = run.sph_arrays()
     parts = P.arrays()
     f1 = np.zeros(targets.shape[0], fdt)
     local_f1(targets, sph, config, f1)
-    local = HydroTargets(P.pos[targets], SphP.vel_pred[targets], SphP.hsml[targets], P.mass[targets],
-                         SphP.density[targets], SphP.pressure[targets], SphP.dhsml_density_factor[targets], f1,
-                         (P.ti_endstep[targets] - P.ti_begstep[targets]).astype(np.int32))
-    nb = neighbour_data(run, config, kern)
-    out = hydro_sums(targets.shape[0], comm.size, fdt)
-    if ntot > 0:
-        run_packets(hydro_kernel(tree.periodic), local, tree, parts, sph, nb, kern, config, out)
-    SphP.hydro_accel[targets] = out.acc
-    SphP.dt_entropy[targets] = out.dt_entropy
-    SphP.max_signal_vel[targets] = out.max_signal_vel
+    nb = neighbour_data(run, config)
+    export_flags = np.zeros((targets.shape[0], max(1, comm.size)), np.uint8)
+    for rows in target_slices(targets.shape[0] if ntot > 0 else 0):
+        index = targets[rows]
+        out = hydro_sums(index.shape[0], comm.size, fdt, export_flags[rows])
+        run_packets(hydro_kernel(tree.periodic), local_hydro_targets(P, SphP, index, f1[rows]), tree, parts, sph,
+                    nb, kern, config, out)
+        SphP.hydro_accel[index] = out.acc
+        SphP.dt_entropy[index] = out.dt_entropy
+        SphP.max_signal_vel[index] = out.max_signal_vel
     times.comp += time.perf_counter() - t0
     if comm.size > 1 and ntot > 0:
-        _exchange(run, targets, local, out, tree, parts, sph, nb, kern, config, times)
+        _exchange(run, targets, f1, export_flags, tree, parts, sph, nb, kern, config, times)
     t0 = time.perf_counter()
     finish_targets(targets, P.id, sph, config, bool(run.cfg.SPH_BND_PARTICLES))
     times.comp += time.perf_counter() - t0
     times.add_to_cpu(run)
 
 
-def _exchange(run, targets, local, out, tree, parts, sph, nb, kern, config, times):
+def _exchange(run, targets, f1, export_flags, tree, parts, sph, nb, kern, config, times):
     """The export/import rounds of hydro_force() and the sums of the partial results."""
     comm, SphP = run.comm, run.SphP
     fdt = SphP.density.dtype
 
     def make_payload(k):
+        local = local_hydro_targets(run.P, SphP, targets[k], f1[k])
         rec = np.zeros(k.shape[0], export_dtype(fdt))
         for name in HydroTargets._fields:
-            rec[name] = getattr(local, name)[k]
+            rec[name] = getattr(local, name)
         return rec
 
     def evaluate_imported(records):
@@ -446,7 +449,7 @@ def _exchange(run, targets, local, out, tree, parts, sph, nb, kern, config, time
 
     evaluated = [0.0]
     t0 = time.perf_counter()
-    export_rounds(comm, out.export_flags, run.bunch_sizes.hydro, make_payload, evaluate_imported, add_result)
+    export_rounds(comm, export_flags, run.bunch_sizes.hydro, make_payload, evaluate_imported, add_result)
     elapsed = time.perf_counter() - t0
     times.comp += evaluated[0]
     times.comm += elapsed - evaluated[0]

@@ -110,6 +110,16 @@ _lane_float = stack_array_like_maker(PACKET)  # lanes of the targets' FLOAT
 _lane_byte = stack_array_maker(np.uint8, PACKET)
 
 
+TARGET_SLICE = 1 << 15  # local targets copied and summed this many at a time (a multiple of PACKET)
+
+
+def target_slices(m: int):
+    """Slices of TARGET_SLICE of m local targets: the loops copy a slice's target data and
+    hold its sums, not those of all targets at once (each target's walk and sums are its own,
+    so the results do not depend on the slicing)."""
+    return (slice(start, min(m, start + TARGET_SLICE)) for start in range(0, m, TARGET_SLICE))
+
+
 def run_packets(kernel, *args):
     """Call a prange-over-packets kernel with numba's dynamic scheduling, one packet at a time
     (the work per packet varies a lot, as in the gravity walk)."""

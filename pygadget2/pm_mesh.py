@@ -361,10 +361,11 @@ def region_cells(pos, corner, to_slab_fac, slab, frac):
 
 
 def mesh_extent(slab, selected, n):
-    """GADGET's meshmin/meshmax of the selected particles (PMGRID/0 when there are none)."""
-    if not np.any(selected):
+    """GADGET's meshmin/meshmax of the selected particles (a mask; None: all, without a copy of
+    their cells), PMGRID/0 when there are none."""
+    if slab.shape[0] == 0 or (selected is not None and not np.any(selected)):
         return np.full(3, n, np.int64), np.zeros(3, np.int64)
-    chosen = slab[selected]
+    chosen = slab if selected is None else slab[selected]
     return chosen.min(axis=0).astype(np.int64), chosen.max(axis=0).astype(np.int64)
 
 

@@ -127,10 +127,10 @@ class MeshPatch:
     def __init__(self, run, pm: PeriodicPM):
         P = run.P
         self.index = np.arange(P.n, dtype=np.int64)
-        self.slab = np.empty((P.n, 3), np.int64)
+        self.slab = np.empty((P.n, 3), np.int32)  # cells below PMGRID: 12 bytes a particle, not 24
         self.frac = np.empty((P.n, 3), np.float64)
         pm_mesh.periodic_cells(P.pos, pm.to_slab_fac, pm.n, self.slab, self.frac)
-        self.meshmin, self.meshmax = pm_mesh.mesh_extent(self.slab, np.ones(P.n, bool), pm.n)
+        self.meshmin, self.meshmax = pm_mesh.mesh_extent(self.slab, None, pm.n)
         self.lists = run.comm.allgather((self.meshmin, self.meshmax))
         self.dims = tuple(int(d) for d in np.maximum(self.meshmax - self.meshmin + 2, 0))
 

@@ -459,7 +459,7 @@ def advance_and_find_timesteps(run) -> None:
 
         glass_displacement(run)
 
-    active = np.flatnonzero(P.ti_endstep == st.ti_current).astype(np.int64)
+    active = np.flatnonzero(P.ti_endstep == st.ti_current).astype(np.int64, copy=False)
     config = step_config(run, (fac1, fac2, fac3, hubble_a, atime))
     if cfg.FLEXSTEPS:
         _update_present_steps(run, active, config)
@@ -573,7 +573,8 @@ def pm_kick(run) -> None:
     else:
         dt_gravkick_b = -(mid - st.pm_ti_begstep) * st.timebase_interval
     fdt = P.vel.dtype
-    P.vel[:] = (P.vel.astype(np.float64) + P.grav_pm.astype(np.float64) * dt_gravkick).astype(fdt)
+    for rows in _row_slices(P.n):  # double-precision temporaries of a slice, not of all particles
+        P.vel[rows] = (P.vel[rows].astype(np.float64) + P.grav_pm[rows].astype(np.float64) * dt_gravkick).astype(fdt)
     n_gas = run.n_gas
     if n_gas:
         _pm_gas_velpred(run, comoving, dt_gravkick_b)
@@ -585,21 +586,28 @@ def _pm_gas_velpred(run, comoving, dt_gravkick_b) -> None:
     st = run.state
     P = run.P
     s = run.SphP
-    g = slice(0, run.n_gas)
-    beg = P.ti_begstep[g].astype(np.int64)
-    mid = (P.ti_begstep[g].astype(np.int64) + P.ti_endstep[g]) // 2
-    now = np.full(beg.shape, st.ti_current, np.int64)
-    if comoving:
-        from .driftfac import factors
+    for g in _row_slices(run.n_gas):  # double-precision temporaries of a slice of the gas
+        beg = P.ti_begstep[g].astype(np.int64)
+        mid = (P.ti_begstep[g].astype(np.int64) + P.ti_endstep[g]) // 2
+        now = np.full(beg.shape, st.ti_current, np.int64)
+        if comoving:
+            from .driftfac import factors
 
-        kick_a = factors(run, "gravkick", beg, now) - factors(run, "gravkick", beg, mid)
-        kick_h = factors(run, "hydrokick", beg, now) - factors(run, "hydrokick", beg, mid)
-    else:
-        kick_a = kick_h = (st.ti_current - mid) * st.timebase_interval
-    vel = (P.vel[g].astype(np.float64) + P.grav_accel[g].astype(np.float64) * kick_a[:, None]
-           + s.hydro_accel[g].astype(np.float64) * kick_h[:, None]
-           + P.grav_pm[g].astype(np.float64) * dt_gravkick_b)
-    s.vel_pred[:] = vel.astype(s.vel_pred.dtype)
+            kick_a = factors(run, "gravkick", beg, now) - factors(run, "gravkick", beg, mid)
+            kick_h = factors(run, "hydrokick", beg, now) - factors(run, "hydrokick", beg, mid)
+        else:
+            kick_a = kick_h = (st.ti_current - mid) * st.timebase_interval
+        vel = (P.vel[g].astype(np.float64) + P.grav_accel[g].astype(np.float64) * kick_a[:, None]
+               + s.hydro_accel[g].astype(np.float64) * kick_h[:, None]
+               + P.grav_pm[g].astype(np.float64) * dt_gravkick_b)
+        s.vel_pred[g] = vel.astype(s.vel_pred.dtype)
+
+
+ROW_SLICE = 1 << 16  # rows per slice of the elementwise double-precision formulas
+
+
+def _row_slices(n: int):
+    return (slice(start, min(n, start + ROW_SLICE)) for start in range(0, n, ROW_SLICE))
 
 
 def tree_is_kept(run) -> bool:

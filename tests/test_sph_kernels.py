@@ -166,7 +166,7 @@ def test_same_bits_at_any_thread_count(clouds):
     S, P = run.SphP, run.P
     k = density.sph_kernel(run.cfg)
     config = hydra.hydro_config(run)
-    nb = hydra.neighbour_data(run, config, density.sph_kernel(run.cfg))
+    nb = hydra.neighbour_data(run, config)
     targets = density.DensityTargets(P.pos, S.vel_pred, S.hsml)
     f1 = np.zeros(S.n, np.float32)
     hydra.local_f1(np.arange(S.n), S.arrays(), config, f1)
@@ -263,10 +263,12 @@ def reference_density(t, lists, tpos, tvel, th, vel_pred, mass, k):
     return np.array(out)
 
 
-def reference_hydro(t, lists, tg, p_mass, vel_pred, density_j, nb, k, c, seen):
+def reference_hydro(t, lists, tg, p_mass, vel_pred, density_j, hsml_j, steps_j, nb, k, c, seen):
     """hydro_evaluate for each target over its pairwise walk's list, written out in Python as
     hydra.c (FLOAT operands in numpy float32): (acc, dt_entropy, max_signal_vel) as FLOAT rows.
-    `seen` counts the approaching pairs and the pairs the viscosity limiter caps."""
+    Of the neighbours' terms only P/ρ²·f, c and F come from `nb`: 1/h_j, 1/h_j^4, m_j and the
+    step from their data (`hsml_j`, `steps_j`).  `seen` counts the approaching pairs and the
+    pairs the viscosity limiter caps."""
     f64 = np.float64
     out = []
     for q, found in enumerate(lists):
@@ -293,7 +295,8 @@ def reference_hydro(t, lists, tg, p_mass, vel_pred, density_j, nb, k, c, seen):
             if c.comoving:
                 vdotr2 = vdotr2 + c.hubble_a2 * r2
             dwk_i = density.kernel_dw(r * hinv_i, hinv4_i, k) if r2 < h_i2 else 0.0
-            dwk_j = density.kernel_dw(r * nb.hinv[j], nb.hinv4[j], k) if r2 < nb.h2[j] else 0.0
+            hinv_j = 1.0 / f64(hsml_j[j])
+            dwk_j = density.kernel_dw(r * hinv_j, hinv_j * hinv_j * hinv_j * hinv_j, k) if r2 < nb.h2[j] else 0.0
             if soundspeed_i + nb.soundspeed[j] > max_signal_vel:
                 max_signal_vel = soundspeed_i + nb.soundspeed[j]
             visc = 0.0
@@ -306,14 +309,14 @@ def reference_hydro(t, lists, tg, p_mass, vel_pred, density_j, nb, k, c, seen):
                 rho_ij = 0.5 * f64(rho + density_j[j])
                 visc = 0.25 * c.art_bulk_visc * vsig * (-mu_ij) / rho_ij * f64(tg.f1[q] + nb.f2[j])
                 if c.limiter:
-                    dt = max(int(tg.timestep[q]), int(nb.timestep[j])) * c.interval
+                    dt = max(int(tg.timestep[q]), int(steps_j[j])) * c.interval
                     if dt > 0 and (dwk_i + dwk_j) < 0:
                         limit = 0.5 * c.fac_vsic_fix * vdotr2 / (0.5 * f64(mass + p_mass[j]) * (dwk_i + dwk_j) * r * dt)
                         if not visc < limit:
                             visc = limit
                             seen["limited"] += 1
-            hfc_visc = 0.5 * nb.mass[j] * visc * (dwk_i + dwk_j) / r
-            hfc = hfc_visc + nb.mass[j] * (p_over_rho2_i * dwk_i + nb.pressure_term[j] * dwk_j) / r
+            hfc_visc = 0.5 * f64(p_mass[j]) * visc * (dwk_i + dwk_j) / r
+            hfc = hfc_visc + f64(p_mass[j]) * (p_over_rho2_i * dwk_i + nb.pressure_term[j] * dwk_j) / r
             ax -= hfc * dx
             ay -= hfc * dy
             az -= hfc * dz
@@ -364,8 +367,10 @@ def test_hydro_loop_gives_gadgets_pair_loop_bits(clouds, periodic, comoving, lim
     tpos, th, tvel, vel_pred = _kernel_targets(run)
     rng = np.random.default_rng(23)
     # Balsara factors and steps drawn at random (at rest, the run's are 0: no viscosity)
-    nb = hydra.neighbour_data(run, config, k)._replace(timestep=rng.integers(0, 60, S.n),
-                                                      f2=rng.uniform(0, 1, S.n).astype(np.float32))
+    nb = hydra.neighbour_data(run, config)._replace(f2=rng.uniform(0, 1, S.n).astype(np.float32))
+    steps = rng.integers(0, 60, S.n).astype(np.int32)
+    parts = P.arrays()._replace(ti_begstep=np.full(P.n, 7, np.int32), ti_endstep=np.full(P.n, 7, np.int32))
+    parts.ti_endstep[:S.n] += steps
     m = tpos.shape[0]
     pick = np.concatenate([np.arange(S.n), rng.integers(0, S.n, m - S.n)])  # the extra targets' data
     f1 = rng.uniform(0, 1, m).astype(np.float32)
@@ -373,10 +378,10 @@ def test_hydro_loop_gives_gadgets_pair_loop_bits(clouds, periodic, comoving, lim
                             S.dhsml_density_factor[pick], f1, rng.integers(0, 60, m).astype(np.int32))
     out = hydra.hydro_sums(m, 1, np.float32)
     sph = S.arrays()._replace(vel_pred=vel_pred)
-    hydra.hydro_kernel(periodic)(tg, t, P.arrays(), sph, nb, k, config, out)
+    hydra.hydro_kernel(periodic)(tg, t, parts, sph, nb, k, config, out)
     lists = [reference_walk(t, tpos[q], th[q], True) for q in range(m)]
     seen = {"approaching": 0, "limited": 0}
-    ref = reference_hydro(t, lists, tg, P.mass, vel_pred, S.density, nb, k, config, seen)
+    ref = reference_hydro(t, lists, tg, P.mass, vel_pred, S.density, S.hsml, steps, nb, k, config, seen)
     got = np.column_stack([out.acc, out.dt_entropy, out.max_signal_vel])
     assert seen["approaching"] > 1000 and (seen["limited"] > 10) == limiter
     assert got.tobytes() == ref.tobytes()

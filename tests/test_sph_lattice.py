@@ -147,7 +147,7 @@ def test_density_loop_writes_every_output_of_the_kernel():
     h = hydra.hydro_sums(S.n, 1, np.float32)
     hydra.hydro_kernel(False)(hydra.HydroTargets(P.pos, S.vel_pred, S.hsml, P.mass, S.density, S.pressure,
                                                  S.dhsml_density_factor, f1, np.ones(S.n, np.int32)),
-                              t, P.arrays(), S.arrays(), hydra.neighbour_data(run, config, density.sph_kernel(run.cfg)), density.sph_kernel(run.cfg),
+                              t, P.arrays(), S.arrays(), hydra.neighbour_data(run, config), density.sph_kernel(run.cfg),
                               config, h)
     for name in ("acc", "dt_entropy", "max_signal_vel"):
         assert np.any(getattr(h, name) != 0), name
