@@ -100,3 +100,67 @@ def test_disk_galaxy_lagrangian_radii_steady_over_one_rotation(tmp_path):
                                      lagrangian_radii(disk, snap.masses(2), centre, [0.25, 0.5, 0.75])]))
     change = np.abs(radii[1] / radii[0] - 1)
     assert np.all(change < 0.05), change
+
+
+LCDM_EXAMPLE_PATHS = {"InitCondFile", "OutputDir", "OutputListFilename", "OutputListOn", "TimeOfFirstSnapshot",
+                      "TimeBetSnapshot", "ResubmitCommand", "BufferSize", "TimeLimitCPU", "CpuTimeBetRestartFile"}
+
+
+def _tag_values(path):
+    values = {}
+    for line in open(path):
+        words = line.split("%")[0].split(";")[0].split()
+        if len(words) >= 2:
+            values[words[0]] = words[1]
+    return values
+
+
+def test_lcdm_gas_example_has_the_reference_cases_physics(shared_dir):
+    """ICs/lcdm_gas.param sets the physics of GADGET-2's lcdm_gas example (numbers compared as
+    numbers; only paths, output times and buffers may differ) and its options file the same OPT lines."""
+    case = os.path.join(shared_dir, "reference", "runs", "lcdm_gas_np1")
+    ours = _tag_values(os.path.join(REPO_ROOT, "ICs", "lcdm_gas.param"))
+    theirs = _tag_values(os.path.join(case, "lcdm_gas_np1.param"))
+    assert set(ours) == set(theirs)
+    differing = {tag for tag in ours if ours[tag] != theirs[tag] and not _same_number(ours[tag], theirs[tag])}
+    assert differing <= LCDM_EXAMPLE_PATHS, sorted(differing - LCDM_EXAMPLE_PATHS)
+
+    def opt_lines(path):
+        return sorted(line.split("+=")[1].split()[0] for line in open(path) if line.strip().startswith("OPT"))
+    assert opt_lines(os.path.join(REPO_ROOT, "ICs", "lcdm_gas.options")) == opt_lines(
+        os.path.join(case, "Makefile.options"))
+
+
+def _same_number(a, b):
+    try:
+        return float(a) == float(b)
+    except ValueError:
+        return False
+
+
+def test_lcdm_gas_example_runs_on_a_small_box(tmp_path):
+    """The shipped ICs/lcdm_gas.param with ICs/lcdm_gas.options, unchanged but for its ICs (an
+    8^3 + 8^3 box from pygadget2-ic-cosmo, as ICs/README.md makes the 32^3 one) and TimeMax: TreePM
+    and SPH run, and the final snapshot holds both species at a = 0.1 with gas above MinGasTemp."""
+    from pygadget2.parameters import with_values
+
+    ics = tmp_path / "lcdm_gas.dat"
+    subprocess.run([sys.executable, "-m", "pygadget2.tools.ics.cosmobox", str(ics), "--n", "8", "--box", "50000",
+                    "--redshift", "10", "--gas", "--sigma8", "0.9"], check=True, capture_output=True)
+    text = open(os.path.join(REPO_ROOT, "ICs", "lcdm_gas.param")).read()
+    (tmp_path / "run.param").write_text(with_values(text, {"InitCondFile": str(ics), "OutputDir": "out/",
+                                                           "TimeMax": "0.1"}))
+    (tmp_path / "out").mkdir()
+    env = dict(os.environ, PYTHONPATH=REPO_ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.setdefault("PYGADGET2_CACHE_DIR", os.path.join(REPO_ROOT, ".pygadget2-cache"))
+    result = subprocess.run([sys.executable, "-m", "pygadget2", "--options",
+                             os.path.join(REPO_ROOT, "ICs", "lcdm_gas.options"), "run.param"],
+                            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    pm_seconds = [float(line.split()[16]) for line in (tmp_path / "out" / "cpu.txt").read_text().splitlines()
+                  if not line.startswith("Step")]
+    assert pm_seconds[-1] > 0  # cpu.txt's PM column: the long-range force ran
+    final = sf.read_snapshot(tmp_path / "out" / "snapshot_001")
+    assert final.npart == [512, 512, 0, 0, 0, 0] and final.header["time"] == pytest.approx(0.1)
+    assert final.header["redshift"] == pytest.approx(9.0)
+    assert np.all(final.data["U"][0] > 0) and np.all(final.data["RHO"][0] > 0)
