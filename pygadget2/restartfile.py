@@ -274,7 +274,8 @@ def _descr_items(items):
 # alone, whatever was written before or after it (RunningChecksum).
 
 _MASK64 = (1 << 64) - 1
-PARALLEL_WORDS = 1 if warming_up() else 1 << 16  # from this many words on, the threads share the sums
+PARALLEL_WORDS = 64 if warming_up() else 1 << 16  # from this many words on, the threads share the sums
+# (in the warm-up small enough that its tiny files take both ways)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -17,8 +17,9 @@ COMPUTE_POTENTIAL_ENERGY needs no new walk; FORCETEST
 and the snapshot blocks follow from the options themselves (each case writes snapshots and
 energy statistics; with PMGRID and PERIODIC the meshes, the short-range walk and the Ewald
 table follow from the options too).  A run the solver refuses (a start-up check of GADGET-2,
-physics not written yet) is reported and skipped: what runs is compiled.  New physics adds its case
-to :data:`CASES` (its particles and parameters) and nothing else.  A finished warm-up is
+physics not written yet) is reported and skipped: what runs is compiled.  Gas (SPH density
+and hydro force, Newtonian and comoving, one and two ranks) has its cases.  New physics adds its
+case to :data:`CASES` (its particles and parameters) and nothing else.  A finished warm-up is
 recorded in the kernel cache (``warmed/<config hash>``, with the :func:`fingerprint` of the
 sources), so a repeated ``make`` of an unchanged installation compiles nothing and says so.
 """
@@ -43,12 +44,14 @@ NOT_IMPLEMENTED = "pygadget2: not implemented yet:"
 
 @dataclass(frozen=True)
 class Particles:
-    """Initial conditions of a case: positions, velocities (km/s), masses, types 1-5."""
+    """Initial conditions of a case: positions, velocities (km/s), masses, types (0: gas, with
+    the internal energies `u`, (km/s)^2, in the order of the gas particles)."""
 
     pos: np.ndarray
     vel: np.ndarray
     mass: np.ndarray
     type: np.ndarray
+    u: Optional[np.ndarray] = None
 
 
 def plummer_cluster(per_type=80, total_mass=1.0, scale=1.0, seed=1):
@@ -72,6 +75,26 @@ def comoving_cube(per_type=80, side=2000.0, seed=2):
     total_mass = 3.0 * hubble ** 2 / (8.0 * np.pi * G_INTERNAL) * side ** 3
     return Particles(pos=rng.uniform(-side / 2, side / 2, (n, 3)), vel=np.zeros((n, 3)),
                      mass=np.full(n, total_mass / n), type=np.repeat(np.arange(1, 6), per_type))
+
+
+def with_gas(particles: Particles, u: float) -> Particles:
+    """`particles` with their type-1 particles made gas of internal energy `u`, listed first
+    (GADGET-2's order)."""
+    ptype = np.where(particles.type == 1, 0, particles.type)
+    order = np.argsort(ptype, kind="stable")
+    n_gas = int(np.count_nonzero(ptype == 0))
+    return Particles(pos=particles.pos[order], vel=particles.vel[order], mass=particles.mass[order],
+                     type=ptype[order], u=np.full(n_gas, u))
+
+
+def gas_cluster():
+    """plummer_cluster with gas: SPH density and hydro forces, gas time steps."""
+    return with_gas(plummer_cluster(), u=0.05 * G_INTERNAL)
+
+
+def comoving_gas_cube():
+    """comoving_cube with gas: SPH in comoving coordinates."""
+    return with_gas(comoving_cube(), u=100.0)
 
 
 def _on_spheres(radius, rng):
@@ -104,6 +127,10 @@ COMOVING = {"ComovingIntegrationOn": "1", "TimeBegin": "0.5", "TimeMax": "0.505"
             "MaxSizeTimestep": "0.0025", "TimeOfFirstSnapshot": "0.5", "TimeBetSnapshot": "1.005",
             "TimeBetStatistics": "1.002", "Omega0": "1", "OmegaLambda": "0"}
 
+NEWTONIAN_GAS = dict(NEWTONIAN, TypeOfOpeningCriterion="1", SofteningGas="0.05", SofteningGasMaxPhys="0.05")
+COMOVING_GAS = dict(COMOVING, TypeOfOpeningCriterion="1", SofteningGas="20.0", SofteningGasMaxPhys="20.0",
+                    OmegaBaryon="0.04")
+
 CASES = (
     Case("Newtonian, BH opening criterion", plummer_cluster,
          dict(NEWTONIAN, TypeOfOpeningCriterion="0"), softening=0.05, box_size=40.0),
@@ -111,10 +138,14 @@ CASES = (
          dict(NEWTONIAN, TypeOfOpeningCriterion="1"), softening=0.05, box_size=40.0),
     Case("comoving, relative opening criterion", comoving_cube,
          dict(COMOVING, TypeOfOpeningCriterion="1"), softening=20.0, box_size=2000.0),
+    Case("Newtonian with gas (SPH)", gas_cluster, NEWTONIAN_GAS, softening=0.05, box_size=40.0),
+    Case("comoving with gas (SPH)", comoving_gas_cube, COMOVING_GAS, softening=20.0, box_size=2000.0),
     Case("Newtonian, BH opening criterion, 2 MPI ranks", plummer_cluster,
          dict(NEWTONIAN, TypeOfOpeningCriterion="0"), softening=0.05, box_size=40.0, ranks=2),
     Case("Newtonian, relative opening criterion, 2 MPI ranks", plummer_cluster,
          dict(NEWTONIAN, TypeOfOpeningCriterion="1"), softening=0.05, box_size=40.0, ranks=2),
+    Case("Newtonian with gas (SPH), 2 MPI ranks", gas_cluster, NEWTONIAN_GAS, softening=0.05,
+         box_size=40.0, ranks=2),
 )
 
 BASE_PARAMS = {
@@ -161,6 +192,8 @@ def write_ics(path, case: Case, cfg) -> None:
     fields = (("POS", pos.astype(np.float32)), ("VEL", parts.vel.astype(np.float32)),
               ("ID", ids), ("MASS", parts.mass.astype(np.float32)))
     data = {name: {t: array[parts.type == t] for t in range(6) if npart[t]} for name, array in fields}
+    if npart[0]:
+        data["U"] = {0: parts.u.astype(np.float32)}
     snap = snapformat.Snapshot(header=np.frombuffer(header, snapformat.HEADER_DTYPE, 1)[0],
                                header_raw=header, data=data, format=1, byteorder="<",
                                file_npart=[npart], file_headers=[header])

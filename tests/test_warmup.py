@@ -56,6 +56,19 @@ def test_criteria_and_integrations_covered():
     assert [c.ranks for c in warmup.CASES] == sorted(c.ranks for c in warmup.CASES)  # 1 rank first
 
 
+def test_gas_cases_write_gadget2_gas_ics(tmp_path):
+    """The gas cases (SPH at 1 and 2 ranks, Newtonian and comoving) give IC files whose gas
+    comes first with its U block, as GADGET-2's read_ic expects, and a gas softening."""
+    gas = [c for c in warmup.CASES if "gas" in c.name]
+    assert {(c.ranks, c.params["ComovingIntegrationOn"]) for c in gas} == {(1, "0"), (1, "1"), (2, "0")}
+    cfg = _config("")
+    for case in gas:
+        warmup.write_ics(tmp_path / "ics.dat", case, cfg)
+        snap = snapformat.read_snapshot(tmp_path / "ics.dat")
+        assert snap.npart[0] > 50 and "U" in snap.data and np.all(snap.data["U"][0] > 0)
+        assert float(_params(warmup.parameter_text(case, cfg))["SofteningGas"]) > 0
+
+
 def test_ics_use_the_option_sets_id_type(tmp_path):
     case = warmup.CASES[0]
     for text, id_dtype in (("", np.uint32), ("OPT += -DLONGIDS", np.uint64)):
