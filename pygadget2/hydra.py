@@ -84,8 +84,8 @@ def hydro_sums(m, ntask, fdt, export_flags=None) -> HydroSums:
 
 def local_hydro_targets(P, SphP, index, f1) -> HydroTargets:
     """The HydroTargets of the local gas particles `index` (their Balsara factors `f1`)."""
-    return HydroTargets(P.pos[index], SphP.vel_pred[index], SphP.hsml[index], P.mass[index], SphP.density[index],
-                        SphP.pressure[index], SphP.dhsml_density_factor[index], f1,
+    return HydroTargets(P.pos[index], SphP.vel_pred[index], SphP.hsml[index], P.mass[index],
+                        SphP.density[index], SphP.pressure[index], SphP.dhsml_density_factor[index], f1,
                         (P.ti_endstep[index] - P.ti_begstep[index]).astype(np.int32))
 
 
@@ -111,7 +111,7 @@ def hydro_config(run) -> HydroConfig:
 class HydroNeighbours(NamedTuple):
     """What hydro_evaluate computes of a neighbour j from j's data alone with a square root or
     a division, once per particle (the same values, in the same arithmetic); 1/h_j, its powers,
-    m_j and the step are formed from j's data at each pair (20 bytes a gas particle, not 60)."""
+    m_j and the step are formed from j's data at each pair (28 bytes a gas particle, not 60)."""
 
     pressure_term: np.ndarray  # P_j/ρ_j² (formed in FLOAT) · DhsmlDensityFactor_j
     soundspeed: np.ndarray  # c_j = sqrt(γ P_j/ρ_j² ρ_j)
@@ -405,8 +405,8 @@ def hydro_force(run) -> None:
     for rows in target_slices(targets.shape[0] if ntot > 0 else 0):
         index = targets[rows]
         out = hydro_sums(index.shape[0], comm.size, fdt, export_flags[rows])
-        run_packets(hydro_kernel(tree.periodic), local_hydro_targets(P, SphP, index, f1[rows]), tree, parts, sph,
-                    nb, kern, config, out)
+        local = local_hydro_targets(P, SphP, index, f1[rows])
+        run_packets(hydro_kernel(tree.periodic), local, tree, parts, sph, nb, kern, config, out)
         SphP.hydro_accel[index] = out.acc
         SphP.dt_entropy[index] = out.dt_entropy
         SphP.max_signal_vel[index] = out.max_signal_vel

@@ -574,7 +574,8 @@ def pm_kick(run) -> None:
         dt_gravkick_b = -(mid - st.pm_ti_begstep) * st.timebase_interval
     fdt = P.vel.dtype
     for rows in _row_slices(P.n):  # double-precision temporaries of a slice, not of all particles
-        P.vel[rows] = (P.vel[rows].astype(np.float64) + P.grav_pm[rows].astype(np.float64) * dt_gravkick).astype(fdt)
+        kicked = P.vel[rows].astype(np.float64) + P.grav_pm[rows].astype(np.float64) * dt_gravkick
+        P.vel[rows] = kicked.astype(fdt)
     n_gas = run.n_gas
     if n_gas:
         _pm_gas_velpred(run, comoving, dt_gravkick_b)
