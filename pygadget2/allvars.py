@@ -59,6 +59,16 @@ def gamma_of(isotherm_eqs: bool) -> float:
     return 1.0 if isotherm_eqs else 5.0 / 3
 
 
+# pygadget2's elementwise double-precision formulas over particles (snapshot blocks, PM kicks)
+# run this many rows at a time: bounded temporaries, the same bits as all rows at once
+ROW_SLICE = 1 << 16
+
+
+def row_slices(n: int, size: int = ROW_SLICE):
+    """slice(0, size), slice(size, 2 size), ... covering n rows."""
+    return (slice(start, min(n, start + size)) for start in range(0, n, size))
+
+
 # particle fields that exist only with an option (GADGET-2's struct members under #ifdef)
 OPTIONAL_FIELDS = {"grav_pm": "PMGRID", "grav_accel_direct": "FORCETEST",
                    "flex_step_grp": "FLEXSTEPS", "aphys_old": "PSEUDOSYMMETRIC"}

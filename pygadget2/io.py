@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 from . import snapformat as sf
-from .allvars import gamma_of
+from .allvars import gamma_of, row_slices
 from .atomicwrite import AtomicFile, WriteError, remove_stale_temps
 from .endrun import EndRun
 from .read_ic import distribute_file
@@ -90,9 +90,6 @@ def _cosmo_factors(run):
     return 1.0, 1.0, 1.0
 
 
-CHUNK = 1 << 16  # particles per slice of the double-precision block formulas (elementwise)
-
-
 def _type_rows(P):
     """The local indices of each type's particles, in memory order."""
     dtype = np.int32 if P.n < 2 ** 31 else np.int64
@@ -156,8 +153,8 @@ def _by_chunks(formula, run, rows):
     """(len(rows), 3) float32 of `formula(run, rows slice)`, slice by slice (bounded double
     temporaries; the formulas are elementwise, so the bits do not depend on the slicing)."""
     out = np.empty((rows.shape[0], 3), np.float32)
-    for start in range(0, rows.shape[0], CHUNK):
-        out[start:start + CHUNK] = formula(run, rows[start:start + CHUNK])
+    for part in row_slices(rows.shape[0]):
+        out[part] = formula(run, rows[part])
     return out
 
 

@@ -34,6 +34,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from .allvars import row_slices
 from .forcetree import C0, C1, C2, FATHER, LEN, NEXTNODE, SIBLING, lowest_bit
 from .stackbuf import movemask32, stack_array_like_maker, stack_array_maker
 
@@ -117,7 +118,7 @@ def target_slices(m: int):
     """Slices of TARGET_SLICE of m local targets: the loops copy a slice's target data and
     hold its sums, not those of all targets at once (each target's walk and sums are its own,
     so the results do not depend on the slicing)."""
-    return (slice(start, min(m, start + TARGET_SLICE)) for start in range(0, m, TARGET_SLICE))
+    return row_slices(m, TARGET_SLICE)
 
 
 def run_packets(kernel, *args):

@@ -20,7 +20,7 @@ from numba import njit
 
 from typing import NamedTuple
 
-from .allvars import RNDTABLE, TIMEBASE, gamma_of
+from .allvars import RNDTABLE, TIMEBASE, gamma_of, row_slices
 from .driftfac import Timeline, timeline_factor, timeline_of
 from .endrun import EndRun
 from .logs import c_div, c_g, c_int32, print_root
@@ -573,7 +573,7 @@ def pm_kick(run) -> None:
     else:
         dt_gravkick_b = -(mid - st.pm_ti_begstep) * st.timebase_interval
     fdt = P.vel.dtype
-    for rows in _row_slices(P.n):  # double-precision temporaries of a slice, not of all particles
+    for rows in row_slices(P.n):  # double-precision temporaries of a slice, not of all particles
         kicked = P.vel[rows].astype(np.float64) + P.grav_pm[rows].astype(np.float64) * dt_gravkick
         P.vel[rows] = kicked.astype(fdt)
     n_gas = run.n_gas
@@ -587,7 +587,7 @@ def _pm_gas_velpred(run, comoving, dt_gravkick_b) -> None:
     st = run.state
     P = run.P
     s = run.SphP
-    for g in _row_slices(run.n_gas):  # double-precision temporaries of a slice of the gas
+    for g in row_slices(run.n_gas):  # double-precision temporaries of a slice of the gas
         beg = P.ti_begstep[g].astype(np.int64)
         mid = (P.ti_begstep[g].astype(np.int64) + P.ti_endstep[g]) // 2
         now = np.full(beg.shape, st.ti_current, np.int64)
@@ -602,13 +602,6 @@ def _pm_gas_velpred(run, comoving, dt_gravkick_b) -> None:
                + s.hydro_accel[g].astype(np.float64) * kick_h[:, None]
                + P.grav_pm[g].astype(np.float64) * dt_gravkick_b)
         s.vel_pred[g] = vel.astype(s.vel_pred.dtype)
-
-
-ROW_SLICE = 1 << 16  # rows per slice of the elementwise double-precision formulas
-
-
-def _row_slices(n: int):
-    return (slice(start, min(n, start + ROW_SLICE)) for start in range(0, n, ROW_SLICE))
 
 
 def tree_is_kept(run) -> bool:
