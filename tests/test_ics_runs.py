@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 
+import cosmo_cases as cc
 from conftest import REPO_ROOT
 from pygadget2 import snapformat as sf
 from pygadget2.tools.ics import combine, common, diskgalaxy
@@ -139,7 +140,7 @@ def _same_number(a, b):
 
 
 def test_lcdm_gas_example_runs_on_a_small_box(tmp_path):
-    """The shipped ICs/lcdm_gas.param with ICs/lcdm_gas.options, unchanged but for its ICs (an
+    """The shipped ICs/lcdm_gas.param with ICs/lcdm_gas.options' lines, unchanged but for its ICs (an
     8^3 + 8^3 box from pygadget2-ic-cosmo, as ICs/README.md makes the 32^3 one) and TimeMax: TreePM
     and SPH run, and the final snapshot holds both species at a = 0.1 with gas above MinGasTemp."""
     from pygadget2.parameters import with_values
@@ -147,20 +148,15 @@ def test_lcdm_gas_example_runs_on_a_small_box(tmp_path):
     ics = tmp_path / "lcdm_gas.dat"
     subprocess.run([sys.executable, "-m", "pygadget2.tools.ics.cosmobox", str(ics), "--n", "8", "--box", "50000",
                     "--redshift", "10", "--gas", "--sigma8", "0.9"], check=True, capture_output=True)
-    text = open(os.path.join(REPO_ROOT, "ICs", "lcdm_gas.param")).read()
-    (tmp_path / "run.param").write_text(with_values(text, {"InitCondFile": str(ics), "OutputDir": "out/",
-                                                           "TimeMax": "0.1"}))
-    (tmp_path / "out").mkdir()
-    env = dict(os.environ, PYTHONPATH=REPO_ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    env.setdefault("PYGADGET2_CACHE_DIR", os.path.join(REPO_ROOT, ".pygadget2-cache"))
-    result = subprocess.run([sys.executable, "-m", "pygadget2", "--options",
-                             os.path.join(REPO_ROOT, "ICs", "lcdm_gas.options"), "run.param"],
-                            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    params = open(os.path.join(REPO_ROOT, "ICs", "lcdm_gas.param")).read()
+    options = open(os.path.join(REPO_ROOT, "ICs", "lcdm_gas.options")).read()
+    result = cc.run_pygadget2(tmp_path, options, with_values(params, {
+        "InitCondFile": str(ics), "OutputDir": "output/", "TimeMax": "0.1"}), timeout=600)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
-    pm_seconds = [float(line.split()[16]) for line in (tmp_path / "out" / "cpu.txt").read_text().splitlines()
+    pm_seconds = [float(line.split()[16]) for line in (tmp_path / "output" / "cpu.txt").read_text().splitlines()
                   if not line.startswith("Step")]
     assert pm_seconds[-1] > 0  # cpu.txt's PM column: the long-range force ran
-    final = sf.read_snapshot(tmp_path / "out" / "snapshot_001")
+    final = sf.read_snapshot(tmp_path / "output" / "snapshot_001")
     assert final.npart == [512, 512, 0, 0, 0, 0] and final.header["time"] == pytest.approx(0.1)
     assert final.header["redshift"] == pytest.approx(9.0)
     assert np.all(final.data["U"][0] > 0) and np.all(final.data["RHO"][0] > 0)

@@ -21,8 +21,9 @@ before in the same session:
 With `--problem cosmo-gas` the problem is a cosmological box with gas instead (issue 13's
 memory per particle of gas and PM runs): `pygadget2-ic-cosmo --gas` at n^3 dark matter + n^3 gas
 particles (n the nearest integer to (N/2)^(1/3)), 50 Mpc/h, z = 10, the lcdm_gas reference case's
-parameters with the softening scaled to the mean spacing, TreePM with PMGRID=128 (the options
-`COSMO_GAS_OPTIONS`, which a `$GADGET2_BINARY` must then be built with), a few steps to a = 0.1.
+parameters (ICs/lcdm_gas.param) with the softening scaled to the mean spacing, TreePM with
+PMGRID=128 (ICs/lcdm_gas.options, which a `$GADGET2_BINARY` must then be built with), a few
+steps to a = 0.1.
 
 Not a test: it measures, it does not judge.  Usage (a quiet machine; 10^6 takes minutes):
 
@@ -47,15 +48,10 @@ REPO = Path(__file__).resolve().parents[1]
 FIXED_COST_N = 1000
 
 
-COSMO_GAS_OPTIONS = """\
-OPT += -DPERIODIC
-OPT += -DPEANOHILBERT
-OPT += -DWALLCLOCK
-OPT += -DPMGRID=128
-OPT += -DSYNCHRONIZATION
-"""
-COSMO_BOX = 50000.0
-COSMO_SOFTENING_PER_SPACING = 0.384  # lcdm_gas: 600 kpc/h at 32 particles per 50 Mpc/h
+COSMO_GAS_OPTIONS = REPO / "ICs" / "lcdm_gas.options"  # the cosmological example's options and parameters
+COSMO_GAS_PARAMS = REPO / "ICs" / "lcdm_gas.param"
+COSMO_BOX = 50000.0  # its BoxSize
+COSMO_SOFTENING_PER_SPACING = 0.384  # its 600 kpc/h at 32 particles per 50 Mpc/h
 
 
 def parameter_file(work: Path, time_max: str = "0.004", max_step: str = "0.002", more=None) -> Path:
@@ -78,18 +74,17 @@ def cosmo_side(n: int) -> int:
 
 
 def cosmo_parameter_file(work: Path, side: int) -> Path:
-    """lcdm_gas's parameters for the box of side^3 + side^3 particles: a = 1/11 -> 0.1, a
-    snapshot at the start and one at the end."""
-    from pygadget2.tools.ics.paramfile import write_parameter_file
+    """ICs/lcdm_gas.param for the box of side^3 + side^3 particles: its ICs and outputs in `work`,
+    a = 1/11 -> 0.1 (a snapshot at the start and one at the end), the softening scaled to the
+    mean spacing."""
+    from pygadget2.parameters import with_values
 
-    soft = COSMO_SOFTENING_PER_SPACING * COSMO_BOX / side
-    return write_parameter_file(
-        work / "bench.param", InitCondFile="ics.dat", OutputDir="output/", ComovingIntegrationOn=1,
-        PeriodicBoundariesOn=1, BoxSize=COSMO_BOX, Omega0=0.3, OmegaLambda=0.7, OmegaBaryon=0.04,
-        HubbleParam=0.7, TimeBegin=0.090909091, TimeMax=0.1, TimeOfFirstSnapshot=0.090909091,
-        TimeBetSnapshot=10.0, TimeBetStatistics=0.05, MaxSizeTimestep=0.03, DesNumNgb=33,
-        InitGasTemp=1000.0, MinGasTemp=50.0, PartAllocFactor=1.6, BufferSize=30, SofteningGas=soft,
-        SofteningHalo=soft)
+    soft = repr(COSMO_SOFTENING_PER_SPACING * COSMO_BOX / side)
+    changes = {"InitCondFile": "ics.dat", "OutputDir": "output/", "TimeMax": "0.1"}
+    changes.update({"Softening%s%s" % (kind, phys): soft for kind in ("Gas", "Halo") for phys in ("", "MaxPhys")})
+    path = work / "bench.param"
+    path.write_text(with_values(COSMO_GAS_PARAMS.read_text(), changes))
+    return path
 
 
 def particle_count(problem: str, n: int) -> int:
@@ -119,7 +114,7 @@ def prepare(root: Path, n: int, label: str, problem: str = "collision", **times)
         shutil.copy(REPO / "Makefile.options", work / "Makefile.options")
         parameter_file(work, **times)
     else:
-        (work / "Makefile.options").write_text(COSMO_GAS_OPTIONS)
+        shutil.copy(COSMO_GAS_OPTIONS, work / "Makefile.options")
         cosmo_parameter_file(work, cosmo_side(n))
     return work
 
@@ -162,7 +157,9 @@ def measure(root: Path, n: int, label: str, command, threads: int, problem: str,
     env = dict(os.environ, NUMBA_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads))
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     if warm_up:
-        env["PYGADGET2_WARMUP"] = "1"  # as make's warm-up: the kernels of large runs compiled too
+        from pygadget2.kernelcache import WARMUP_VARIABLE
+
+        env[WARMUP_VARIABLE] = "1"  # as make's warm-up: the kernels of large runs compiled too
     work = prepare(root, n, label, problem)
     rss_kb = timed_run(command, work, env)
     per_step, ia = figures(work)
