@@ -55,6 +55,7 @@ class NgbTree(NamedTuple):
     hsml: np.ndarray  # FLOAT (n_gas,): Hsml of the local gas
     box: np.ndarray  # double (3,): periodic box per dimension (LONG_X/Y/Z applied)
     boxhalf: np.ndarray  # double (3,)
+    opened: np.ndarray  # uint32 (threads, numnodes): each thread's scratch of the walk (`scratch_rows`)
     npart: int
     max_nodes: int
     periodic: bool
@@ -68,10 +69,20 @@ def ngb_tree(tree, P, hsml, domain_task, periodic=False, box=(0.0, 0.0, 0.0)) ->
     npart = tree.npart
     extent = np.empty((max(tree.numnodes, 1), 6), tree.nf.dtype)
     node_extent(tree.nf, tree.numnodes, extent)
+    opened = np.empty((scratch_rows(), extent.shape[0]), np.uint32)
     return NgbTree(extent, tree.nf, tree.ni, tree.hmax, tree.nextnode_p, tree.father_p,
                    np.asarray(tree.domain_node_index, np.int64), np.asarray(domain_task, np.int64),
-                   P.pos[:npart], P.type[:npart], hsml, box, 0.5 * box, npart, tree.max_nodes,
+                   P.pos[:npart], P.type[:npart], hsml, box, 0.5 * box, opened, npart, tree.max_nodes,
                    bool(periodic))
+
+
+def scratch_rows() -> int:
+    """One row of walk scratch per thread of numba's pool (`numba.get_thread_id()` is below
+    this).  A walk's `opened` bits per node were allocated per packet before: at 10^6
+    particles 1.4 MB, mapped and unmapped by the C library 30 000 times a step, and the
+    process grew by 4 MB a step.  A walk writes a node's entry before any node below it reads
+    it, so a row needs no clearing between packets."""
+    return max(1, int(numba.config.NUMBA_NUM_THREADS))
 
 
 @numba.njit(cache=True)
@@ -270,7 +281,7 @@ def _make_packet_walk(periodic, pairs):
         to compile (550 s for the hydro loop).  The walk is inlined here, at one call site."""
         counts = np.zeros(PACKET, np.int64)
         lists = np.empty((PACKET, room), np.int32)
-        opened = np.empty(max(t.extent.shape[0], 1), np.uint32)
+        opened = t.opened[numba.get_thread_id()]
         no = t.npart
         longest = 0
         while True:
