@@ -310,20 +310,41 @@ class BlockStream:
         self.next += 1
         comm = self.run.comm
         mine = block_values(self.run, spec, self.rows_by_type) if self.writing else {}
-        received = None
-        if comm.size > 1:
-            objs = [None] * comm.size
-            if comm.rank != self.master and mine:
-                objs[self.master] = mine
-            received = comm.alltoall(objs)
+        received = self._sent_to_master(spec, mine) if comm.size > 1 else {}
         if comm.rank != self.master or not self.writing:
             return {}
         per_type = {}
         for task in range(self.master, self.last + 1):
-            values = mine if task == comm.rank else (received[task] or {})
+            values = mine if task == comm.rank else received.get(task, {})
             for t, array in sorted(values.items()):
                 per_type.setdefault(t, []).append(array)
         return dict(sorted(per_type.items()))
+
+    def _sent_to_master(self, spec, mine):
+        """Every rank's values of block `spec` at its file's master, as raw bytes per type
+        (one Alltoallv per type, no pickling: the master holds the values of its file and
+        nothing more); {task: {type: array}} at the master, {} elsewhere."""
+        comm = self.run.comm
+        sending = comm.rank != self.master
+        counts = np.zeros((comm.size, sf.NTYPES), np.int64)
+        if sending:
+            for t, array in mine.items():
+                counts[self.master, t] = array.nbytes
+        recv_counts = comm.alltoall_counts(counts)
+        dtype = self.run.P.id.dtype if spec.kind == "id" else np.dtype(np.float32)
+        received = {}
+        for t in range(sf.NTYPES):
+            send = mine.get(t) if sending else None
+            send = np.zeros(0, np.uint8) if send is None else send.view(np.uint8).reshape(-1)
+            raw, _ = comm.alltoallv_packed(send, counts[:, t], recv_counts[:, t])
+            start = 0
+            for task in range(comm.size):
+                n = int(recv_counts[task, t])
+                if n:
+                    values = raw[start:start + n].view(dtype)
+                    received.setdefault(task, {})[t] = values.reshape(-1, spec.ncomp) if spec.ncomp > 1 else values
+                start += n
+        return received
 
 
 def _write_file(run, name, fmt, counts, totals, blocks):
