@@ -340,38 +340,47 @@ def export_list(export_flags):
     """(target index, task) of every export, in GADGET-2's order: targets in walk order, the
     tasks of one target ascending (the `for(j = 0; j < NTask; j++) if(Exportflag[j])` loop)."""
     targets, tasks = np.nonzero(export_flags)
-    return targets.astype(np.int64, copy=False), tasks.astype(np.int64, copy=False)
+    return targets.astype(np.int64, copy=False), tasks.astype(np.int64, copy=False)  # (intp already: no copy)
 
 
 def bunch_bounds(export_targets, n_targets, bunch_size, ntask):
     """The target ranges [start, end) of GADGET-2's bunches: a bunch takes targets in order
     while fewer than `bunch_size - NTask` exports have been collected before the next one.
+    `export_targets`: the target of each export, ascending (:func:`export_list`).
 
     Returns a list of (target start, target end, export start, export end)."""
-    counts = np.bincount(export_targets, minlength=n_targets).astype(np.int64) if n_targets else np.zeros(0, np.int64)
-    return [tuple(int(x) for x in row) for row in _bunch_bounds(counts, int(bunch_size - ntask))]
+    targets = np.ascontiguousarray(export_targets, np.int64)
+    return [tuple(int(x) for x in row) for row in _bunch_bounds(targets, int(n_targets), int(bunch_size - ntask))]
 
 
 @numba.njit(cache=True)
-def _bunch_bounds(counts, limit):
-    n = counts.shape[0]
-    out = np.zeros((n + 1, 4), np.int64)
+def _bunch_bounds(targets, n, limit):
+    """GADGET-2's loop `while (nexport < limit) take the next target` read off the sorted
+    export list (no array over all targets): a bunch that reaches the limit ends after the
+    target of its limit-th export, with every export of that target; otherwise at the last
+    target (so a bunch without exports follows a full one that ended before the last target)."""
+    total = targets.shape[0]
+    out = np.zeros((total // max(limit, 1) + 2, 4), np.int64)
     nb = 0
     start = 0
-    export_start = 0
+    e0 = 0
     while start < n:
-        end = start
-        nexport = 0
-        while end < n and nexport < limit:
-            nexport += counts[end]
-            end += 1
+        if limit > 0 and e0 + limit - 1 < total:
+            last = targets[e0 + limit - 1]
+            end = last + 1
+            e1 = e0 + limit
+            while e1 < total and targets[e1] == last:
+                e1 += 1
+        else:
+            end = n
+            e1 = total
         out[nb, 0] = start
         out[nb, 1] = end
-        out[nb, 2] = export_start
-        out[nb, 3] = export_start + nexport
+        out[nb, 2] = e0
+        out[nb, 3] = e1
         nb += 1
-        export_start += nexport
         start = end
+        e0 = e1
     return out[:nb]
 
 

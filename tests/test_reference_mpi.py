@@ -195,19 +195,20 @@ def test_bunches_follow_gadgets_export_loop():
     from pygadget2.comm import bunch_bounds
 
     rng = np.random.default_rng(3)
-    for trial in range(50):
-        n = int(rng.integers(0, 40))
-        flags = rng.integers(0, 3, n)  # exports per target
+    for trial in range(200):
+        n = int(rng.integers(0, 60))
+        flags = rng.integers(0, 3, n) * (rng.random(n) < rng.random())  # exports per target, runs of none
         targets = np.repeat(np.arange(n), flags)
         bunch_size, ntask = int(rng.integers(3, 12)), 2
-        expected, i = [], 0
+        expected, i, exported = [], 0, 0
         while i < n:
             start, nexport = i, 0
             while i < n and nexport < bunch_size - ntask:
                 nexport += int(flags[i])
                 i += 1
-            expected.append((start, i))
-        assert [(a, b) for a, b, _c, _d in bunch_bounds(targets, n, bunch_size, ntask)] == expected
+            expected.append((start, i, exported, exported + nexport))
+            exported += nexport
+        assert bunch_bounds(targets, n, bunch_size, ntask) == expected
 
 
 GADGET2_BINARY = os.environ.get("GADGET2_BINARY")  # a GADGET-2.0.7 built with the galaxy options
