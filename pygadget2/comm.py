@@ -281,6 +281,21 @@ class MPIComm:
                             source=partner)
         return out
 
+    def send_array(self, array, dest):
+        """Send the bytes of `array` to rank `dest` (received there by :meth:`recv_array`, in
+        the order sent)."""
+        from mpi4py import MPI
+
+        self._comm.Send([_as_bytes(array), MPI.BYTE], dest=dest)
+
+    def recv_array(self, nbytes, source):
+        """The next `nbytes` bytes sent by rank `source` (:meth:`send_array`), as uint8."""
+        from mpi4py import MPI
+
+        out = np.empty(int(nbytes), np.uint8)
+        self._comm.Recv([out, MPI.BYTE], source=source)
+        return out
+
     def _bytes_allgatherv(self, send, out, byte_counts):
         from mpi4py import MPI
 

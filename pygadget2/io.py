@@ -270,8 +270,9 @@ def savepositions(run, num) -> None:
     name = snapshot_name(p, num, filenr if nfiles > 1 else None)
     nfwp = max(int(getattr(p, "NumFilesWrittenInParallel", 1)), 1)
     ngroups = nfiles // nfwp + (1 if nfiles % nfwp else 0)
+    rank_counts = {task: received[task] for task in range(master, last + 1)} if comm.rank == master else {}
     for gr in range(ngroups):
-        blocks = BlockStream(run, rows_by_type, filenr // nfwp == gr, master, last)
+        blocks = BlockStream(run, rows_by_type, filenr // nfwp == gr, master, last, rank_counts)
         if comm.rank == master and filenr // nfwp == gr:
             _write_file(run, name, fmt, counts, totals, blocks)
         blocks.finish()
@@ -283,19 +284,24 @@ def savepositions(run, num) -> None:
 
 class BlockStream:
     """The blocks of one file as its master writes them, one at a time in GADGET-2's order:
-    every rank of the communicator steps through all of `snapformat.BLOCKS` together (the
-    master by asking for the blocks while writing, the others in :meth:`finish`); the ranks
-    of a file being written in this round compute their values of each block and send them to
-    the file's master, which gets them per type as lists in rank order (its own values are not
-    sent).  So no rank holds more than a block of its file beyond the particle data."""
+    every rank of the file steps through all of `snapformat.BLOCKS` (the master by asking for
+    the blocks while writing, the others in :meth:`finish`).  The other ranks of a file being
+    written in this round compute their values of each block and send them, type by type, to
+    the file's master, which gets them per type as lists in rank order: its own arrays, then a
+    :class:`RemotePart` per other rank, received only when the writer comes to it.  So the
+    master holds its own block and one other rank's part of one type at a time, and no rank
+    holds more than a block of its file beyond the particle data."""
 
-    def __init__(self, run, rows_by_type, writing, master, last):
+    def __init__(self, run, rows_by_type, writing, master, last, rank_counts):
         self.run, self.rows_by_type, self.writing = run, rows_by_type, writing
         self.master, self.last = master, last
+        self.rank_counts = rank_counts  # at the master: {task: particles per type}
         self.next = 0
+        self.pending = []
 
     def get(self, name, default=None):
-        """The master's {type: [arrays]} of block `name` (`default` if no rank has any)."""
+        """The master's {type: [arrays and RemoteParts]} of block `name` (`default` if no
+        rank has any)."""
         while True:
             spec = sf.BLOCKS[self.next]
             per_type = self._exchange(spec)
@@ -305,46 +311,51 @@ class BlockStream:
     def finish(self):
         while self.next < len(sf.BLOCKS):
             self._exchange(sf.BLOCKS[self.next])
+        self._drain()
 
     def _exchange(self, spec):
         self.next += 1
-        comm = self.run.comm
-        mine = block_values(self.run, spec, self.rows_by_type) if self.writing else {}
-        received = self._sent_to_master(spec, mine) if comm.size > 1 else {}
-        if comm.rank != self.master or not self.writing:
+        self._drain()
+        run, comm = self.run, self.run.comm
+        mine = block_values(run, spec, self.rows_by_type) if self.writing else {}
+        if comm.rank != self.master:
+            for t in sorted(mine):  # the order in which the master receives them
+                comm.send_array(mine[t], self.master)
             return {}
-        per_type = {}
-        for task in range(self.master, self.last + 1):
-            values = mine if task == comm.rank else received.get(task, {})
-            for t, array in sorted(values.items()):
-                per_type.setdefault(t, []).append(array)
+        if not self.writing:
+            return {}
+        dtype = run.P.id.dtype if spec.kind == "id" else np.dtype(np.float32)
+        per_type = {t: [array] for t, array in mine.items()}
+        for t in range(sf.NTYPES):
+            for task in range(self.master + 1, self.last + 1):
+                n = int(self.rank_counts[task][t])
+                if _written(run, spec, t, n):
+                    part = RemotePart(comm, task, n, spec.ncomp, dtype)
+                    self.pending.append(part)
+                    per_type.setdefault(t, []).append(part)
         return dict(sorted(per_type.items()))
 
-    def _sent_to_master(self, spec, mine):
-        """Every rank's values of block `spec` at its file's master, as raw bytes per type
-        (one Alltoallv per type, no pickling: the master holds the values of its file and
-        nothing more); {task: {type: array}} at the master, {} elsewhere."""
-        comm = self.run.comm
-        sending = comm.rank != self.master
-        counts = np.zeros((comm.size, sf.NTYPES), np.int64)
-        if sending:
-            for t, array in mine.items():
-                counts[self.master, t] = array.nbytes
-        recv_counts = comm.alltoall_counts(counts)
-        dtype = self.run.P.id.dtype if spec.kind == "id" else np.dtype(np.float32)
-        received = {}
-        for t in range(sf.NTYPES):
-            send = mine.get(t) if sending else None
-            send = np.zeros(0, np.uint8) if send is None else send.view(np.uint8).reshape(-1)
-            raw, _ = comm.alltoallv_packed(send, counts[:, t], recv_counts[:, t])
-            start = 0
-            for task in range(comm.size):
-                n = int(recv_counts[task, t])
-                if n:
-                    values = raw[start:start + n].view(dtype)
-                    received.setdefault(task, {})[t] = values.reshape(-1, spec.ncomp) if spec.ncomp > 1 else values
-                start += n
-        return received
+    def _drain(self):
+        """Receive what the writer did not ask for (keeps the ranks' sends and receives in step)."""
+        for part in self.pending:
+            if not part.fetched:
+                part.fetch()
+        self.pending = []
+
+
+class RemotePart:
+    """Another rank's values of one type of a block, received from it when fetched (once)."""
+
+    def __init__(self, comm, task, n, ncomp, dtype):
+        self.comm, self.task, self.n, self.ncomp, self.dtype = comm, task, n, ncomp, dtype
+        self.nbytes = n * ncomp * dtype.itemsize
+        self.fetched = False
+
+    def fetch(self):
+        assert not self.fetched
+        self.fetched = True
+        values = self.comm.recv_array(self.nbytes, self.task).view(self.dtype)
+        return values.reshape(self.n, self.ncomp) if self.ncomp > 1 else values
 
 
 def _write_file(run, name, fmt, counts, totals, blocks):

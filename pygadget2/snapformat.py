@@ -864,8 +864,14 @@ def _write_record(fh, order, payload_parts, nbytes):
         if isinstance(part, (bytes, bytearray)):
             fh.write(part)
         else:
-            _write_array(fh, part, order)
+            _write_array(fh, _fetched(part), order)
     fh.write(marker)
+
+
+def _fetched(part):
+    """The array of a part: the part itself, or what a deferred part (an object with
+    `nbytes` and `fetch()`, e.g. another rank's values) fetches when it is written."""
+    return part.fetch() if hasattr(part, "fetch") else part
 
 
 def _write_array(fh, array, order):
@@ -895,7 +901,8 @@ def _arrays(value) -> list:
 def write_binary_file(path, fmt, order, header_le: bytes, pieces, extra=None):
     """One format-1/2 file: header, the blocks of `pieces` in GADGET-2's order, then the
     `extra` (label, payload) records.  `pieces` maps a block name to {type: array or list of
-    arrays}; it is asked for each block once, in order (`get`), so it may make them lazily."""
+    arrays}; it is asked for each block once, in order (`get`), so it may make them lazily, and
+    a list may hold deferred parts (`_fetched`), fetched one at a time as they are written."""
     header = np.frombuffer(header_le, HEADER_DTYPE, 1).astype(header_dtype(order)).tobytes()
     with open(path, "wb") as fh:
         if fmt == 2:
@@ -939,7 +946,7 @@ def write_hdf5_file(path, header_le: bytes, pieces):
         for spec in BLOCKS:
             for t, value in sorted(pieces.get(spec.name, {}).items()):
                 if t in groups:
-                    parts = _arrays(value)
+                    parts = [_fetched(part) for part in _arrays(value)]
                     array = parts[0] if len(parts) == 1 else np.concatenate(parts)
                     native = array.dtype.newbyteorder("<")
                     groups[t].create_dataset(spec.hdf5, data=np.asarray(array, dtype=native))
