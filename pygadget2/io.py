@@ -109,8 +109,7 @@ def _written(run, spec, t, n_rows) -> bool:
 
 def block_values(run, spec, rows_by_type):
     """{type: float32/ID array} of one block (`spec`, a snapformat.BlockSpec) of this rank's
-    particles, in memory order per type (formats.md §5 value formulas): one block at a time,
-    so that writing a snapshot holds no more than one block beyond the particle data."""
+    particles, in memory order per type (formats.md §5 value formulas)."""
     return {t: _values(run, spec.name, rows) for t, rows in enumerate(rows_by_type)
             if _written(run, spec, t, rows.shape[0])}
 
@@ -149,11 +148,14 @@ def _values(run, name, rows):
     raise KeyError(name)
 
 
+IO_SLICE = 1 << 14  # rows per slice of the block formulas: their double temporaries stay near 1.5 MB
+
+
 def _by_chunks(formula, run, rows):
     """(len(rows), 3) float32 of `formula(run, rows slice)`, slice by slice (bounded double
     temporaries; the formulas are elementwise, so the bits do not depend on the slicing)."""
     out = np.empty((rows.shape[0], 3), np.float32)
-    for part in row_slices(rows.shape[0]):
+    for part in row_slices(rows.shape[0], IO_SLICE):
         out[part] = formula(run, rows[part])
     return out
 
@@ -286,11 +288,11 @@ class BlockStream:
     """The blocks of one file as its master writes them, one at a time in GADGET-2's order:
     every rank of the file steps through all of `snapformat.BLOCKS` (the master by asking for
     the blocks while writing, the others in :meth:`finish`).  The other ranks of a file being
-    written in this round compute their values of each block and send them, type by type, to
-    the file's master, which gets them per type as lists in rank order: its own arrays, then a
-    :class:`RemotePart` per other rank, received only when the writer comes to it.  So the
-    master holds its own block and one other rank's part of one type at a time, and no rank
-    holds more than a block of its file beyond the particle data."""
+    written in this round compute their values of each block type by type and send them to
+    the file's master, which gets them per type as lists in rank order of deferred parts: its
+    own (:class:`LocalPart`, computed) and the other ranks' (:class:`RemotePart`, received),
+    each made only when the writer comes to it.  So a rank holds one type of one block (of one
+    rank) beyond the particle data at a time."""
 
     def __init__(self, run, rows_by_type, writing, master, last, rank_counts):
         self.run, self.rows_by_type, self.writing = run, rows_by_type, writing
@@ -300,7 +302,7 @@ class BlockStream:
         self.pending = []
 
     def get(self, name, default=None):
-        """The master's {type: [arrays and RemoteParts]} of block `name` (`default` if no
+        """The master's {type: [LocalPart and RemoteParts]} of block `name` (`default` if no
         rank has any)."""
         while True:
             spec = sf.BLOCKS[self.next]
@@ -317,23 +319,28 @@ class BlockStream:
         self.next += 1
         self._drain()
         run, comm = self.run, self.run.comm
-        mine = block_values(run, spec, self.rows_by_type) if self.writing else {}
-        if comm.rank != self.master:
-            for t in sorted(mine):  # the order in which the master receives them
-                comm.send_array(mine[t], self.master)
-            return {}
         if not self.writing:
             return {}
+        rows_by_type = self.rows_by_type
+        if comm.rank != self.master:
+            for t, rows in enumerate(rows_by_type):  # type by type, the order of the master's receives
+                if _written(run, spec, t, rows.shape[0]):
+                    comm.send_array(_values(run, spec.name, rows), self.master)
+            return {}
         dtype = run.P.id.dtype if spec.kind == "id" else np.dtype(np.float32)
-        per_type = {t: [array] for t, array in mine.items()}
+        per_type = {}
         for t in range(sf.NTYPES):
-            for task in range(self.master + 1, self.last + 1):
+            for task in range(self.master, self.last + 1):
                 n = int(self.rank_counts[task][t])
-                if _written(run, spec, t, n):
+                if not _written(run, spec, t, n):
+                    continue
+                if task == comm.rank:
+                    part = LocalPart(run, spec.name, rows_by_type[t], spec.ncomp, dtype)
+                else:
                     part = RemotePart(comm, task, n, spec.ncomp, dtype)
                     self.pending.append(part)
-                    per_type.setdefault(t, []).append(part)
-        return dict(sorted(per_type.items()))
+                per_type.setdefault(t, []).append(part)
+        return per_type
 
     def _drain(self):
         """Receive what the writer did not ask for (keeps the ranks' sends and receives in step)."""
@@ -341,6 +348,17 @@ class BlockStream:
             if not part.fetched:
                 part.fetch()
         self.pending = []
+
+
+class LocalPart:
+    """The master's own values of one type of a block, made when the writer comes to them."""
+
+    def __init__(self, run, name, rows, ncomp, dtype):
+        self.run, self.name, self.rows = run, name, rows
+        self.nbytes = rows.shape[0] * ncomp * dtype.itemsize
+
+    def fetch(self):
+        return _values(self.run, self.name, self.rows)
 
 
 class RemotePart:
