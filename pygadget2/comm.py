@@ -355,7 +355,7 @@ def export_list(export_flags):
     """(target index, task) of every export, in GADGET-2's order: targets in walk order, the
     tasks of one target ascending (the `for(j = 0; j < NTask; j++) if(Exportflag[j])` loop)."""
     targets, tasks = np.nonzero(export_flags)
-    return targets.astype(np.int64, copy=False), tasks.astype(np.int64, copy=False)  # (intp already: no copy)
+    return targets.astype(np.int64, copy=False), tasks.astype(np.int64, copy=False)
 
 
 def bunch_bounds(export_targets, n_targets, bunch_size, ntask):

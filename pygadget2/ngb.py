@@ -78,10 +78,10 @@ def ngb_tree(tree, P, hsml, domain_task, periodic=False, box=(0.0, 0.0, 0.0)) ->
 
 def scratch_rows() -> int:
     """One row of walk scratch per thread of numba's pool (`numba.get_thread_id()` is below
-    this).  A walk's `opened` bits per node were allocated per packet before: at 10^6
-    particles 1.4 MB, mapped and unmapped by the C library 30 000 times a step, and the
-    process grew by 4 MB a step.  A walk writes a node's entry before any node below it reads
-    it, so a row needs no clearing between packets."""
+    this), made once per search: an array per packet (1.4 MB at 10^6 particles) was mapped and
+    unmapped by the C library 30 000 times a step, and the process grew by 4 MB a step.  A
+    walk writes a node's entry before any node below it reads it, so a row needs no clearing
+    between packets."""
     return max(1, int(numba.config.NUMBA_NUM_THREADS))
 
 
