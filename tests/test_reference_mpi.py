@@ -129,6 +129,31 @@ def test_two_files_per_snapshot_at_two_ranks(tmp_path, parallel):
         assert int(header["num_files"]) == 2
 
 
+@pytest.mark.parametrize("fmt", [2, 3])
+def test_formats_2_and_3_at_two_ranks_hold_gadgets_np2_file(tmp_path, fmt):
+    """SnapFormat 2 and 3 at 2 ranks: the master writes its own values and rank 1's, received
+    type by type while it writes (io.BlockStream); every block of every type equals GADGET-2's
+    np-2 format-1 file."""
+    from pygadget2 import snapformat
+
+    def in_format(workdir):
+        short_galaxy_np2(workdir)
+        param = workdir / "galaxy_np2.param"
+        param.write_text(re.sub(r"(?m)^SnapFormat\s+\S+", "SnapFormat %d" % fmt, param.read_text()))
+        if fmt == 3:
+            with open(workdir / "Makefile.options", "a") as options:
+                options.write("OPT += -DHAVE_HDF5\n")
+
+    run = run_case("galaxy_np2", tmp_path, prepare=in_format, ranks=2)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    theirs = snapformat.read_snapshot(str(run.reference / "output" / "snapshot_000"))
+    ours = snapformat.read_snapshot(str(run.output / ("snapshot_000" + (".hdf5" if fmt == 3 else ""))))
+    assert list(ours.npart) == list(theirs.npart)
+    for t in (1, 2):
+        for block in ("POS", "VEL", "ID"):
+            assert ours.get(block, t).tobytes() == theirs.get(block, t).tobytes(), (fmt, t, block)
+
+
 def test_endrun_on_every_rank_ends_the_job_with_gadgets_code(tmp_path):
     """galaxy_error818 at 2 ranks: endrun(818) after step 0, exit status 50 from mpiexec,
     GADGET-2's message from rank 0, nothing left hanging."""
