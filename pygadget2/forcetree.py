@@ -969,15 +969,19 @@ def _interaction(dx, dy, dz, r2, mass, h, h_inv, h3_inv, recompute_inv, want_pot
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _softened_lanes(lanes, sx, sy, sz, mass, px, py, pz, hinv_row, h3inv_row, ax, ay, az, periodic,
-                    boxsize, boxhalf):
+                    boxsize, boxhalf, shortrange, asmthfac, shortrange_force):
     """The terms of the lanes in the bit mask `lanes` (within their softening h: r < h) of a
-    particle or node at (sx, sy, sz) of mass `mass`, added to their sums one at a time."""
+    particle or node at (sx, sy, sz) of mass `mass`, added to their sums one at a time
+    (`shortrange`: times the erfc table's factor at lane j's `asmthfac[j]·r`, which the caller
+    has found inside the table)."""
     while lanes:
         j = lowest_bit(lanes)
         lanes &= lanes - np.uint64(1)
         _, dx, dy, dz, r2 = _lane_separation(np.uint64(0), j, sx, sy, sz, px, py, pz, periodic, boxsize, boxhalf)
         r = np.sqrt(r2)
         fac = mass * h3inv_row[j] * spline_force_factor(r * hinv_row[j])
+        if shortrange:
+            fac *= np.float64(shortrange_force[np.int64(asmthfac[j] * r)])
         ax[j] += dx * fac
         ay[j] += dy * fac
         az[j] += dz * fac
@@ -991,6 +995,31 @@ def _lane_separation(mask, j, sx, sy, sz, px, py, pz, periodic, boxsize, boxhalf
     dy = _nearest(sy - py[j], periodic, boxsize, boxhalf)
     dz = _nearest(sz - pz[j], periodic, boxsize, boxhalf)
     return live, dx, dy, dz, dx * dx + dy * dy + dz * dz
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _in_table(live, r, asmthfac, shortrange, shortrange_force):
+    """Whether a live lane's term at distance r counts (the short-range walk drops a term
+    whose table index `(int)(asmthfac·r)` reaches NTAB), and the table factor it takes (1
+    without `shortrange`).  The index is formed only where it is inside the table: the
+    discarded lanes of a vector loop may hold any r."""
+    if not shortrange:
+        return live, 1.0
+    x = asmthfac * r
+    inside = x < NTAB  # (int)x < NTAB for x >= 0
+    return live & inside, np.float64(shortrange_force[np.int64(x) if inside else 0])
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _outside_rcut_lane(r2, rcut2, rcut, cx, cy, cz, px, py, pz, half_len, periodic, boxsize, boxhalf):
+    """`_outside_rcut` without branches for one lane of a vector loop: beyond Rcut² and with the
+    node's centre further than Rcut + len/2 in some coordinate."""
+    eff = rcut + half_len
+    dcx = _nearest(cx - px, periodic, boxsize, boxhalf)
+    dcy = _nearest(cy - py, periodic, boxsize, boxhalf)
+    dcz = _nearest(cz - pz, periodic, boxsize, boxhalf)
+    far_box = (dcx < -eff) | (dcx > eff) | (dcy < -eff) | (dcy > eff) | (dcz < -eff) | (dcz > eff)
+    return (r2 > rcut2) & far_box
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1035,8 +1064,8 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
     meets exactly the nodes and particles of its own walk, in the same order, and its sums
     have the same bits; the tree rows are read once per packet instead of once per target.
 
-    `vector` (the default wherever the option set allows it: the force walk without
-    ADAPTIVE_GRAVSOFT_FORGAS or PMGRID): at a node or particle, all lanes of the packet between
+    `vector` (the default wherever the option set allows it: the force walk, the short-range
+    one of PMGRID too, without ADAPTIVE_GRAVSOFT_FORGAS): at a node or particle, all lanes of the packet between
     its lowest and highest bit are computed at once, with no branch, so that the compiler
     forms them four at a time in SIMD registers; the decisions and terms of lanes outside the
     mask are discarded, and the few terms within a softening length are added one lane at a
@@ -1045,9 +1074,9 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
     and so never become -0.0)."""
 
     if vector is None:
-        vector = not (adaptive or want_pot or shortrange)
-    elif vector and (adaptive or want_pot or shortrange):
-        raise ValueError("the vector walk has no ADAPTIVE_GRAVSOFT_FORGAS, potential or PMGRID form")
+        vector = not (adaptive or want_pot)
+    elif vector and (adaptive or want_pot):
+        raise ValueError("the vector walk has no ADAPTIVE_GRAVSOFT_FORGAS or potential form")
 
     @numba.njit(cache=True, parallel=True, error_model="numpy")
     def walk_kernel(targets, tree, params, results):
@@ -1115,6 +1144,16 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                 hp3 = numba.carray(_lane_rows_f64(), (8, PACKET))
                 _lane_softenings(nq, tp, h0, hinv0, h3inv0, unequal, hpair_t, hraise_t, hinv_t, h3inv_t,
                                  hp, hr2, hpi, hp3)
+                # the short-range walk's Rcut, Rcut² and table factor of each lane's type
+                lrcut = numba.carray(_lanes_f64(), PACKET)
+                lrcut2 = numba.carray(_lanes_f64(), PACKET)
+                lasmth = numba.carray(_lanes_f64(), PACKET)
+                for j in range(PACKET):
+                    lrcut[j] = lrcut2[j] = lasmth[j] = 0.0
+                    if shortrange and j < nq:
+                        lrcut[j] = params.rcut[tp[j]]
+                        lrcut2[j] = params.rcut2[tp[j]]
+                        lasmth[j] = params.asmthfac[tp[j]]
             stack_node = np.empty(PACKET_STACK, np.int64)
             stack_mask = np.empty(PACKET_STACK, np.uint64)
             sp = 0
@@ -1147,15 +1186,18 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                         for j in range(lo, hi):
                             live, dx, dy, dz, r2 = _lane_separation(mask, j, sx, sy, sz, px, py, pz, periodic, boxsize, boxhalf)
                             r = np.sqrt(r2)
+                            counted, tab = _in_table(live, r, lasmth[j], shortrange, sr_force)
                             fac = mass / (r2 * r)
-                            far = live & (r >= hp[pt, j])
+                            if shortrange:
+                                fac *= tab
+                            far = counted & (r >= hp[pt, j])
                             ax[j] += dx * fac if far else 0.0
                             ay[j] += dy * fac if far else 0.0
                             az[j] += dz * fac if far else 0.0
-                            nint[j] += np.int64(live)
-                            near |= np.uint64(live & ~far) << np.uint64(j)
+                            nint[j] += np.int64(counted)
+                            near |= np.uint64(counted & ~far) << np.uint64(j)
                         _softened_lanes(near, sx, sy, sz, mass, px, py, pz, hpi[pt], hp3[pt], ax, ay, az,
-                                        periodic, boxsize, boxhalf)
+                                        periodic, boxsize, boxhalf, shortrange, lasmth, sr_force)
                         no = pnext[t]
                         continue
                     mm = mask
@@ -1217,10 +1259,14 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                     cx = nb[t, C0]
                     cy = nb[t, C1]
                     cz = nb[t, C2]
+                    half_len = 0.5 * nb[t, LEN]
                     lo, hi = _lane_span(mask)
                     near = np.uint64(0)
                     for j in range(lo, hi):
                         live, dx, dy, dz, r2 = _lane_separation(mask, j, sx, sy, sz, px, py, pz, periodic, boxsize, boxhalf)
+                        if shortrange:  # a node beyond Rcut is skipped, neither opened nor used
+                            live = live & ~_outside_rcut_lane(r2, lrcut2[j], lrcut[j], cx, cy, cz, px[j], py[j],
+                                                              pz[j], half_len, periodic, boxsize, boxhalf)
                         if relative:
                             op = (mlen2 > r2 * r2 * aold[j]) | ((abs(cx - px[j]) < lim) & (abs(cy - py[j]) < lim)
                                                                 & (abs(cz - pz[j]) < lim))
@@ -1233,16 +1279,19 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
                         if mode == 1:
                             use = use & ((bf & 1) == 0)
                         r = np.sqrt(r2)
+                        counted, tab = _in_table(use, r, lasmth[j], shortrange, sr_force)
                         fac = mass / (r2 * r)
-                        far = use & (r >= h)
+                        if shortrange:
+                            fac *= tab
+                        far = counted & (r >= h)
                         ax[j] += dx * fac if far else 0.0
                         ay[j] += dy * fac if far else 0.0
                         az[j] += dz * fac if far else 0.0
-                        nint[j] += np.int64(use)
-                        near |= np.uint64(use & ~far) << np.uint64(j)
+                        nint[j] += np.int64(counted)
+                        near |= np.uint64(counted & ~far) << np.uint64(j)
                         openers |= np.uint64(live & op) << np.uint64(j)
                     _softened_lanes(near, sx, sy, sz, mass, px, py, pz, hpi[mst], hp3[mst], ax, ay, az,
-                                    periodic, boxsize, boxhalf)
+                                    periodic, boxsize, boxhalf, shortrange, lasmth, sr_force)
                     mm = np.uint64(0)
                 else:  # (and a node without softening type: opened, or the walk fails there)
                     mm = mask

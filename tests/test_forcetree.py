@@ -419,17 +419,33 @@ def _kernel_walk(run, targets_bundle, flags, params, vector):
     return res
 
 
-@pytest.mark.parametrize("unequal,theta,mode,boxsize", [(False, 0.0, 0, 9.0), (True, 0.5, 1, 0.0)])
-def test_vector_walk_equals_the_walk_one_lane_at_a_time(mixed_run, unequal, theta, mode, boxsize):
+def _shortrange_params(theta, boxsize, asmth_by_type):
+    """WalkParams of a TreePM walk with the split scale `asmth_by_type[t]` (and Rcut = 4.5
+    of it) for targets of type t."""
+    asmth = np.asarray(asmth_by_type, np.float64)
+    force, potential = forcetree.shortrange_tables()
+    return forcetree.WalkParams(0.005, theta, boxsize, rcut=4.5 * asmth, rcut2=(4.5 * asmth) ** 2,
+                                asmthfac=0.5 / asmth * (forcetree.NTAB / 3.0), shortrange_force=force,
+                                shortrange_pot=potential)
+
+
+@pytest.mark.parametrize("unequal,theta,mode,boxsize,shortrange",
+                         [(False, 0.0, 0, 9.0, False), (True, 0.5, 1, 0.0, False),
+                          (False, 0.0, 0, 9.0, True), (True, 0.5, 1, 0.0, True), (True, 0.0, 0, 0.0, True)])
+def test_vector_walk_equals_the_walk_one_lane_at_a_time(mixed_run, unequal, theta, mode, boxsize, shortrange):
     """The SIMD form of the walk (all lanes of a packet's span computed, the unused discarded)
     gives every target the bits and the interaction count of the lane-by-lane walk: with and
     without UNEQUALSOFTENINGS, both opening criteria, local and imported targets, a periodic box
-    small enough that nearest images matter, full packets and scattered targets."""
+    small enough that nearest images matter, full packets and scattered targets; and the
+    short-range walk of TreePM, with a cut-off (per target type) that skips nodes and drops
+    terms beyond the table."""
     run = mixed_run
     P = run.P
     flags = forcetree.WalkFlags(unequal=unequal, adaptive=False, periodic=boxsize > 0, want_pot=False,
-                                relative=theta == 0.0, mode=mode, pseudo=False)
+                                relative=theta == 0.0, mode=mode, pseudo=False, shortrange=shortrange)
     params = forcetree.WalkParams(0.005, theta, boxsize)
+    if shortrange:
+        params = _shortrange_params(theta, boxsize, [1.0, 0.6, 1.1, 1.0, 1.0, 1.0])
     for targets in (np.arange(P.n), np.arange(3, P.n, 41)):
         bundle = forcetree.WalkTargets(P.pos[targets], P.type[targets].astype(np.int32),
                                        np.zeros(targets.size), P.old_acc[targets])
@@ -440,6 +456,10 @@ def test_vector_walk_equals_the_walk_one_lane_at_a_time(mixed_run, unequal, thet
     if boxsize:  # the box really folds some separations
         direct = _kernel_walk(run, bundle, flags._replace(periodic=False), params, vector=True)
         assert not np.array_equal(direct.acc, vec.acc)
+    if shortrange:  # the cut-off really drops interactions
+        full = _kernel_walk(run, bundle, flags._replace(shortrange=False),
+                            forcetree.WalkParams(0.005, theta, boxsize), vector=True)
+        assert np.all(full.cost >= vec.cost) and np.any(full.cost > 2 * vec.cost)
 
 
 def test_vector_walk_is_refused_where_it_has_no_form():
