@@ -1064,14 +1064,14 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
     meets exactly the nodes and particles of its own walk, in the same order, and its sums
     have the same bits; the tree rows are read once per packet instead of once per target.
 
-    `vector` (the default wherever the option set allows it: the force walk, the short-range
-    one of PMGRID too, without ADAPTIVE_GRAVSOFT_FORGAS): at a node or particle, all lanes of the packet between
-    its lowest and highest bit are computed at once, with no branch, so that the compiler
-    forms them four at a time in SIMD registers; the decisions and terms of lanes outside the
-    mask are discarded, and the few terms within a softening length are added one lane at a
-    time afterwards.  Each lane still adds exactly its own walk's terms in its own order: a
-    discarded term adds +0.0, which leaves the bits of a sum alone (the sums start at +0.0
-    and so never become -0.0)."""
+    `vector` (the default wherever the option set allows it: the force walk, PMGRID's
+    short-range one too, without ADAPTIVE_GRAVSOFT_FORGAS): at a node or particle, all lanes
+    of the packet between its lowest and highest bit are computed at once, with no branch, so
+    that the compiler forms them four at a time in SIMD registers; the decisions and terms of
+    lanes outside the mask are discarded, and the few terms within a softening length are
+    added one lane at a time afterwards.  Each lane still adds exactly its own walk's terms in
+    its own order: a discarded term adds +0.0, which leaves the bits of a sum alone (the sums
+    start at +0.0 and so never become -0.0)."""
 
     if vector is None:
         vector = not (adaptive or want_pot)
