@@ -21,8 +21,6 @@ os.environ.setdefault("PYGADGET2_POTENTIAL_TWINS", "0")
 # Two workers share the cores: numba's threads sleep between kernels rather than spin
 # (system.choose_thread_settings would look only at the moment a run starts).
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-# The environment of the suite's own runs, before any test changes it (their kernel cache).
-SUITE_ENV = dict(os.environ)
 
 
 def missing_reference(what: str):

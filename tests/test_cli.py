@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from conftest import REPO_ROOT, SHARED, SUITE_ENV
+from conftest import REPO_ROOT, SHARED
 from pygadget2 import warmup
 from pygadget2.parameters import TAGS
 
@@ -244,10 +244,7 @@ def test_make_compiles_and_writes_gadget2_launcher(made):
 
 def test_repeated_warmup_compiles_nothing_until_a_source_changes(tmp_path, made):
     """After make of Makefile.options (the session's made_example), warming that file again
-    compiles nothing; another options file (a TreePM box) is compiled, all its cases run.  The
-    TreePM box is warmed in the kernel cache of the suite's own runs (whose TreePM tests need
-    most of the same kernels), after its record of an earlier warm-up there is deleted as the
-    message says."""
+    compiles nothing; another options file (a TreePM box) is compiled, all its cases run."""
     assert made.built.returncode == 0, made.built.stderr
     assert made.built.stdout.count("compiling kernels: ") == len(warmup.CASES)
     again = subprocess.run([sys.executable, "-m", "pygadget2.warmup", str(made.work / "Makefile.options")],
@@ -255,12 +252,8 @@ def test_repeated_warmup_compiles_nothing_until_a_source_changes(tmp_path, made)
     assert again.returncode == 0 and again.stdout.startswith("kernels already compiled for these options (delete ")
     other = tmp_path / "treepm.options"
     other.write_text("OPT += -DPERIODIC\nOPT += -DPMGRID=16\n")
-    command = [sys.executable, "-m", "pygadget2.warmup", str(other)]
-    treepm = subprocess.run(command, capture_output=True, text=True, cwd=REPO_ROOT, env=SUITE_ENV)
-    done = re.match(r"kernels already compiled for these options \(delete (\S+) to compile again\)", treepm.stdout)
-    if done:  # warmed by an earlier run of the suite on this installation
-        os.remove(done.group(1))
-        treepm = subprocess.run(command, capture_output=True, text=True, cwd=REPO_ROOT, env=SUITE_ENV)
+    treepm = subprocess.run([sys.executable, "-m", "pygadget2.warmup", str(other)], capture_output=True, text=True,
+                            cwd=REPO_ROOT)
     assert treepm.returncode == 0, treepm.stdout + treepm.stderr
     assert treepm.stdout.count("compiling kernels: ") == len(warmup.CASES)
     assert "skipped" not in treepm.stdout and "failed" not in treepm.stdout
