@@ -11,13 +11,18 @@ DOUBLEPRECISION -- this measures, each in a fresh kernel cache where the case ne
 * second options file: the first run of one set after a run of another set on the same
   installation, without `make` (only what the other set did not compile is compiled);
 * after make: `make OPTIONS=<set>` on an empty cache, then the first run (./Gadget2);
-* warm: a run when the cache already holds everything (the best of 3).
+* warm: a run when the cache already holds everything (the best of 3);
+* warm after make: ./Gadget2 again in make's cache (the best of 3 after the first run): the
+  first run after make is compared with it, in the same cache (a cache that make filled holds
+  every case's kernels, one that a run filled only that run's).
 
 For each it prints the seconds from process start to the `Begin Step 0` line and to the end
 of the run, and the ratios to warm.  Not a test: it measures, it does not judge.  Run it when
 the machine is quiet:
 
-    .venv/bin/python tools/bench_startup.py [--time-max 0.1] [--particles 4000]
+    .venv/bin/python tools/bench_startup.py [--time-max 0.1] [--particles 4000] [--make-only]
+
+(--make-only: only the make rows, for A and D.)
 """
 
 import argparse
@@ -88,10 +93,10 @@ def make(work, cache, name) -> float:
     return time.perf_counter() - start
 
 
-def measure(work: Path) -> dict:
+def measure(work: Path, make_only: bool = False) -> dict:
     """All measurements: results[set][kind] = (to Begin Step 0, whole run); make: seconds."""
     results = {name: {} for name in SETS}
-    for cache, steps in SEQUENCES:
+    for cache, steps in () if make_only else SEQUENCES:
         for name, kind in steps:
             repeats = WARM_REPEATS if kind == "warm" else 1
             runs = [run_set(work, work / cache, name) for _ in range(repeats)]
@@ -99,8 +104,10 @@ def measure(work: Path) -> dict:
                 results[name][kind] = (min(r[0] for r in runs), min(r[1] for r in runs))
     for name in ("A", "D"):
         results[name]["make"] = make(work, work / "cache-make", name)
-        results[name]["after make"] = timed_run(work, work / "cache-make",
-                                                ["./Gadget2", "parameterfiles/collision.param"])
+        launcher = ["./Gadget2", "parameterfiles/collision.param"]
+        results[name]["after make"] = timed_run(work, work / "cache-make", launcher)
+        again = [timed_run(work, work / "cache-make", launcher) for _ in range(WARM_REPEATS)]
+        results[name]["warm after make"] = (min(r[0] for r in again), min(r[1] for r in again))
     return results
 
 
@@ -110,11 +117,13 @@ def report(results, args) -> None:
              args.load_before))
     for name, flags in SETS.items():
         rows = results[name]
-        warm_start, warm_total = rows["warm"]
+        if not rows:
+            continue
         print("\noption set %s: Makefile.options%s" % (name, "".join(" + " + f for f in flags)))
         print("  %-32s %14s %8s %12s %8s" % ("", "Begin Step 0", "x warm", "whole run", "x warm"))
         for kind, (start, total) in sorted(((k, v) for k, v in rows.items() if k != "make"),
-                                           key=lambda item: item[0] == "warm"):
+                                           key=lambda item: item[0].startswith("warm")):
+            warm_start, warm_total = rows["warm after make" if kind.endswith("make") else "warm"]
             print("  %-32s %12.2f s %7.2fx %10.2f s %7.2fx"
                   % (kind, start, start / warm_start, total, total / warm_total))
         if "make" in rows:
@@ -128,6 +137,7 @@ def main(argv=None) -> int:
     parser.add_argument("--time-max", default="0.1", help="TimeMax of the example (default 0.1)")
     parser.add_argument("--particles", type=int, default=4000, help="particles per sphere (default 4000)")
     parser.add_argument("--keep", action="store_true", help="keep the work directory")
+    parser.add_argument("--make-only", action="store_true", help="only make and the runs after it")
     args = parser.parse_args(argv)
     if shutil.which("make") is None:
         raise SystemExit("make is needed")
@@ -135,7 +145,7 @@ def main(argv=None) -> int:
     work = Path(tempfile.mkdtemp(prefix="pygadget2-bench-startup-"))
     try:
         prepare(work, args.time_max, args.particles)
-        report(measure(work), args)
+        report(measure(work, args.make_only), args)
     finally:
         if args.keep:
             print("work directory kept: %s" % work)
