@@ -93,6 +93,11 @@ def make(work, cache, name) -> float:
     return time.perf_counter() - start
 
 
+def best_of(runs) -> tuple:
+    """The shortest (to Begin Step 0, whole run) of several timed runs, each figure on its own."""
+    return min(r[0] for r in runs), min(r[1] for r in runs)
+
+
 def measure(work: Path, make_only: bool = False) -> dict:
     """All measurements: results[set][kind] = (to Begin Step 0, whole run); make: seconds."""
     results = {name: {} for name in SETS}
@@ -101,13 +106,13 @@ def measure(work: Path, make_only: bool = False) -> dict:
             repeats = WARM_REPEATS if kind == "warm" else 1
             runs = [run_set(work, work / cache, name) for _ in range(repeats)]
             if kind is not None:
-                results[name][kind] = (min(r[0] for r in runs), min(r[1] for r in runs))
+                results[name][kind] = best_of(runs)
     for name in ("A", "D"):
         results[name]["make"] = make(work, work / "cache-make", name)
         launcher = ["./Gadget2", "parameterfiles/collision.param"]
         results[name]["after make"] = timed_run(work, work / "cache-make", launcher)
-        again = [timed_run(work, work / "cache-make", launcher) for _ in range(WARM_REPEATS)]
-        results[name]["warm after make"] = (min(r[0] for r in again), min(r[1] for r in again))
+        results[name]["warm after make"] = best_of([timed_run(work, work / "cache-make", launcher)
+                                                    for _ in range(WARM_REPEATS)])
     return results
 
 
