@@ -871,9 +871,11 @@ def lowest_bit(bits):
 @numba.njit(cache=True, nogil=True, inline="always")
 def _lane_span(mask):
     """The lanes [lo, hi) of a packet that hold every bit of `mask`, widened to whole groups
-    of four (the SIMD width of the vector loops)."""
-    lo = lowest_bit(mask) & ~np.int64(3)
-    hi = ((np.int64(63) - np.int64(leading_zeros(mask))) | np.int64(3)) + 1
+    of eight (a 512-bit register of doubles: with this machine's AVX-512, groups of eight made
+    the walks of lcdm_gas and galaxy 1.05x faster than groups of four; groups of sixteen or
+    the whole packet were slower)."""
+    lo = lowest_bit(mask) & ~np.int64(7)
+    hi = ((np.int64(63) - np.int64(leading_zeros(mask))) | np.int64(7)) + 1
     return lo, hi
 
 
@@ -1067,7 +1069,7 @@ def _make_walk_kernel(unequal, adaptive, periodic, want_pot, relative, mode, pse
     `vector` (the default wherever the option set allows it: the force walk, PMGRID's
     short-range one too, without ADAPTIVE_GRAVSOFT_FORGAS): at a node or particle, all lanes
     of the packet between its lowest and highest bit are computed at once, with no branch, so
-    that the compiler forms them four at a time in SIMD registers; the decisions and terms of
+    that the compiler forms them eight at a time in SIMD registers; the decisions and terms of
     lanes outside the mask are discarded, and the few terms within a softening length are
     added one lane at a time afterwards.  Each lane still adds exactly its own walk's terms in
     its own order: a discarded term adds +0.0, which leaves the bits of a sum alone (the sums
