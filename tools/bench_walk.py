@@ -63,7 +63,7 @@ def dump(args):
     forcetree.walk = hooked
     sys.argv = ["pygadget2"] + args.rest
     runpy.run_module("pygadget2", run_name="__main__")
-    print("bench_walk: the run ended before walk %d with %d targets" % (args.nth, args.min), file=sys.stderr)
+    print("bench_walk: the run ended before walk %d with at least %d targets" % (args.nth, args.min), file=sys.stderr)
     return 1
 
 
