@@ -128,7 +128,10 @@ class MeshBuffers:
       other ranks), "gather" (the received blocks in x order; the result of the transpose back
       to x-slabs) and "transposed" (the y-slab mesh).  Fresh, they faulted in about 42 MB per
       transpose, two transposes a PM step (lcdm_gas_np2: 6.6 million page faults, 26 s of
-      system time in a 68 s run).
+      system time in a 68 s run).  "send" and "recv" also carry the patch transfers of
+      `scatter_density` and `gather_potential` (fresh, 13 MB a PM step: lcdm_gas_np2 had
+      1.44 million page faults and 12.4 s of system time with them, 0.74 million and 8.5 s
+      without, twenty-fourth session).
     """
 
     def __init__(self):
@@ -526,7 +529,7 @@ def scatter_density(comm, dec, patch, meshmin, lists, wrap, dtype, buffers=None)
         if level == 0:
             got = np.ascontiguousarray(rows)
         else:
-            got = comm.sendrecv_array(rows, partner)
+            got = comm.sendrecv_array(rows, partner, buffers)
         if recvmax < recvmin:
             continue
         dims = dims_of[partner]
@@ -570,9 +573,9 @@ def gather_potential(comm, dec, phi, meshmin, meshmax, lists, wrap, buffers=None
             copy_window(phi, send_rows, window(meshmin[1], meshmax[1]), window(meshmin[2], meshmax[2]), out, mine)
             continue
         ys, zs = window(pmin[1], pmax[1]), window(pmin[2], pmax[2])
-        block = np.empty((send_rows.size, ys.size, zs.size), phi.dtype)
+        block = take(buffers, "send", (send_rows.size, ys.size, zs.size), phi.dtype)
         copy_window(phi, send_rows, ys, zs, block, np.arange(send_rows.size))
-        got = comm.sendrecv_array(block, partner).reshape(mine.size, out.shape[1], out.shape[2])
+        got = comm.sendrecv_array(block, partner, buffers).reshape(mine.size, out.shape[1], out.shape[2])
         if mine.size:
             out[mine] = got
     return out
