@@ -129,7 +129,7 @@ class MeshBuffers:
       to x-slabs) and "transposed" (the y-slab mesh).  Fresh, they faulted in about 42 MB per
       transpose, two transposes a PM step (lcdm_gas_np2: 6.6 million page faults, 26 s of
       system time in a 68 s run).  "send" and "recv" also carry the patch transfers of
-      `scatter_density` and `gather_potential` (fresh, 13 MB a PM step: lcdm_gas_np2 had
+      `scatter_density` and `gather_potential` (fresh, about 13 MB a PM step: lcdm_gas_np2 had
       1.44 million page faults and 12.4 s of system time with them, 0.74 million and 8.5 s
       without, twenty-fourth session).
     """
