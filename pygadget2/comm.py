@@ -102,7 +102,7 @@ class SerialComm:
     def sendrecv_records(self, records, partner, template):
         raise RuntimeError("SerialComm has no partner to exchange with")
 
-    def sendrecv_array(self, array, partner, buffers=None, name="recv"):
+    def sendrecv_array(self, array, partner, buffers=None):
         raise RuntimeError("SerialComm has no partner to exchange with")
 
     def abort(self, code):
@@ -269,13 +269,13 @@ class MPIComm:
                             source=partner)
         return out
 
-    def sendrecv_array(self, array, partner, buffers=None, name="recv"):
+    def sendrecv_array(self, array, partner, buffers=None):
         """Send the numpy array `array` to `partner` and receive the array it sends (same
         dtype, flattened): one pairwise exchange of mesh data (the PM slab transfers).  With
-        `buffers` (a pm_mesh.MeshBuffers) it is received into the kept buffer `name`."""
+        `buffers` (a pm_mesh.MeshBuffers) it is received into their kept "recv" buffer."""
         array = np.ascontiguousarray(array)
         count = self._comm.sendrecv(int(array.size), dest=partner, source=partner)
-        out = np.empty(count, array.dtype) if buffers is None else buffers.empty(name, (count,), array.dtype)
+        out = np.empty(count, array.dtype) if buffers is None else buffers.empty("recv", (count,), array.dtype)
         from mpi4py import MPI
 
         self._comm.Sendrecv([_as_bytes(array), MPI.BYTE], dest=partner, recvbuf=[_as_bytes(out), MPI.BYTE],
